@@ -1,0 +1,30 @@
+# Two commands do all the setup on a fresh machine (see README.md):
+#   make demo   - create .venv if needed, install the package, run the main job on the simulated robot
+#   make test   - create .venv if needed, install the package with its test extra, run the tests
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: demo test bench install clean
+
+$(STAMP): setup.cfg pyproject.toml constraints.txt
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --upgrade pip
+	$(BIN)/python -m pip install -c constraints.txt -e ".[test]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/python -m train.demo $(ARGS)
+
+# pytest exits 5 when it collected no tests: a failure here, not a pass.
+test: $(STAMP)
+	$(BIN)/python -m pytest $(ARGS)
+
+bench: $(STAMP)
+	$(BIN)/python -m bench.sim_throughput $(ARGS)
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,1 @@
+"""Benchmarks (not tests): each script prints its figures, beside a baseline measured in the same run."""

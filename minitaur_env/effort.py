@@ -1,0 +1,42 @@
+"""Human-effort accounting: what the paper counts (falls, stand-ups, manual resets, time spent resetting)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+
+@dataclass
+class HumanEffort:
+    """Counters of the events that cost time or a person's help, since the env was made.
+
+    :param falls: episodes that ended in a fall
+    :param stand_ups: runs of the stand-up controller
+    :param stand_up_failures: runs that did not get the robot upright
+    :param manual_resets_out_of_workspace: a person carried the robot back into the workspace
+    :param manual_resets_stuck: a person put the robot upright because the stand-up failed
+    :param boundary_truncations: episodes ended early near the workspace boundary
+    :param time_limit_truncations: episodes ended by the time limit
+    :param stand_up_time_s: time spent by the stand-up controller (s)
+    :param manual_reset_time_s: time spent on manual resets (s)
+    """
+
+    falls: int = 0
+    stand_ups: int = 0
+    stand_up_failures: int = 0
+    manual_resets_out_of_workspace: int = 0
+    manual_resets_stuck: int = 0
+    boundary_truncations: int = 0
+    time_limit_truncations: int = 0
+    stand_up_time_s: float = 0.0
+    manual_reset_time_s: float = 0.0
+
+    @property
+    def manual_resets(self) -> int:
+        return self.manual_resets_out_of_workspace + self.manual_resets_stuck
+
+    @property
+    def reset_time_s(self) -> float:
+        return self.stand_up_time_s + self.manual_reset_time_s
+
+    def as_dict(self) -> dict[str, float]:
+        return {**asdict(self), "manual_resets": self.manual_resets, "reset_time_s": self.reset_time_s}

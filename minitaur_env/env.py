@@ -1,0 +1,365 @@
+"""``MinitaurReal-v0``: the Minitaur learning to walk with minimal human effort (Ha et al., CoRL 2020)."""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from minitaur_env.actions import ButterworthFilter, LegModel
+from minitaur_env.backends.base import RobotBackend, RobotState
+from minitaur_env.effort import HumanEffort
+from minitaur_env.robot import CONTROL_FREQUENCY_HZ, CONTROL_PERIOD_S, GYRO_RANGE_RAD_S, NUM_MOTORS, safety_signal, torso_tilt
+from minitaur_env.standup import StandUpController
+from minitaur_env.tasks import task_name, task_reward_terms, task_vector, wrap_angle
+from minitaur_env.terrain import get_terrain
+from minitaur_env.workspace import Workspace
+
+BACKENDS = ("sim", "hardware")
+# Per control step: 8 motor angles, IMU roll, pitch, roll rate, pitch rate, the 8 numbers of the previous action.
+FRAME_SIZE = NUM_MOTORS + 4 + NUM_MOTORS
+_FRAME_HIGH = np.concatenate(
+    [np.full(NUM_MOTORS, np.pi), [np.pi, np.pi / 2, GYRO_RANGE_RAD_S, GYRO_RANGE_RAD_S], np.ones(NUM_MOTORS)]
+).astype(np.float32)
+
+
+class MinitaurRealEnv(gym.Env):
+    """
+    ## Description
+
+    A Minitaur quadruped learns a locomotion task on the robot itself, as in *Learning to Walk in the
+    Real World with Minimal Human Effort* (Ha et al., CoRL 2020). The robot is never teleported: an
+    episode starts where the last one left it, a fall is followed by the scripted stand-up controller,
+    and only a robot outside the workspace or a failed stand-up needs a *manual reset*, which is
+    counted (:class:`~minitaur_env.effort.HumanEffort`, ``env.unwrapped.human_effort``).
+
+    One control step (50 Hz): action -> leg model -> first-order Butterworth low-pass (5 Hz) ->
+    target motor angles -> PD control with low gains -> one control period of the backend.
+
+    ## Action Space
+
+    ``Box(-1, 1, (8,))``: the leg model's swing of each leg (front-left, back-left, front-right,
+    back-right; +-``swing_range`` rad, positive forward) and its extension (+-``extension_range`` rad,
+    positive longer) around the standing pose; zero stands. Finite values outside [-1, 1] are clipped;
+    a non-finite or wrong-shaped action raises ``ValueError`` and nothing reaches the motors.
+
+    ## Observation Space
+
+    ``Box((history_length * 20,))``, the last ``history_length`` control steps, newest first
+    (``obs.reshape(history_length, 20)[k]`` is ``k`` steps ago). Each step holds the 8 motor angles
+    (rad, wrapped to [-pi, pi]), IMU roll and pitch (rad), roll and pitch rates (rad/s, saturating at a
+    gyro's +-2000 deg/s) and the previous action (8). Torso position and yaw are not observed.
+
+    ## Rewards
+
+    For the task vector ``w`` (equation (reward) of the paper), times ``reward_scale``::
+
+        [w1, w2] . R0^-1 (x_t - x_{t-1}) + w3 (yaw_t - yaw_{t-1}) - smoothness_weight |a_dd|^2
+
+    ``R0`` is the torso's yaw rotation when the episode began, ``a_dd`` the second difference of the
+    desired motor angles (rad per step^2). ``info`` carries ``reward_displacement``, ``reward_turn``,
+    ``reward_smoothness`` (a cost, <= 0), the safety signal ``safety`` =
+    ``min(pi/12 - |pitch|, pi/6 - |roll|)`` (positive is safe), the task-frame velocities
+    ``forward_velocity``, ``lateral_velocity`` (m/s), ``yaw_rate`` (rad/s), and ``x``, ``y``, ``yaw``.
+
+    ## Starting State
+
+    The first reset (and any reset with a ``seed``, which restarts the simulation) places the robot
+    standing at the workspace centre facing +x. Every other reset keeps the robot where it is and
+    re-anchors the task frame (x0, R0); a fallen robot first runs the stand-up controller; a robot
+    outside the workspace, or one that failed to stand up, gets a manual reset to the centre.
+    ``reset(options={"task": ...})`` changes the task for the coming episode. The reset ``info``
+    says what happened (``reset_kind``, ``reset_time_s``) and carries the ``human_effort`` counters.
+
+    ## Episode End
+
+    - Termination: a fall, the torso tilted past ``fall_tilt`` or lower than ``fall_height`` above the ground.
+    - Truncation (the critics bootstrap): the time limit ``episode_duration_s``; the robot within
+      ``boundary_margin`` of the workspace boundary and moving outward; the robot outside the workspace.
+      ``info["truncation_reason"]`` is ``"time_limit"``, ``"boundary"`` or ``"out_of_workspace"``.
+
+    ## Arguments
+
+    - ``backend``: ``"sim"`` (PyBullet, default) or ``"hardware"`` (the real robot; not available yet).
+    - ``terrain``: ``"flat"``, ``"mattress"`` (soft gel foam, 4 cm) or ``"doormat"`` (rubber, 1.5 cm crevices).
+    - ``workspace``: (length along x, width along y) in m, default (5.0, 2.0); ``workspace_center``.
+    - ``boundary_margin``: m, default 0.2.
+    - ``episode_duration_s``: default 5.0 (250 control steps), shorter than a stand-up on the robot.
+    - ``task``: ``"forward"``, ``"backward"``, ``"left"``, ``"right"`` or a vector [w1, w2, w3].
+    - ``reward_scale``, ``smoothness_weight`` (0.001), ``history_length`` (6).
+    - ``swing_range``, ``extension_range``: the leg model's reach (rad), 0.5 each.
+    - ``filter_cutoff_hz``: the action filter's cutoff, 5 Hz.
+    - ``fall_tilt`` (rad, pi/4), ``fall_height`` (m, 0.08).
+    - ``kp``, ``kd``: PD gains in duty cycle per rad and per rad/s, the paper's 0.5 and 0.005.
+    - ``substeps``: physics steps per control step (sim), 5.
+    - ``max_stand_up_attempts`` (3), ``manual_reset_time_s``: time charged per manual reset in sim (30 s).
+    - ``render_mode``: ``None`` or ``"rgb_array"`` (a camera that follows the robot); ``render_width``, ``render_height``.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": int(CONTROL_FREQUENCY_HZ)}
+
+    def __init__(
+        self,
+        backend: str = "sim",
+        terrain: str = "flat",
+        workspace: Sequence[float] = (5.0, 2.0),
+        workspace_center: Sequence[float] = (0.0, 0.0),
+        boundary_margin: float = 0.2,
+        episode_duration_s: float = 5.0,
+        task: str | Sequence[float] = "forward",
+        reward_scale: float = 1.0,
+        smoothness_weight: float = 0.001,
+        history_length: int = 6,
+        swing_range: float = 0.5,
+        extension_range: float = 0.5,
+        filter_cutoff_hz: float = 5.0,
+        fall_tilt: float = np.pi / 4,
+        fall_height: float = 0.08,
+        kp: float = 0.5,
+        kd: float = 0.005,
+        substeps: int = 5,
+        max_stand_up_attempts: int = 3,
+        manual_reset_time_s: float = 30.0,
+        render_mode: str | None = None,
+        render_width: int = 320,
+        render_height: int = 240,
+    ) -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
+        if backend == "hardware":
+            raise NotImplementedError(
+                "backend='hardware' is not implemented yet (the real-robot bridge is issue 6); use backend='sim'"
+            )
+        if len(workspace) != 2:
+            raise ValueError(f"workspace must be (length, width) in metres, got {workspace!r}")
+        if not (np.isfinite(episode_duration_s) and episode_duration_s >= CONTROL_PERIOD_S):
+            raise ValueError(f"episode_duration_s must be at least one control period ({CONTROL_PERIOD_S} s), got {episode_duration_s!r}")
+        for name, value in dict(reward_scale=reward_scale, fall_height=fall_height).items():
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive, got {value!r}")
+        if not (np.isfinite(smoothness_weight) and smoothness_weight >= 0):
+            raise ValueError(f"smoothness_weight must be non-negative, got {smoothness_weight!r}")
+        if not (isinstance(history_length, int) and history_length >= 1):
+            raise ValueError(f"history_length must be a positive integer, got {history_length!r}")
+        if not np.pi / 6 < fall_tilt < np.pi:
+            raise ValueError(f"fall_tilt must lie between the safety limit pi/6 and pi, got {fall_tilt!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unknown render_mode {render_mode!r}; choose one of {self.metadata['render_modes']} or None")
+        if not (isinstance(render_width, int) and isinstance(render_height, int) and render_width > 0 and render_height > 0):
+            raise ValueError(f"render size must be positive integers, got {render_width!r} x {render_height!r}")
+
+        self._backend_name = backend
+        self._terrain = get_terrain(terrain)
+        self._workspace = Workspace(float(workspace[0]), float(workspace[1]), tuple(map(float, workspace_center)), boundary_margin)
+        self._episode_steps = int(round(episode_duration_s / CONTROL_PERIOD_S))
+        self._task = task_vector(task)
+        self._reward_scale = float(reward_scale)
+        self._smoothness_weight = float(smoothness_weight)
+        self._history_length = history_length
+        self._leg_model = LegModel(swing_range, extension_range)
+        self._filter = ButterworthFilter(filter_cutoff_hz, CONTROL_FREQUENCY_HZ)
+        self._fall_tilt = float(fall_tilt)
+        self._fall_height = float(fall_height)
+        self._kp, self._kd, self._substeps = kp, kd, substeps
+        self._manual_reset_time_s = manual_reset_time_s
+        self._stand_up = StandUpController(max_attempts=max_stand_up_attempts, ground_height=self._terrain.surface_height)
+        self.render_mode = render_mode
+        self._render_size = (render_width, render_height)
+        self._make_backend()  # validates the physics knobs now rather than at the first reset
+
+        self.action_space = spaces.Box(-1.0, 1.0, (NUM_MOTORS,), dtype=np.float32)
+        high = np.tile(_FRAME_HIGH, history_length)
+        self.observation_space = spaces.Box(-high, high, dtype=np.float32)
+
+        self.human_effort = HumanEffort()
+        self._started = False
+        self._history: deque[np.ndarray] = deque(maxlen=history_length)
+        self._steps = 0
+
+    # --- Properties a researcher reads --------------------------------------------------------------------------
+
+    @property
+    def backend(self) -> RobotBackend:
+        """The robot the env drives."""
+        return self._backend
+
+    @property
+    def workspace(self) -> Workspace:
+        return self._workspace
+
+    @property
+    def task(self) -> np.ndarray:
+        """The current task vector."""
+        return self._task.copy()
+
+    # --- gymnasium API -----------------------------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        options = options or {}
+        if "task" in options:
+            self._task = task_vector(options["task"])
+        if seed is not None and self._started:
+            self._backend.close()
+            self._make_backend()
+        reset_info = self._recover() if self._started else {"reset_kind": "start", "reset_time_s": 0.0}
+        self._started = True
+
+        state = self._backend.read_state()
+        self._start_xy, self._start_yaw = state.position[:2].copy(), state.yaw
+        self._last_xy, self._last_yaw = state.position[:2].copy(), state.yaw
+        held = self._backend.motor_targets
+        held = state.motor_angles if held is None else held
+        self._filter.reset(held)  # the first command continues the one being held: no jump
+        self._desired = deque([held, held], maxlen=2)  # the last two desired motor angles, for a_dd
+        self._action = self._leg_model.action(held).astype(np.float32)
+        self._history.clear()
+        self._history.extend([self._frame(state)] * self._history_length)
+        self._steps = 0
+        info = {
+            **reset_info,
+            "task": task_name(self._task),
+            "task_vector": self._task.copy(),
+            "x": float(state.position[0]),
+            "y": float(state.position[1]),
+            "yaw": float(state.yaw),
+            "human_effort": self.human_effort.as_dict(),
+        }
+        return self._get_obs(), info
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if not self._started:
+            raise RuntimeError("call reset() before step()")
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"action must be finite, got {action}; nothing was sent to the motors")
+        action = np.clip(action, -1.0, 1.0)
+        desired = self._leg_model.motor_targets(action)
+        self._backend.apply_motor_targets(self._filter(desired))
+        state = self._backend.advance()
+        self._steps += 1
+
+        acceleration = desired - 2 * self._desired[-1] + self._desired[-2]
+        self._desired.append(desired)
+        self._action = action.astype(np.float32)
+        reward, info = self._get_rew(state, acceleration)
+        self._history.appendleft(self._frame(state))
+
+        terminated = self._fallen(state)
+        truncation_reason = None if terminated else self._truncation_reason(state)
+        if terminated:
+            self.human_effort.falls += 1
+        elif truncation_reason == "time_limit":
+            self.human_effort.time_limit_truncations += 1
+        elif truncation_reason in ("boundary", "out_of_workspace"):
+            self.human_effort.boundary_truncations += 1
+        if terminated or truncation_reason:
+            info["truncation_reason"] = truncation_reason
+            info["human_effort"] = self.human_effort.as_dict()
+        self._last_xy, self._last_yaw = state.position[:2].copy(), state.yaw
+        return self._get_obs(), reward, terminated, truncation_reason is not None, info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode == "rgb_array":
+            return self._backend.render(*self._render_size)
+        return None
+
+    def close(self) -> None:
+        self._backend.close()
+
+    # --- The pieces of a step ----------------------------------------------------------------------------------------
+
+    def _frame(self, state: RobotState) -> np.ndarray:
+        imu = np.array(
+            [
+                state.roll,
+                state.pitch,
+                np.clip(state.roll_rate, -GYRO_RANGE_RAD_S, GYRO_RANGE_RAD_S),
+                np.clip(state.pitch_rate, -GYRO_RANGE_RAD_S, GYRO_RANGE_RAD_S),
+            ]
+        )
+        motor_angles = (state.motor_angles + np.pi) % (2 * np.pi) - np.pi
+        return np.concatenate([motor_angles, imu, self._action]).astype(np.float32)
+
+    def _get_obs(self) -> np.ndarray:
+        return np.concatenate(self._history)
+
+    def _get_rew(self, state: RobotState, acceleration: np.ndarray) -> tuple[float, dict[str, Any]]:
+        displacement = state.position[:2] - self._last_xy
+        yaw_change = wrap_angle(state.yaw - self._last_yaw)
+        terms = task_reward_terms(self._task, self._start_yaw, displacement, yaw_change, acceleration, self._smoothness_weight)
+        reward = self._reward_scale * sum(terms.values())
+        cos, sin = np.cos(self._start_yaw), np.sin(self._start_yaw)
+        info = {
+            **terms,
+            "safety": safety_signal(state.roll, state.pitch),
+            "forward_velocity": float(cos * displacement[0] + sin * displacement[1]) / CONTROL_PERIOD_S,
+            "lateral_velocity": float(-sin * displacement[0] + cos * displacement[1]) / CONTROL_PERIOD_S,
+            "yaw_rate": yaw_change / CONTROL_PERIOD_S,
+            "x": float(state.position[0]),
+            "y": float(state.position[1]),
+            "yaw": float(state.yaw),
+        }
+        return float(reward), info
+
+    def _fallen(self, state: RobotState) -> bool:
+        return bool(
+            torso_tilt(state.roll, state.pitch) > self._fall_tilt
+            or state.position[2] - self._terrain.surface_height < self._fall_height
+        )
+
+    def _truncation_reason(self, state: RobotState) -> str | None:
+        xy = state.position[:2]
+        if not self._workspace.contains(xy):
+            return "out_of_workspace"
+        if self._workspace.leaving(xy, xy - self._last_xy):
+            return "boundary"
+        if self._steps >= self._episode_steps:
+            return "time_limit"
+        return None
+
+    # --- Between episodes: the robot stays where it is, unless it must not --------------------------------------
+
+    def _recover(self) -> dict[str, Any]:
+        """Stand the robot up if it has fallen, and have a person bring it back if it must; count both."""
+        kind, elapsed, attempts = "continue", 0.0, 0
+        state = self._backend.read_state()
+        if self._fallen(state) or not self._stand_up.is_standing(state):
+            result = self._backend.stand_up(self._stand_up, toward=self._workspace.center)
+            self.human_effort.stand_ups += 1
+            self.human_effort.stand_up_time_s += result.duration_s
+            kind, elapsed, attempts = "stand_up", result.duration_s, result.attempts
+            if not result.success:
+                self.human_effort.stand_up_failures += 1
+                self.human_effort.manual_resets_stuck += 1
+                elapsed += self._manual_reset()
+                kind = "manual_reset_stuck"
+        if not self._workspace.contains(self._backend.read_state().position):
+            self.human_effort.manual_resets_out_of_workspace += 1
+            elapsed += self._manual_reset()
+            kind = "manual_reset_out_of_workspace"
+        return {"reset_kind": kind, "reset_time_s": elapsed, "stand_up_attempts": attempts}
+
+    def _manual_reset(self) -> float:
+        spent = self._backend.manual_reset(self._workspace.center, 0.0)
+        self.human_effort.manual_reset_time_s += spent
+        return spent
+
+    def _make_backend(self) -> None:
+        from minitaur_env.backends.sim import MotorModel, PyBulletBackend
+
+        extent = (self._workspace.length + 4.0, self._workspace.width + 4.0)
+        self._backend = PyBulletBackend(
+            self._terrain,
+            terrain_center=self._workspace.center,
+            terrain_extent=extent,
+            substeps=self._substeps,
+            motor_model=MotorModel(kp=self._kp, kd=self._kd),
+            manual_reset_time_s=self._manual_reset_time_s,
+        )

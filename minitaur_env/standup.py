@@ -1,0 +1,148 @@
+"""The scripted stand-up controller (``../shared/DESIGN.md`` item 10).
+
+The Minitaur's narrow body does not rest on its side: a fall leaves it on its belly or on its back.
+Its legs turn all the way round in the sagittal plane, which the controller uses to roll it over:
+
+1. **Tuck**: all legs short and straight down (in the torso's frame), so the body settles.
+2. **Flip** (only if it lies on its back): the legs of one side swing half a turn, to point at the
+   ground, then extend at once; the kick rolls the body over its other side onto the belly. Attempts
+   alternate the kicking side.
+3. **Stand**: from the belly, the legs ramp from tucked to the standing pose.
+4. **Check**: upright (tilt and safety limits) and torso high enough; otherwise try again.
+
+Everything goes through :class:`~minitaur_env.backends.base.RobotBackend`, so the same sequence runs on
+the simulated and the real robot; its duration is the backend's clock, charged to the human-effort
+account as reset time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from minitaur_env.actions import STANDING_EXTENSION
+from minitaur_env.backends.base import RobotBackend, RobotState, StandUpResult
+from minitaur_env.robot import MAX_SAFE_PITCH, MAX_SAFE_ROLL, NUM_MOTORS, torso_tilt
+
+_LEFT_LEGS = np.array([1.0, 1.0, 0.0, 0.0])
+_RIGHT_LEGS = np.array([0.0, 0.0, 1.0, 1.0])
+_SWING_SIGN = np.array([1.0, 1.0, -1.0, -1.0])
+
+
+def leg_pose_targets(swing: np.ndarray | float, extension: np.ndarray | float) -> np.ndarray:
+    """Motor targets for per-leg swing and extension angles (rad), without the policy's range limits."""
+    swing = np.broadcast_to(swing, (4,)) * _SWING_SIGN
+    extension = np.broadcast_to(extension, (4,))
+    targets = np.empty(NUM_MOTORS)
+    targets[0::2] = extension + swing
+    targets[1::2] = extension - swing
+    return targets
+
+
+class StandUpController:
+    """Brings a fallen Minitaur back onto its feet with a scripted sequence of motor targets.
+
+    :param max_attempts: attempts before giving up (then a manual reset is needed)
+    :param tuck_extension: leg extension while tucked (rad)
+    :param kick_extension: leg extension of the flipping kick (rad)
+    :param min_height: lowest torso height above the ground that counts as standing (m)
+    :param ground_height: height of the ground's surface (m)
+    """
+
+    TUCK_S = 0.6
+    SWING_S = 1.0
+    BRACE_S = 0.5
+    KICK_S = 0.3
+    RECOVER_S = 1.5
+    RISE_S = 1.0
+    SETTLE_S = 1.0
+
+    def __init__(
+        self,
+        max_attempts: int = 3,
+        tuck_extension: float = 1.0,
+        kick_extension: float = 2.4,
+        min_height: float = 0.12,
+        ground_height: float = 0.0,
+    ) -> None:
+        if not (isinstance(max_attempts, int) and max_attempts >= 1):
+            raise ValueError(f"max_attempts must be a positive integer, got {max_attempts!r}")
+        if not 0 < tuck_extension < STANDING_EXTENSION < kick_extension < np.pi:
+            raise ValueError(
+                f"need 0 < tuck_extension ({tuck_extension}) < {STANDING_EXTENSION:.3f} < kick_extension ({kick_extension}) < pi"
+            )
+        if not min_height > 0:
+            raise ValueError(f"min_height must be positive, got {min_height}")
+        self.max_attempts = max_attempts
+        self.tuck_extension = tuck_extension
+        self.kick_extension = kick_extension
+        self.min_height = min_height
+        self.ground_height = ground_height
+
+    def is_standing(self, state: RobotState) -> bool:
+        """Upright within the safety limits, torso off the ground."""
+        return (
+            abs(state.roll) < MAX_SAFE_ROLL
+            and abs(state.pitch) < MAX_SAFE_PITCH
+            and state.position[2] - self.ground_height > self.min_height
+        )
+
+    def run(self, backend: RobotBackend, toward: tuple[float, float] | None = None) -> StandUpResult:
+        """Stand the robot up through ``backend``; return whether it worked, the attempts and the time taken.
+
+        :param toward: a point (x, y) to roll towards when flipping over, e.g. the workspace centre; the
+            first attempt kicks with the side that rolls the body that way
+        """
+        start = backend.read_state().time
+        current = backend.motor_targets
+        if current is None:
+            current = backend.read_state().motor_angles
+        tucked = leg_pose_targets(0.0, self.tuck_extension)
+        standing = leg_pose_targets(0.0, STANDING_EXTENSION)
+        for attempt in range(1, self.max_attempts + 1):
+            state = self._ramp(backend, current, tucked, self.TUCK_S)
+            current = tucked
+            if torso_tilt(state.roll, state.pitch) > np.pi / 2:  # on its back
+                kick_left = self._roll_left(state, toward) != (attempt % 2 == 0)  # alternate sides between attempts
+                kicking = _LEFT_LEGS if kick_left else _RIGHT_LEGS
+                swung = leg_pose_targets(np.pi * kicking, self.tuck_extension)
+                kick = leg_pose_targets(np.pi * kicking, np.where(kicking > 0, self.kick_extension, self.tuck_extension))
+                self._ramp(backend, tucked, swung, self.SWING_S)
+                self._hold(backend, swung, self.BRACE_S)
+                self._hold(backend, kick, self.KICK_S)
+                state = self._ramp(backend, kick, tucked, self.RECOVER_S)
+            if torso_tilt(state.roll, state.pitch) < np.pi / 2:  # on its belly
+                self._ramp(backend, tucked, standing, self.RISE_S)
+                state = self._hold(backend, standing, self.SETTLE_S)
+                current = standing
+                if self.is_standing(state):
+                    return StandUpResult(True, attempt, state.time - start)
+        return StandUpResult(False, self.max_attempts, backend.read_state().time - start)
+
+    @staticmethod
+    def _roll_left(state: RobotState, toward: tuple[float, float] | None) -> bool:
+        """Whether kicking with the left legs rolls the body towards ``toward``.
+
+        The kick lifts the kicking side, so the body rolls over the other side: towards where the torso's
+        right (-y) axis points in the world.
+        """
+        if toward is None:
+            return True
+        cr, sr, cp, sp, cy, sy = (f(a) for a in (state.roll, state.pitch, state.yaw) for f in (np.cos, np.sin))
+        # Horizontal part of the torso's y axis, the second column of Rz(yaw) Ry(pitch) Rx(roll).
+        left_axis = np.array([cy * sp * sr - sy * cr, sy * sp * sr + cy * cr])
+        return bool(-left_axis @ (np.asarray(toward) - state.position[:2]) > 0)
+
+    @staticmethod
+    def _ramp(backend: RobotBackend, start: np.ndarray, end: np.ndarray, duration_s: float) -> RobotState:
+        steps = max(1, int(round(duration_s / backend.control_period_s)))
+        for k in range(1, steps + 1):
+            backend.apply_motor_targets(start + (end - start) * k / steps)
+            state = backend.advance()
+        return state
+
+    @staticmethod
+    def _hold(backend: RobotBackend, targets: np.ndarray, duration_s: float) -> RobotState:
+        backend.apply_motor_targets(targets)
+        for _ in range(max(1, int(round(duration_s / backend.control_period_s)))):
+            state = backend.advance()
+        return state

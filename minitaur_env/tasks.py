@@ -1,0 +1,73 @@
+"""Locomotion tasks and the paper's task reward (equation (reward))."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+#: The paper's task vectors w = [w1, w2, w3]: forward, backward, turn left, turn right.
+TASKS: dict[str, np.ndarray] = {
+    "forward": np.array([1.0, 0.0, 0.0]),
+    "backward": np.array([-1.0, 0.0, 0.0]),
+    "left": np.array([0.0, 0.0, 0.5]),
+    "right": np.array([0.0, 0.0, -0.5]),
+}
+
+
+def task_vector(task: str | Sequence[float] | np.ndarray) -> np.ndarray:
+    """The task vector for a task name or a 3-vector.
+
+    :raises ValueError: for an unknown name, a wrong shape, a non-finite or an all-zero vector
+    """
+    if isinstance(task, str):
+        if task not in TASKS:
+            raise ValueError(f"unknown task {task!r}; choose one of {sorted(TASKS)} or give a task vector [w1, w2, w3]")
+        return TASKS[task].copy()
+    vector = np.asarray(task, dtype=np.float64)
+    if vector.shape != (3,) or not np.all(np.isfinite(vector)) or not np.any(vector):
+        raise ValueError(f"a task vector must be 3 finite numbers, not all zero, got {task!r}")
+    return vector
+
+
+def task_name(vector: np.ndarray) -> str:
+    """The name of a task vector, or its numbers for a custom one."""
+    for name, known in TASKS.items():
+        if np.array_equal(known, vector):
+            return name
+    return np.array2string(np.asarray(vector), separator=",")
+
+
+def wrap_angle(angle: float) -> float:
+    """``angle`` wrapped to [-pi, pi)."""
+    return float((angle + np.pi) % (2 * np.pi) - np.pi)
+
+
+def task_reward_terms(
+    task: np.ndarray,
+    start_yaw: float,
+    displacement: np.ndarray,
+    yaw_change: float,
+    desired_acceleration: np.ndarray,
+    smoothness_weight: float = 0.001,
+) -> dict[str, float]:
+    """The terms of the paper's reward for one control step:
+
+    ``r = [w1, w2] . R0^-1 (x_t - x_{t-1}) + w3 (yaw_t - yaw_{t-1}) - 0.001 |a_dd|^2``
+
+    :param task: task vector w
+    :param start_yaw: torso yaw at the start of the episode (R0 is the rotation by it)
+    :param displacement: torso displacement in the world's horizontal plane over the step (m)
+    :param yaw_change: torso yaw change over the step, wrapped (rad)
+    :param desired_acceleration: second difference of the desired motor angles (rad per step^2)
+    :param smoothness_weight: weight of the action-smoothness cost
+    :return: ``reward_displacement``, ``reward_turn`` and ``reward_smoothness`` (a cost, <= 0)
+    """
+    cos, sin = np.cos(start_yaw), np.sin(start_yaw)
+    # R0^-1 (x_t - x_{t-1}): the displacement in the frame the robot had when the episode began.
+    local = np.array([cos * displacement[0] + sin * displacement[1], -sin * displacement[0] + cos * displacement[1]])
+    return {
+        "reward_displacement": float(task[:2] @ local),
+        "reward_turn": float(task[2] * yaw_change),
+        "reward_smoothness": -smoothness_weight * float(desired_acceleration @ desired_acceleration),
+    }

@@ -1,0 +1,138 @@
+"""Episode semantics of DESIGN.md items 3-7 and 10: standing, falls and stand-ups, truncation without teleporting, reward."""
+
+import numpy as np
+import pytest
+from conftest import ZERO_ACTION, run_until_done, tip_over
+
+from minitaur_env.robot import CONTROL_PERIOD_S
+from minitaur_env.tasks import task_reward_terms
+
+
+def test_standing_action_stays_upright_and_safe_for_a_whole_episode(make_env):
+    env = make_env(episode_duration_s=5.0)
+    env.reset(seed=0)
+    safety = []
+    for _ in range(250):
+        _, _, terminated, truncated, info = env.step(ZERO_ACTION)
+        safety.append(info["safety"])
+        assert not terminated
+    assert truncated and info["truncation_reason"] == "time_limit"
+    assert min(safety) > 0
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_a_push_tips_the_robot_over_and_the_stand_up_controller_rights_it(make_env, side):
+    env = make_env(workspace=(5.0, 5.0))  # the fall rolls it about half a metre sideways: keep it inside
+    env.reset(seed=0)
+    info = tip_over(env, force=(0.0, side * 120.0, 0.0))
+    assert info["safety"] < 0 and info["human_effort"]["falls"] == 1
+    fallen_at = np.array([info["x"], info["y"]])
+    _, reset_info = env.reset()
+    assert reset_info["reset_kind"] == "stand_up"
+    assert reset_info["reset_time_s"] > 0
+    effort = reset_info["human_effort"]
+    assert effort["stand_ups"] == 1 and effort["stand_up_failures"] == 0 and effort["manual_resets"] == 0
+    state = env.unwrapped.backend.read_state()
+    assert abs(state.roll) < np.pi / 12 and abs(state.pitch) < np.pi / 12 and state.position[2] > 0.12
+    assert np.linalg.norm(state.position[:2] - fallen_at) < 1.0  # it stood up where it fell, not at the centre
+    _, _, terminated, _, info = env.step(ZERO_ACTION)
+    assert not terminated and info["safety"] > 0
+
+
+def test_truncation_keeps_the_pose_and_reanchors_the_task_frame(make_env):
+    env = make_env(episode_duration_s=1.0)
+    env.reset(seed=0)
+    env.unwrapped.backend.set_torso_pose((0.3, -0.2), 1.0)  # somewhere off-centre, facing 1 rad
+    *_, truncated, info, steps = run_until_done(env)
+    assert truncated and info["truncation_reason"] == "time_limit" and steps == 50
+    before = env.unwrapped.backend.read_state()
+    _, reset_info = env.reset()
+    assert reset_info["reset_kind"] == "continue"
+    assert (reset_info["x"], reset_info["y"], reset_info["yaw"]) == pytest.approx((before.position[0], before.position[1], before.yaw))
+    assert reset_info["human_effort"]["manual_resets"] == 0
+    # Moving 5 cm along the new heading is forward progress in the re-anchored task frame.
+    heading = before.yaw
+    target = before.position[:2] + 0.05 * np.array([np.cos(heading), np.sin(heading)])
+    env.unwrapped.backend.set_torso_pose(tuple(target), heading)
+    _, reward, _, _, info = env.step(ZERO_ACTION)
+    assert info["reward_displacement"] == pytest.approx(0.05, abs=0.01)
+    assert info["forward_velocity"] == pytest.approx(0.05 / CONTROL_PERIOD_S, rel=0.2)
+    assert reward > 0.04
+
+
+@pytest.mark.parametrize("task, sign", [("forward", 1.0), ("backward", -1.0)])
+def test_displacement_along_the_start_heading_earns_w1_dx(make_env, task, sign):
+    env = make_env(task=task)
+    env.reset(seed=0)
+    start = env.unwrapped.backend.read_state()
+    dx = 0.04
+    env.unwrapped.backend.set_torso_pose((start.position[0] + dx, start.position[1]), start.yaw)
+    _, _, _, _, info = env.step(ZERO_ACTION)
+    assert info["reward_displacement"] == pytest.approx(sign * dx, abs=0.005)
+    assert info["reward_smoothness"] == 0.0  # a zero action from the standing pose is perfectly smooth
+
+
+@pytest.mark.parametrize("task, w3", [("left", 0.5), ("right", -0.5)])
+def test_yaw_change_earns_w3_dyaw(make_env, task, w3):
+    env = make_env(task=task)
+    env.reset(seed=0)
+    start = env.unwrapped.backend.read_state()
+    env.unwrapped.backend.set_torso_pose(tuple(start.position[:2]), start.yaw + 0.2)
+    _, _, _, _, info = env.step(ZERO_ACTION)
+    assert info["reward_turn"] == pytest.approx(w3 * 0.2, abs=0.01)
+    assert info["reward_displacement"] == pytest.approx(0.0, abs=0.005)
+
+
+def test_reward_terms_follow_the_papers_equation():
+    terms = task_reward_terms(np.array([1.0, 0.0, 0.0]), np.pi / 2, np.array([0.0, 0.1]), 0.0, np.zeros(8))
+    assert terms["reward_displacement"] == pytest.approx(0.1)  # along the start heading (+y), rotated by R0^-1
+    terms = task_reward_terms(np.array([0.0, 0.0, 0.5]), 0.0, np.zeros(2), 0.3, np.full(8, 0.5))
+    assert terms["reward_turn"] == pytest.approx(0.15)
+    assert terms["reward_smoothness"] == pytest.approx(-0.001 * 8 * 0.25)
+
+
+def test_smoothness_cost_is_negative_for_jerky_actions_and_zero_for_constant_ones(make_env):
+    env = make_env()
+    env.reset(seed=0)
+    constant = np.full(8, 0.3, dtype=np.float32)
+    costs = [env.step(constant)[4]["reward_smoothness"] for _ in range(6)]
+    assert costs[0] < 0  # the jump away from the held pose
+    assert costs[2:] == [0.0] * 4
+    jerky = [env.step(constant * (-1) ** k)[4]["reward_smoothness"] for k in range(6)]
+    assert max(jerky[1:]) < -0.001  # (the first step repeats the constant)
+
+
+def test_boundary_truncation_when_near_and_moving_out(make_env):
+    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2)
+    env.reset(seed=0)
+    backend = env.unwrapped.backend
+    backend.set_torso_pose((0.85, 0.0), 0.0)  # inside the 0.2 m margin of the +x edge
+    _, _, _, truncated, _ = env.step(ZERO_ACTION)  # the jump there counts as moving out
+    assert truncated
+    env.reset()
+    backend.set_torso_pose((0.83, 0.0), 0.0)
+    env.step(ZERO_ACTION)
+    backend.set_torso_pose((0.80, 0.0), 0.0)  # near the edge, moving in: go on
+    _, _, terminated, truncated, _ = env.step(ZERO_ACTION)
+    assert not terminated and not truncated
+
+
+def test_leaving_the_workspace_truncates_and_the_next_reset_is_a_manual_one(make_env):
+    env = make_env(workspace=(2.0, 1.4))
+    env.reset(seed=0)
+    env.unwrapped.backend.set_torso_pose((1.5, 0.3), 0.0)
+    _, _, terminated, truncated, info = env.step(ZERO_ACTION)
+    assert truncated and not terminated and info["truncation_reason"] == "out_of_workspace"
+    _, reset_info = env.reset()
+    assert reset_info["reset_kind"] == "manual_reset_out_of_workspace"
+    assert reset_info["human_effort"]["manual_resets_out_of_workspace"] == 1
+    assert reset_info["human_effort"]["manual_reset_time_s"] == pytest.approx(30.0)
+    assert abs(reset_info["x"]) < 0.1 and abs(reset_info["y"]) < 0.1
+
+
+def test_reset_options_change_the_task(make_env):
+    env = make_env()
+    _, info = env.reset(seed=0, options={"task": "backward"})
+    assert info["task"] == "backward"
+    _, info = env.reset(options={"task": [0.0, 1.0, 0.0]})
+    np.testing.assert_array_equal(info["task_vector"], [0.0, 1.0, 0.0])

@@ -1,0 +1,1 @@
+"""Scripts a researcher runs: ``python -m train.<script>``."""
