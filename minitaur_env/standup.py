@@ -50,7 +50,7 @@ class StandUpController:
 
     TUCK_S = 0.6
     SWING_S = 1.0
-    BRACE_S = 0.5
+    BRACE_S = 0.2
     KICK_S = 0.3
     RECOVER_S = 1.5
     RISE_S = 1.0
@@ -59,8 +59,8 @@ class StandUpController:
     def __init__(
         self,
         max_attempts: int = 3,
-        tuck_extension: float = 1.0,
-        kick_extension: float = 2.4,
+        tuck_extension: float = 0.8,
+        kick_extension: float = 2.8,
         min_height: float = 0.12,
         ground_height: float = 0.0,
     ) -> None:
