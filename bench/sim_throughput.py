@@ -27,7 +27,7 @@ from minitaur_env.robot import MOTOR_DIRECTIONS
 
 
 def bare_loop_steps_per_s(backend, steps: int, rng: np.random.Generator) -> float:
-    client, robot, motors, substeps = backend._client, backend.robot_id, backend._motor_ids, backend.substeps
+    client, robot, motors, substeps = backend.bullet_client, backend.robot_id, backend.motor_joint_ids, backend.substeps
     model = backend.motor_model
     start = time.perf_counter()
     for _ in range(steps):

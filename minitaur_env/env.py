@@ -12,6 +12,7 @@ from gymnasium import spaces
 
 from minitaur_env.actions import ButterworthFilter, LegModel
 from minitaur_env.backends.base import RobotBackend, RobotState
+from minitaur_env.backends.sim import MotorModel, PyBulletBackend
 from minitaur_env.effort import HumanEffort
 from minitaur_env.robot import CONTROL_FREQUENCY_HZ, CONTROL_PERIOD_S, GYRO_RANGE_RAD_S, NUM_MOTORS, safety_signal, torso_tilt
 from minitaur_env.standup import StandUpController
@@ -352,8 +353,6 @@ class MinitaurRealEnv(gym.Env):
         return spent
 
     def _make_backend(self) -> None:
-        from minitaur_env.backends.sim import MotorModel, PyBulletBackend
-
         extent = (self._workspace.length + 4.0, self._workspace.width + 4.0)
         self._backend = PyBulletBackend(
             self._terrain,

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from minitaur_env.backends.base import MotorLimits, check_motor_targets
+from minitaur_env.env import MinitaurRealEnv
 
 
 @pytest.mark.parametrize(
@@ -50,7 +51,6 @@ def test_backend_refuses_unsafe_motor_targets(targets):
         (dict(episode_duration_s=0), "episode_duration_s"),
         (dict(boundary_margin=1.5), "1.5"),
         (dict(backend="ros"), "ros"),
-        (dict(render_mode="ansi"), "ansi"),
         (dict(fall_tilt=0.1), "0.1"),
         (dict(kp=-1.0), "kp"),
         (dict(substeps=0), "substeps"),
@@ -62,6 +62,12 @@ def test_backend_refuses_unsafe_motor_targets(targets):
 def test_bad_knobs_raise_value_error_naming_the_value(kwargs, named):
     with pytest.raises(ValueError, match=named):
         gym.make("MinitaurReal-v0", **kwargs)
+
+
+def test_unsupported_render_mode_names_itself():
+    # Directly: gym.make would warn first, or wrap "human" in its HumanRendering wrapper.
+    with pytest.raises(ValueError, match="ansi"):
+        MinitaurRealEnv(render_mode="ansi")
 
 
 def test_step_before_reset_is_an_error(make_env):

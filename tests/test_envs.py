@@ -75,10 +75,11 @@ def test_rgb_array_frames_follow_the_robot(make_env):
     env.reset(seed=0)
     first = env.render()
     assert first.shape == (60, 80, 3) and first.dtype == np.uint8
-    assert first.std() > 0  # not a blank frame
-    env.unwrapped.backend.set_torso_pose((1.5, 0.5), 0.0)
+    env.unwrapped.backend.set_torso_pose((1.5, 0.7), 0.0)
     env.step(np.zeros(8, dtype=np.float32))
-    # The camera follows: the robot stays in the middle of the frame, so the picture barely changes there.
     moved = env.render()
-    centre = (slice(20, 40), slice(27, 53))
-    assert np.abs(moved[centre].astype(int) - first[centre].astype(int)).mean() < 40
+    # The dark chassis sits in the middle of both frames: the camera followed it across the floor.
+    for frame in (first, moved):
+        rows, cols = np.nonzero(frame.max(axis=2) < 90)
+        assert len(rows) > 20
+        assert abs(rows.mean() - 30) < 10 and abs(cols.mean() - 40) < 12

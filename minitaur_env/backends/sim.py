@@ -198,7 +198,17 @@ class PyBulletBackend(RobotBackend):
             self._client.disconnect()
             self._client = None
 
-    # --- Simulation-only tools (perturbations and test fixtures; the hardware has no such thing) -------------------
+    # --- Simulation-only tools (perturbations, test fixtures, benchmarks; the hardware has no such thing) ----------
+
+    @property
+    def bullet_client(self) -> bullet_client.BulletClient:
+        """The PyBullet world (for benchmarks and debugging; the env never uses it)."""
+        return self._client
+
+    @property
+    def motor_joint_ids(self) -> list[int]:
+        """PyBullet joint indices of the 8 motors, in :data:`~minitaur_env.robot.MOTOR_NAMES` order."""
+        return list(self._motor_ids)
 
     def push(self, force: tuple[float, float, float]) -> None:
         """Apply a force (N, in the torso's frame) to the torso during the next control period."""
