@@ -13,6 +13,20 @@ STANDING_EXTENSION = np.pi / 2
 _SWING_SIGN = np.array([1.0, 1.0, -1.0, -1.0])
 
 
+def leg_pose_targets(swing: np.ndarray | float, extension: np.ndarray | float) -> np.ndarray:
+    """Motor targets (rad) for each leg's swing (rad, positive forward) and extension (rad, the mean motor angle).
+
+    A leg's L and R motors move apart by the swing: ``L = extension + swing``, ``R = extension - swing``
+    on the left legs, mirrored on the right legs.
+    """
+    swing = np.broadcast_to(swing, (NUM_LEGS,)) * _SWING_SIGN
+    extension = np.broadcast_to(extension, (NUM_LEGS,))
+    targets = np.empty(NUM_MOTORS)
+    targets[0::2] = extension + swing
+    targets[1::2] = extension - swing
+    return targets
+
+
 class LegModel:
     """Maps an action in [-1, 1]^8 to 8 target motor angles through the Minitaur's leg model.
 
@@ -41,12 +55,9 @@ class LegModel:
 
     def motor_targets(self, action: np.ndarray) -> np.ndarray:
         """Target motor angles (rad) for an action in [-1, 1]^8."""
-        swing = self.swing_range * action[:NUM_LEGS] * _SWING_SIGN
-        extension = STANDING_EXTENSION + self.extension_range * action[NUM_LEGS:]
-        targets = np.empty(NUM_MOTORS)
-        targets[0::2] = extension + swing
-        targets[1::2] = extension - swing
-        return targets
+        return leg_pose_targets(
+            self.swing_range * action[:NUM_LEGS], STANDING_EXTENSION + self.extension_range * action[NUM_LEGS:]
+        )
 
     def action(self, motor_angles: np.ndarray) -> np.ndarray:
         """The action whose targets are ``motor_angles`` (the inverse map), clipped to [-1, 1]."""

@@ -19,23 +19,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from minitaur_env.actions import STANDING_EXTENSION
+from minitaur_env.actions import STANDING_EXTENSION, leg_pose_targets
 from minitaur_env.backends.base import RobotBackend, RobotState, StandUpResult
-from minitaur_env.robot import MAX_SAFE_PITCH, MAX_SAFE_ROLL, NUM_MOTORS, torso_tilt
+from minitaur_env.robot import MAX_SAFE_PITCH, MAX_SAFE_ROLL, torso_tilt
 
 _LEFT_LEGS = np.array([1.0, 1.0, 0.0, 0.0])
 _RIGHT_LEGS = np.array([0.0, 0.0, 1.0, 1.0])
-_SWING_SIGN = np.array([1.0, 1.0, -1.0, -1.0])
-
-
-def leg_pose_targets(swing: np.ndarray | float, extension: np.ndarray | float) -> np.ndarray:
-    """Motor targets for per-leg swing and extension angles (rad), without the policy's range limits."""
-    swing = np.broadcast_to(swing, (4,)) * _SWING_SIGN
-    extension = np.broadcast_to(extension, (4,))
-    targets = np.empty(NUM_MOTORS)
-    targets[0::2] = extension + swing
-    targets[1::2] = extension - swing
-    return targets
 
 
 class StandUpController:
