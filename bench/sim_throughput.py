@@ -9,7 +9,7 @@ on a noisy machine hits both alike.
 
 Usage::
 
-    python -m bench.sim_throughput [--steps 2000] [--rounds 3] [--terrain flat]
+    python -m bench.sim_throughput [--steps 2000] [--rounds 3] [--terrain flat] [--substeps 5]
 """
 
 from __future__ import annotations
@@ -58,14 +58,15 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=2000)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--terrain", default="flat")
+    parser.add_argument("--substeps", type=int, default=5, help="physics steps per control step (the env's default: 5)")
     args = parser.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # one core, as the goal states
 
-    env = gym.make("MinitaurReal-v0", terrain=args.terrain)
+    env = gym.make("MinitaurReal-v0", terrain=args.terrain, substeps=args.substeps)
     env.reset(seed=0)
     env.action_space.seed(0)
-    bare = gym.make("MinitaurReal-v0", terrain=args.terrain).unwrapped  # its own world, driven directly
+    bare = gym.make("MinitaurReal-v0", terrain=args.terrain, substeps=args.substeps).unwrapped  # its own world, driven directly
     rng = np.random.default_rng(0)
     env_rates, bare_rates, resets = [], [], 0
     for _ in range(args.rounds):
