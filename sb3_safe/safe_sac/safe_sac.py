@@ -1,0 +1,244 @@
+"""SafeSAC: Soft Actor-Critic with a safety critic and a learned Lagrange multiplier (Ha et al., CoRL 2020, Algorithm 1)."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
+from stable_baselines3.common.utils import polyak_update
+from torch.nn import functional as F
+
+from sb3_safe.common.buffers import SafetyReplayBuffer
+from sb3_safe.safe_sac.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, SafeSACPolicy
+
+SelfSafeSAC = TypeVar("SelfSafeSAC", bound="SafeSAC")
+
+
+class SafeSAC(SAC):
+    """
+    Safety-constrained Soft Actor-Critic, from *Learning to Walk in the Real World with Minimal Human
+    Effort* (Ha, Xu, Tan, Levine, Tan; CoRL 2020), section "RL with Safety Constraints".
+
+    It solves ``max E[sum r]`` subject to ``E[f_s] >= 0`` through the Lagrangian
+    ``E[sum r + lambda f_s]`` with dual gradient descent: a safety critic ``S_psi`` learns the
+    discounted sum of ``f_s`` (read from ``info[safety_key]`` every step), the actor minimises
+    ``alpha log pi - Q - lambda S``, and ``lambda >= 0`` minimises ``J(lambda) = E[lambda f_s]`` over
+    replay batches, so it rises while the constraint is violated and falls while it holds; each step is
+    projected back onto ``lambda >= 0``, so lambda can reach 0 and rises again at once when needed. SAC's
+    automatic entropy coefficient ``alpha`` is unchanged. The safety critic lives in SAC's critic module
+    (see :class:`~sb3_safe.safe_sac.policies.SafeSACPolicy`), so it shares its forward and backward passes.
+
+    Paper: https://arxiv.org/abs/2002.08550
+
+    :param policy: the policy model (``"MlpPolicy"``, ``"CnnPolicy"``, ``"MultiInputPolicy"``)
+    :param env: the environment; its ``info`` must carry the safety signal every step
+    :param safety_key: ``info`` key of the safety signal ``f_s`` (positive means safe)
+    :param lambda_init: initial Lagrange multiplier (>= 0)
+    :param learn_lambda: learn lambda by dual gradient descent; ``False`` holds it at ``lambda_init``, which with
+        ``lambda_init=0`` is plain SAC
+    :param lambda_learning_rate: Adam learning rate of lambda
+    :param safety_gamma: discount of the safety critic (``None``: SAC's ``gamma``)
+    :param kwargs: every other argument of SB3's :class:`~stable_baselines3.SAC` (``learning_rate``,
+        ``buffer_size``, ``batch_size``, ``gamma``, ``gradient_steps``, ``ent_coef``, ``policy_kwargs``, ...).
+        ``policy_kwargs=dict(n_safety_critics=2)`` gives twin safety critics with a pessimistic minimum.
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "MlpPolicy": MlpPolicy,
+        "CnnPolicy": CnnPolicy,
+        "MultiInputPolicy": MultiInputPolicy,
+    }
+    policy: SafeSACPolicy
+
+    def __init__(
+        self,
+        policy: str | type[SafeSACPolicy],
+        env: GymEnv | str,
+        safety_key: str = "safety",
+        lambda_init: float = 1.0,
+        learn_lambda: bool = True,
+        lambda_learning_rate: float = 3e-4,
+        safety_gamma: float | None = None,
+        _init_setup_model: bool = True,
+        **kwargs: Any,
+    ) -> None:
+        if not (np.isfinite(lambda_init) and lambda_init >= 0):
+            raise ValueError(f"lambda_init must be a non-negative number, got {lambda_init!r}")
+        if not (np.isfinite(lambda_learning_rate) and lambda_learning_rate > 0):
+            raise ValueError(f"lambda_learning_rate must be positive, got {lambda_learning_rate!r}")
+        if safety_gamma is not None and not 0 <= safety_gamma <= 1:
+            raise ValueError(f"safety_gamma must be in [0, 1], got {safety_gamma!r}")
+        if kwargs.get("n_steps", 1) != 1:
+            raise ValueError(f"SafeSAC supports 1-step returns only, got n_steps={kwargs['n_steps']!r}")
+        if kwargs.get("replay_buffer_class") not in (None, SafetyReplayBuffer):
+            raise ValueError(f"SafeSAC needs a SafetyReplayBuffer, got replay_buffer_class={kwargs['replay_buffer_class']!r}")
+        kwargs["replay_buffer_class"] = SafetyReplayBuffer
+        kwargs["replay_buffer_kwargs"] = {**(kwargs.get("replay_buffer_kwargs") or {}), "safety_key": safety_key}
+        super().__init__(policy, env, _init_setup_model=False, **kwargs)
+        self.safety_key = safety_key
+        self.lambda_init = float(lambda_init)
+        self.learn_lambda = bool(learn_lambda)
+        self.lambda_learning_rate = float(lambda_learning_rate)
+        self.safety_gamma = safety_gamma
+        self.lambda_tensor: th.Tensor | None = None
+        self.lambda_optimizer: th.optim.Adam | None = None
+        self._violations = [0, 0]  # [steps with f_s < 0, steps] since the last log dump
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        super()._setup_model()
+        # lambda itself, not its log as SAC's alpha: a log would let lambda decay towards 0 without end while the
+        # constraint holds, and then take as long to climb back when it breaks.
+        self.lambda_tensor = th.full((1,), self.lambda_init, device=self.device).requires_grad_(self.learn_lambda)
+        if self.learn_lambda:
+            self.lambda_optimizer = th.optim.SGD([self.lambda_tensor], lr=self.lambda_learning_rate)
+
+    @property
+    def lagrange_multiplier(self) -> float:
+        """The current lambda."""
+        return float(self.lambda_tensor.item())
+
+    def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        self.policy.set_training_mode(True)
+        optimizers = [self.actor.optimizer, self.critic.optimizer]
+        if self.ent_coef_optimizer is not None:
+            optimizers += [self.ent_coef_optimizer]
+        self._update_learning_rate(optimizers)  # lambda keeps its own fixed learning rate
+
+        n_reward = self.policy.n_reward_critics
+        ent_coef_losses, ent_coefs, actor_losses, critic_losses = [], [], [], []
+        safety_losses, safety_values, lambda_losses, lambdas = [], [], [], []
+
+        for gradient_step in range(gradient_steps):
+            replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+            if self.use_sde:
+                self.actor.reset_noise()
+            actions_pi, log_prob = self.actor.action_log_prob(replay_data.observations)
+            log_prob = log_prob.reshape(-1, 1)
+
+            # Entropy coefficient alpha: exactly SAC's update.
+            ent_coef_loss = None
+            if self.ent_coef_optimizer is not None and self.log_ent_coef is not None:
+                ent_coef = th.exp(self.log_ent_coef.detach())
+                ent_coef_loss = -(self.log_ent_coef * (log_prob + self.target_entropy).detach()).mean()
+                ent_coef_losses.append(ent_coef_loss.item())
+            else:
+                ent_coef = self.ent_coef_tensor
+            ent_coefs.append(ent_coef.item())
+            if ent_coef_loss is not None and self.ent_coef_optimizer is not None:
+                self.ent_coef_optimizer.zero_grad()
+                ent_coef_loss.backward()
+                self.ent_coef_optimizer.step()
+
+            target_q, target_s = self.td_targets(replay_data, ent_coef)
+            current = self.critic(replay_data.observations, replay_data.actions)
+            critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current[:n_reward])
+            safety_loss = 0.5 * sum(F.mse_loss(s, target_s) for s in current[n_reward:])
+            critic_losses.append(critic_loss.item())
+            safety_losses.append(safety_loss.item())
+            self.critic.optimizer.zero_grad()
+            (critic_loss + safety_loss).backward()
+            self.critic.optimizer.step()
+
+            # Actor: the paper's policy objective, alpha log pi - Q - lambda S.
+            values_pi = th.cat(self.critic(replay_data.observations, actions_pi), dim=1)
+            min_q_pi, _ = th.min(values_pi[:, :n_reward], dim=1, keepdim=True)
+            safety_pi, _ = th.min(values_pi[:, n_reward:], dim=1, keepdim=True)
+            lagrange = self.lambda_tensor.detach()
+            actor_loss = (ent_coef * log_prob - min_q_pi - lagrange * safety_pi).mean()
+            actor_losses.append(actor_loss.item())
+            safety_values.append(safety_pi.mean().item())
+            self.actor.optimizer.zero_grad()
+            actor_loss.backward()
+            self.actor.optimizer.step()
+
+            # lambda: dual gradient descent on the paper's J(lambda) = E[lambda f_s] over the replay batch, whose
+            # gradient E[f_s] is negative (lambda rises) while the constraint is violated; then projected onto lambda >= 0.
+            if self.learn_lambda:
+                lambda_loss = (self.lambda_tensor * replay_data.safeties).mean()
+                self.lambda_optimizer.zero_grad()
+                lambda_loss.backward()
+                self.lambda_optimizer.step()
+                with th.no_grad():
+                    self.lambda_tensor.clamp_(min=0.0)
+                lambda_losses.append(lambda_loss.item())
+            lambdas.append(self.lagrange_multiplier)
+
+            if gradient_step % self.target_update_interval == 0:
+                polyak_update(self.critic.parameters(), self.critic_target.parameters(), self.tau)
+                polyak_update(self.batch_norm_stats, self.batch_norm_stats_target, 1.0)
+
+        self._n_updates += gradient_steps
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/ent_coef", np.mean(ent_coefs))
+        self.logger.record("train/actor_loss", np.mean(actor_losses))
+        self.logger.record("train/critic_loss", np.mean(critic_losses))
+        self.logger.record("train/safety_critic_loss", np.mean(safety_losses))
+        self.logger.record("train/safety_value", np.mean(safety_values))
+        self.logger.record("train/lambda", np.mean(lambdas))
+        if ent_coef_losses:
+            self.logger.record("train/ent_coef_loss", np.mean(ent_coef_losses))
+        if lambda_losses:
+            self.logger.record("train/lambda_loss", np.mean(lambda_losses))
+
+    @th.no_grad()
+    def td_targets(self, replay_data, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """SAC's soft Q target and the safety critic's target for a replay batch.
+
+        Both bootstrap from the target networks at ``a' ~ pi(s')``: ``r + gamma (min Q' - alpha log pi(a'|s'))`` and
+        ``f_s + gamma_s S'(s', a')``. A terminal transition (a fall) is not bootstrapped; a truncation is, as the
+        buffer's ``dones`` exclude timeouts.
+        """
+        n_reward = self.policy.n_reward_critics
+        safety_gamma = self.gamma if self.safety_gamma is None else self.safety_gamma
+        next_actions, next_log_prob = self.actor.action_log_prob(replay_data.next_observations)
+        next_values = th.cat(self.critic_target(replay_data.next_observations, next_actions), dim=1)
+        next_q, _ = th.min(next_values[:, :n_reward], dim=1, keepdim=True)
+        next_q = next_q - ent_coef * next_log_prob.reshape(-1, 1)
+        next_s, _ = th.min(next_values[:, n_reward:], dim=1, keepdim=True)
+        not_terminal = 1 - replay_data.dones
+        return replay_data.rewards + not_terminal * self.gamma * next_q, replay_data.safeties + not_terminal * safety_gamma * next_s
+
+    def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:
+        super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
+        latest = replay_buffer.safeties[(replay_buffer.pos - 1) % replay_buffer.buffer_size]
+        self._violations[0] += int(np.sum(latest < 0))
+        self._violations[1] += latest.size
+
+    def dump_logs(self) -> None:
+        violating, steps = self._violations
+        if steps:
+            self.logger.record("rollout/safety_violation_rate", violating / steps)
+        self._violations = [0, 0]
+        super().dump_logs()
+
+    def learn(
+        self: SelfSafeSAC,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 4,
+        tb_log_name: str = "SafeSAC",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfSafeSAC:
+        return super().learn(
+            total_timesteps=total_timesteps,
+            callback=callback,
+            log_interval=log_interval,
+            tb_log_name=tb_log_name,
+            reset_num_timesteps=reset_num_timesteps,
+            progress_bar=progress_bar,
+        )
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        # The safety critic and its target are in the policy's state dict (inside critic / critic_target), and
+        # their optimizer state in critic.optimizer's.
+        state_dicts, variables = super()._get_torch_save_params()
+        if self.learn_lambda:
+            state_dicts = [*state_dicts, "lambda_optimizer"]
+        return state_dicts, [*variables, "lambda_tensor"]

@@ -1,0 +1,231 @@
+"""SafeSAC: learning under a safety constraint, the Lagrange multiplier, equivalence with SAC, targets, errors."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import KVWriter, Logger
+from toy_envs import LineWalk, UnsafeBandit
+
+from sb3_safe import SafeSAC, SafetyPenaltyWrapper, SafetyReplayBuffer
+from sb3_safe.common.buffers import SafetyReplayBufferSamples
+
+TINY = dict(learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
+
+
+class LambdaTrace(BaseCallback):
+    def __init__(self):
+        super().__init__()
+        self.lambdas = []
+
+    def _on_step(self) -> bool:
+        self.lambdas.append(self.model.lagrange_multiplier)
+        return True
+
+
+class MemoryWriter(KVWriter):
+    def __init__(self):
+        self.rows = []
+
+    def write(self, key_values, key_excluded, step=0):
+        self.rows.append(dict(key_values))
+
+
+def greedy_action(model) -> float:
+    return float(model.predict(np.zeros(1, np.float32), deterministic=True)[0][0])
+
+
+def test_safe_sac_satisfies_the_constraint_that_sac_breaks():
+    # UnsafeBandit: reward a, safety 0.25 - a^2. Unconstrained a -> 1; constrained a -> 0.5 (lambda* = 1).
+    kwargs = dict(learning_starts=100, batch_size=64, buffer_size=500, learning_rate=1e-3, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
+    sac = SAC("MlpPolicy", UnsafeBandit(), **kwargs).learn(1500)
+    a_sac = greedy_action(sac)
+    assert 0.25 - a_sac**2 < -0.1  # stock SAC ends up unsafe
+
+    trace = LambdaTrace()
+    safe = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_init=1.0, lambda_learning_rate=1e-2, **kwargs)
+    safe.learn(1500, callback=trace)
+    a_safe = greedy_action(safe)
+    assert 0.25 - a_safe**2 > -0.03  # the constraint holds (to sampling noise) ...
+    assert a_safe > 0.3  # ... while it still earns reward
+    lambdas = np.array(trace.lambdas)
+    assert lambdas.min() >= 0
+    assert lambdas.max() > 1.2  # lambda rose while exploration was unsafe
+    assert lambdas[-1] < lambdas.max()  # and came down once the policy was safe
+
+
+@pytest.mark.parametrize("safety, rises", [(-1.0, True), (1.0, False)])
+def test_lambda_rises_while_violated_and_falls_to_zero_while_satisfied(safety, rises):
+    trace = LambdaTrace()
+    model = SafeSAC("MlpPolicy", UnsafeBandit(safety=safety), lambda_init=0.5, lambda_learning_rate=1e-2, **TINY)
+    model.learn(300, callback=trace)
+    lambdas = np.array(trace.lambdas[TINY["learning_starts"] :])
+    steps = np.diff(lambdas)
+    if rises:
+        assert np.all(steps > 0) and lambdas[-1] > 2.5  # 250 steps of lr * |f_s| = 0.01 each
+    else:
+        assert np.all(steps <= 0) and lambdas[-1] == 0.0  # projected onto lambda >= 0, never below
+    assert lambdas.min() >= 0
+
+
+def fill_with_random_transitions(model, n=100):
+    env = model.get_env()
+    obs = env.reset()
+    for _ in range(n):
+        action = np.array([env.action_space.sample()])
+        next_obs, reward, done, infos = env.step(action)
+        model.replay_buffer.add(obs, next_obs, action, reward, done, infos)
+        obs = next_obs
+
+
+def test_fixed_lambda_zero_is_plain_sac_on_the_same_batch():
+    sac = SAC("MlpPolicy", LineWalk(), **TINY, replay_buffer_class=SafetyReplayBuffer)
+    safe = SafeSAC("MlpPolicy", LineWalk(), lambda_init=0.0, learn_lambda=False, **TINY)
+    for model in (sac, safe):
+        model.set_logger(Logger(folder=None, output_formats=[writer := MemoryWriter()]))
+        model.writer = writer
+    # The actor and the reward critics start from the same weights (the safety critic is built after them).
+    safe.actor.load_state_dict(sac.actor.state_dict())
+    for q_sac, q_safe in zip(sac.critic.q_networks, safe.critic.q_networks):
+        q_safe.load_state_dict(q_sac.state_dict())
+    safe.critic_target.load_state_dict(safe.critic.state_dict())
+    np.random.seed(1)
+    fill_with_random_transitions(sac)
+    safe.replay_buffer.__dict__.update({k: np.copy(v) if isinstance(v, np.ndarray) else v for k, v in sac.replay_buffer.__dict__.items()})
+    for model in (sac, safe):
+        np.random.seed(2)
+        th.manual_seed(3)
+        model.train(gradient_steps=3, batch_size=16)
+        model.logger.dump()
+    for key in ("train/actor_loss", "train/critic_loss", "train/ent_coef"):
+        assert safe.writer.rows[-1][key] == pytest.approx(sac.writer.rows[-1][key], rel=1e-5)
+    for p_sac, p_safe in zip(sac.actor.parameters(), safe.actor.parameters()):
+        th.testing.assert_close(p_safe, p_sac, rtol=1e-5, atol=1e-6)
+
+
+def test_save_load_round_trips_lambda_safety_critic_and_buffer(tmp_path):
+    model = SafeSAC("MlpPolicy", LineWalk(), lambda_init=0.7, lambda_learning_rate=1e-2, **TINY)
+    model.learn(150)
+    model.save(tmp_path / "model.zip")
+    model.save_replay_buffer(tmp_path / "buffer.pkl")
+    loaded = SafeSAC.load(tmp_path / "model.zip", env=LineWalk())
+    loaded.load_replay_buffer(tmp_path / "buffer.pkl")
+
+    assert loaded.lagrange_multiplier == model.lagrange_multiplier != 0.7
+    assert loaded.lambda_optimizer.state_dict() == model.lambda_optimizer.state_dict()
+    for a, b in zip(model.policy.safety_critic_networks + model.policy.safety_critic_target_networks,
+                    loaded.policy.safety_critic_networks + loaded.policy.safety_critic_target_networks):
+        for pa, pb in zip(a.parameters(), b.parameters()):
+            th.testing.assert_close(pa, pb)
+    obs = np.array([[0.3, 0.5], [-0.2, 0.1]], dtype=np.float32)
+    np.testing.assert_array_equal(model.predict(obs, deterministic=True)[0], loaded.predict(obs, deterministic=True)[0])
+    np.testing.assert_array_equal(loaded.replay_buffer.safeties, model.replay_buffer.safeties)
+    assert isinstance(loaded.replay_buffer, SafetyReplayBuffer) and loaded.replay_buffer.pos == 150
+    # Learning continues from where it stopped.
+    loaded.learn(60, reset_num_timesteps=False)
+    assert loaded.num_timesteps == 210 and loaded.replay_buffer.pos == 210
+
+
+def test_safety_target_bootstraps_through_truncations_but_not_falls():
+    model = SafeSAC("MlpPolicy", LineWalk(), safety_gamma=0.5, **TINY)
+    obs = th.zeros((2, 2))
+    batch = SafetyReplayBufferSamples(
+        observations=obs,
+        actions=th.zeros((2, 1)),
+        next_observations=th.tensor([[0.4, 0.5], [0.4, 0.5]]),
+        dones=th.tensor([[1.0], [0.0]]),  # a fall, then a truncation (the buffer stores timeouts as not done)
+        rewards=th.zeros((2, 1)),
+        safeties=th.tensor([[-0.3], [-0.3]]),
+    )
+    th.manual_seed(0)
+    _, target_s = model.td_targets(batch, th.tensor(0.1))
+    th.manual_seed(0)
+    next_actions, _ = model.actor.action_log_prob(batch.next_observations)
+    next_s = th.cat(model.critic_target(batch.next_observations, next_actions), dim=1)[:, 2:3]
+    assert target_s[0].item() == pytest.approx(-0.3)  # terminal: f_s alone
+    assert target_s[1].item() == pytest.approx(-0.3 + 0.5 * next_s[1].item())
+
+
+def test_buffer_stores_truncations_as_timeouts_and_safety_per_transition():
+    model = SafeSAC("MlpPolicy", LineWalk(horizon=10), **TINY)
+    model.learn(30)
+    buffer = model.replay_buffer
+    np.testing.assert_array_equal(np.flatnonzero(buffer.dones[:30, 0]), [9, 19, 29])
+    assert np.all(buffer.timeouts[[9, 19, 29], 0] == 1)
+    # f_s = limit - x, and x is the first observation of the next state.
+    np.testing.assert_allclose(buffer.safeties[:30, 0], 1.0 - buffer.next_observations[:30, 0, 0], atol=1e-6)
+
+
+class NoSafetyInfo(gym.Wrapper):
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        info.pop("safety")
+        return obs, reward, terminated, truncated, info
+
+
+def test_missing_safety_signal_fails_at_the_first_step():
+    model = SafeSAC("MlpPolicy", NoSafetyInfo(LineWalk()), **TINY)
+    with pytest.raises(KeyError, match="safety"):
+        model.learn(10)
+    assert model.replay_buffer.pos == 0
+
+
+def test_safety_key_is_a_knob():
+    class Renamed(gym.Wrapper):
+        def step(self, action):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            return obs, reward, terminated, truncated, {"tilt_margin": info["safety"]}
+
+    model = SafeSAC("MlpPolicy", Renamed(LineWalk()), safety_key="tilt_margin", **TINY)
+    model.learn(5)
+    assert model.replay_buffer.safeties[0, 0] != 0
+
+
+def test_logs_the_safety_keys_next_to_sacs():
+    model = SafeSAC("MlpPolicy", LineWalk(limit=0.05), **TINY)
+    writer = MemoryWriter()
+    model.set_logger(Logger(folder=None, output_formats=[writer]))
+    model.learn(200, log_interval=2)
+    keys = set().union(*writer.rows)
+    expected = {"train/lambda", "train/safety_critic_loss", "train/safety_value", "rollout/safety_violation_rate",
+                "train/critic_loss", "train/actor_loss", "train/ent_coef"}
+    assert expected <= keys
+    rates = [row["rollout/safety_violation_rate"] for row in writer.rows if "rollout/safety_violation_rate" in row]
+    assert all(0 <= rate <= 1 for rate in rates) and max(rates) > 0  # x passes 0.05 in most episodes
+
+
+@pytest.mark.parametrize(
+    "kwargs, named",
+    [(dict(lambda_init=-1.0), "lambda_init"), (dict(lambda_learning_rate=0.0), "lambda_learning_rate"),
+     (dict(safety_gamma=1.5), "safety_gamma"), (dict(n_steps=3), "n_steps"),
+     (dict(policy_kwargs=dict(n_safety_critics=0)), "n_safety_critics")],
+)
+def test_bad_arguments_raise_value_error_naming_them(kwargs, named):
+    with pytest.raises(ValueError, match=named):
+        SafeSAC("MlpPolicy", LineWalk(), **kwargs)
+
+
+def test_twin_safety_critics_use_the_pessimistic_minimum():
+    model = SafeSAC("MlpPolicy", LineWalk(), **{**TINY, "policy_kwargs": dict(net_arch=[32, 32], n_safety_critics=2)})
+    assert len(model.critic.q_networks) == 4 and len(model.policy.safety_critic_networks) == 2
+    model.learn(80)
+    assert np.isfinite(model.lagrange_multiplier)
+
+
+@pytest.mark.parametrize("weight", [0.0, 1.0, 100.0])
+def test_safety_penalty_wrapper_adds_exactly_w_fs(weight):
+    env, wrapped = LineWalk(), SafetyPenaltyWrapper(LineWalk(), weight)
+    env.reset(seed=0)
+    wrapped.reset(seed=0)
+    for action in ([1.0], [0.5], [-0.3]):
+        _, reward, _, _, info = env.step(np.array(action))
+        _, wrapped_reward, _, _, wrapped_info = wrapped.step(np.array(action))
+        assert wrapped_reward == reward + weight * info["safety"]
+        assert wrapped_info["reward_safety"] == weight * info["safety"]
+
+
+def test_safety_penalty_wrapper_rejects_a_negative_weight():
+    with pytest.raises(ValueError, match="-1"):
+        SafetyPenaltyWrapper(LineWalk(), -1.0)
