@@ -128,6 +128,13 @@ def test_save_load_round_trips_lambda_safety_critic_and_buffer(tmp_path):
     assert loaded.num_timesteps == 210 and loaded.replay_buffer.pos == 210
 
 
+def test_learn_with_progress_bar_and_callbacks():
+    trace = LambdaTrace()
+    model = SafeSAC("MlpPolicy", LineWalk(), **TINY)
+    model.learn(60, callback=trace, progress_bar=True)
+    assert len(trace.lambdas) == 60
+
+
 def test_safety_target_bootstraps_through_truncations_but_not_falls():
     model = SafeSAC("MlpPolicy", LineWalk(), safety_gamma=0.5, **TINY)
     obs = th.zeros((2, 2))
