@@ -331,7 +331,7 @@ class MinitaurRealEnv(gym.Env):
         """Stand the robot up if it has fallen, and have a person bring it back if it must; count both."""
         kind, elapsed, attempts = "continue", 0.0, 0
         state = self._backend.read_state()
-        if self._fallen(state) or not self._stand_up.is_standing(state):
+        if self._fallen(state):  # only a fall: a crouched or leaning robot that did not fall walks on
             result = self._backend.stand_up(self._stand_up, toward=self._workspace.center)
             self.human_effort.stand_ups += 1
             self.human_effort.stand_up_time_s += result.duration_s

@@ -136,3 +136,13 @@ def test_reset_options_change_the_task(make_env):
     assert info["task"] == "backward"
     _, info = env.reset(options={"task": [0.0, 1.0, 0.0]})
     np.testing.assert_array_equal(info["task_vector"], [0.0, 1.0, 0.0])
+
+
+def test_a_crouching_robot_that_did_not_fall_is_not_stood_up(make_env):
+    env = make_env(episode_duration_s=1.0)
+    env.reset(seed=0)
+    crouch = np.r_[np.zeros(4), -np.ones(4)].astype(np.float32)  # shortest legs: torso at about 0.11 m
+    *_, terminated, truncated, _, _ = run_until_done(env, crouch)
+    assert truncated and not terminated
+    _, info = env.reset()
+    assert info["reset_kind"] == "continue" and info["human_effort"]["stand_ups"] == 0
