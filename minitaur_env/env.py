@@ -18,7 +18,8 @@ from minitaur_env.robot import CONTROL_FREQUENCY_HZ, CONTROL_PERIOD_S, GYRO_RANG
 from minitaur_env.standup import StandUpController
 from minitaur_env.tasks import task_name, task_reward_terms, task_vector, wrap_angle
 from minitaur_env.terrain import get_terrain
-from minitaur_env.workspace import Workspace
+from minitaur_env.scheduler import centre_bearing, schedule_task, task_set
+from minitaur_env.workspace import Workspace, workspace_size
 
 BACKENDS = ("sim", "hardware")
 # Per control step: 8 motor angles, IMU roll, pitch, roll rate, pitch rate, the 8 numbers of the previous action.
@@ -87,10 +88,14 @@ class MinitaurRealEnv(gym.Env):
 
     - ``backend``: ``"sim"`` (PyBullet, default) or ``"hardware"`` (the real robot; not available yet).
     - ``terrain``: ``"flat"``, ``"mattress"`` (soft gel foam, 4 cm) or ``"doormat"`` (rubber, 1.5 cm crevices).
-    - ``workspace``: (length along x, width along y) in m, default (5.0, 2.0); ``workspace_center``.
+    - ``workspace``: (length along x, width along y) in m, or a preset of the paper: ``"small"`` (1.2 x 0.8),
+      ``"medium"`` (2.0 x 1.4), ``"large"`` (5.0 x 2.0, the default); ``workspace_center``.
     - ``boundary_margin``: m, default 0.2.
     - ``episode_duration_s``: default 5.0 (250 control steps), shorter than a stand-up on the robot.
     - ``task``: ``"forward"``, ``"backward"``, ``"left"``, ``"right"`` or a vector [w1, w2, w3].
+    - ``tasks``: ``None`` (the task stays fixed: the paper's single-task baseline), ``2`` (forward, backward) or
+      ``4`` (and turn left, turn right): at every reset the scheduler picks the task whose sector of directions
+      holds the workspace centre, seen from the robot (reset ``info["task"]``, ``"task_switched"``).
     - ``reward_scale``, ``smoothness_weight`` (0.001), ``history_length`` (6).
     - ``swing_range``, ``extension_range``: the leg model's reach (rad), 0.5 each.
     - ``filter_cutoff_hz``: the action filter's cutoff, 5 Hz.
@@ -107,11 +112,12 @@ class MinitaurRealEnv(gym.Env):
         self,
         backend: str = "sim",
         terrain: str = "flat",
-        workspace: Sequence[float] = (5.0, 2.0),
+        workspace: str | Sequence[float] = "large",
         workspace_center: Sequence[float] = (0.0, 0.0),
         boundary_margin: float = 0.2,
         episode_duration_s: float = 5.0,
         task: str | Sequence[float] = "forward",
+        tasks: int | Sequence[str] | None = None,
         reward_scale: float = 1.0,
         smoothness_weight: float = 0.001,
         history_length: int = 6,
@@ -135,8 +141,6 @@ class MinitaurRealEnv(gym.Env):
             raise NotImplementedError(
                 "backend='hardware' is not implemented yet (the real-robot bridge is issue 6); use backend='sim'"
             )
-        if len(workspace) != 2:
-            raise ValueError(f"workspace must be (length, width) in metres, got {workspace!r}")
         if not (np.isfinite(episode_duration_s) and episode_duration_s >= CONTROL_PERIOD_S):
             raise ValueError(f"episode_duration_s must be at least one control period ({CONTROL_PERIOD_S} s), got {episode_duration_s!r}")
         for name, value in dict(reward_scale=reward_scale, fall_height=fall_height).items():
@@ -155,9 +159,11 @@ class MinitaurRealEnv(gym.Env):
 
         self._backend_name = backend
         self._terrain = get_terrain(terrain)
-        self._workspace = Workspace(float(workspace[0]), float(workspace[1]), tuple(map(float, workspace_center)), boundary_margin)
+        self._workspace = Workspace(*workspace_size(workspace), tuple(map(float, workspace_center)), boundary_margin)
         self._episode_steps = int(round(episode_duration_s / CONTROL_PERIOD_S))
         self._task = task_vector(task)
+        self._tasks = None if tasks is None else task_set(tasks)
+        self.task_switches = 0
         self._reward_scale = float(reward_scale)
         self._smoothness_weight = float(smoothness_weight)
         self._history_length = history_length
@@ -197,6 +203,11 @@ class MinitaurRealEnv(gym.Env):
         """The current task vector."""
         return self._task.copy()
 
+    @property
+    def tasks(self) -> tuple[str, ...] | None:
+        """The scheduled task set, or ``None`` when the task is fixed."""
+        return self._tasks
+
     # --- gymnasium API -----------------------------------------------------------------------------------------------
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
@@ -211,6 +222,12 @@ class MinitaurRealEnv(gym.Env):
         self._started = True
 
         state = self._backend.read_state()
+        switched = False
+        if self._tasks is not None:  # the scheduler picks the task after the robot has been stood up or carried back
+            scheduled = task_vector(schedule_task(centre_bearing(state.position, state.yaw, self._workspace.center), self._tasks))
+            switched = not np.array_equal(scheduled, self._task)
+            self.task_switches += switched
+            self._task = scheduled
         self._start_xy, self._start_yaw = state.position[:2].copy(), state.yaw
         self._last_xy, self._last_yaw = state.position[:2].copy(), state.yaw
         held = self._backend.motor_targets
@@ -221,10 +238,13 @@ class MinitaurRealEnv(gym.Env):
         self._history.clear()
         self._history.extend([self._frame(state)] * self._history_length)
         self._steps = 0
+        self._task_name = task_name(self._task)
         info = {
             **reset_info,
-            "task": task_name(self._task),
+            "task": self._task_name,
             "task_vector": self._task.copy(),
+            "task_switched": switched,
+            "task_switches": self.task_switches,
             "x": float(state.position[0]),
             "y": float(state.position[1]),
             "yaw": float(state.yaw),
@@ -299,6 +319,7 @@ class MinitaurRealEnv(gym.Env):
         cos, sin = np.cos(self._start_yaw), np.sin(self._start_yaw)
         info = {
             **terms,
+            "task": self._task_name,
             "safety": safety_signal(state.roll, state.pitch),
             "forward_velocity": float(cos * displacement[0] + sin * displacement[1]) / CONTROL_PERIOD_S,
             "lateral_velocity": float(-sin * displacement[0] + cos * displacement[1]) / CONTROL_PERIOD_S,

@@ -7,6 +7,24 @@ from dataclasses import dataclass
 import numpy as np
 
 
+#: The paper's workspace sizes (length x width, m): like the mattress, the doormat and the flat-ground areas.
+WORKSPACE_PRESETS: dict[str, tuple[float, float]] = {"small": (1.2, 0.8), "medium": (2.0, 1.4), "large": (5.0, 2.0)}
+
+
+def workspace_size(workspace: str | tuple[float, float]) -> tuple[float, float]:
+    """(length, width) in m for a preset name or a pair.
+
+    :raises ValueError: for an unknown preset or not a pair
+    """
+    if isinstance(workspace, str):
+        if workspace not in WORKSPACE_PRESETS:
+            raise ValueError(f"unknown workspace preset {workspace!r}; choose one of {sorted(WORKSPACE_PRESETS)} or give (length, width)")
+        return WORKSPACE_PRESETS[workspace]
+    if len(workspace) != 2:
+        raise ValueError(f"workspace must be (length, width) in metres or a preset name, got {workspace!r}")
+    return float(workspace[0]), float(workspace[1])
+
+
 @dataclass(frozen=True)
 class Workspace:
     """An axis-aligned rectangle in the world's horizontal plane.

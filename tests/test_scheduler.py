@@ -1,0 +1,127 @@
+"""The multi-task scheduler's geometry, workspace presets, and the scheduling loop with scripted walkers."""
+
+import numpy as np
+import pytest
+from conftest import ZERO_ACTION
+
+from minitaur_env.robot import CONTROL_PERIOD_S
+from minitaur_env.scheduler import FOUR_TASKS, TWO_TASKS, centre_bearing, schedule_task, task_set
+from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace, workspace_size
+
+EPS = 1e-6
+
+
+@pytest.mark.parametrize(
+    "position, yaw, two, four",
+    [
+        ((-1.0, 0.0), 0.0, "forward", "forward"),  # centre straight ahead
+        ((1.0, 0.0), 0.0, "backward", "backward"),  # centre behind
+        ((1.0, 0.0), np.pi, "forward", "forward"),  # turned round: now ahead
+        ((0.0, -1.0), 0.0, "forward", "left"),  # centre on the left (bearing +pi/2): a border for two tasks
+        ((0.0, 1.0), 0.0, "forward", "right"),
+        ((0.0, 1.0), np.pi / 2, "backward", "backward"),  # facing +y, centre behind
+        ((-1.0, -1.0), 0.0, "forward", "forward"),  # bearing +pi/4: the four-task border belongs to forward
+        ((1.0, -1.0), 0.0, "backward", "backward"),  # bearing +3pi/4: backward
+    ],
+)
+def test_robots_at_given_poses_get_the_expected_task(position, yaw, two, four):
+    bearing = centre_bearing(position, yaw, (0.0, 0.0))
+    assert schedule_task(bearing, TWO_TASKS) == two
+    assert schedule_task(bearing, FOUR_TASKS) == four
+
+
+@pytest.mark.parametrize("border, before, after", [(np.pi / 4, "forward", "left"), (3 * np.pi / 4, "left", "backward"),
+                                                   (-np.pi / 4, "forward", "right"), (-3 * np.pi / 4, "right", "backward")])
+def test_headings_either_side_of_the_four_task_borders(border, before, after):
+    inner, outer = np.sign(border) * (abs(border) - EPS), np.sign(border) * (abs(border) + EPS)
+    assert schedule_task(inner, FOUR_TASKS) == before
+    assert schedule_task(outer, FOUR_TASKS) == after
+
+
+def test_headings_either_side_of_the_two_task_border():
+    for side in (1.0, -1.0):
+        assert schedule_task(side * (np.pi / 2 - EPS), TWO_TASKS) == "forward"
+        assert schedule_task(side * (np.pi / 2 + EPS), TWO_TASKS) == "backward"
+
+
+def test_task_sets_and_presets_validate():
+    assert task_set(2) == TWO_TASKS and task_set(["backward", "forward"]) == TWO_TASKS and task_set(4) == FOUR_TASKS
+    with pytest.raises(ValueError, match="3"):
+        task_set(3)
+    with pytest.raises(ValueError, match="left"):
+        task_set(["forward", "left"])
+    assert workspace_size("small") == (1.2, 0.8) and WORKSPACE_PRESETS["large"] == (5.0, 2.0)
+    with pytest.raises(ValueError, match="huge"):
+        workspace_size("huge")
+
+
+def test_workspace_leaving_is_near_and_moving_out():
+    ws = Workspace(2.0, 1.4, margin=0.2)
+    assert ws.leaving((0.9, 0.0), (0.01, 0.0)) and not ws.leaving((0.9, 0.0), (-0.01, 0.0))
+    assert ws.leaving((0.0, -0.6), (0.0, -0.01)) and not ws.leaving((0.0, -0.6), (0.01, 0.0))
+    assert not ws.leaving((0.5, 0.0), (0.01, 0.0))  # moving out, but far from the edge
+
+
+def scripted_step(env, speed=0.4, turn_rate=1.0, drift=0.0):
+    """Move the torso in the current task's direction (no learning): forward/backward at ``speed`` m/s, turns at
+    ``turn_rate`` rad/s, plus a sideways ``drift`` (m/s, to the robot's left) while walking."""
+    backend = env.unwrapped.backend
+    state = backend.read_state()
+    w1, _, w3 = env.unwrapped.task
+    heading = np.array([np.cos(state.yaw), np.sin(state.yaw)])
+    left = np.array([-heading[1], heading[0]])
+    step = CONTROL_PERIOD_S * (np.sign(w1) * speed * heading + (drift * left if w1 else 0.0))
+    backend.set_torso_pose(tuple(state.position[:2] + step), state.yaw + CONTROL_PERIOD_S * np.sign(w3) * turn_rate)
+    return env.step(ZERO_ACTION)
+
+
+def run_scripted(env, steps, **kwargs):
+    """Drive the env with the scripted walker for ``steps`` control steps; the path, the scheduled tasks, the effort."""
+    env.reset(seed=0)
+    path, tasks = [], []
+    for _ in range(steps):
+        _, _, terminated, truncated, info = scripted_step(env, **kwargs)
+        path.append((info["x"], info["y"]))
+        if terminated or truncated:
+            tasks.append(env.reset()[1]["task"])
+    return np.array(path), tasks, env.unwrapped.human_effort
+
+
+@pytest.mark.parametrize("tasks", [2, 4])
+def test_scheduling_keeps_a_scripted_walker_inside_a_small_workspace(make_env, tasks):
+    env = make_env(workspace="small", boundary_margin=0.1, episode_duration_s=2.0, tasks=tasks)
+    path, scheduled, effort = run_scripted(env, steps=1500)
+    assert effort.manual_resets == 0 and effort.falls == 0
+    assert np.all(np.abs(path[:, 0]) <= 0.6) and np.all(np.abs(path[:, 1]) <= 0.4)
+    assert {"forward", "backward"} <= set(scheduled)  # it went both ways
+    assert effort.boundary_truncations > 0  # and the early termination did its part
+
+
+def test_single_task_walker_leaves_and_needs_manual_resets(make_env):
+    env = make_env(workspace="small", boundary_margin=0.1, episode_duration_s=2.0)  # tasks=None: forward only
+    _, scheduled, effort = run_scripted(env, steps=1500)
+    assert set(scheduled) == {"forward"}
+    assert effort.manual_resets_out_of_workspace >= 5  # 30 s at 0.4 m/s in a 1.2 m workspace
+
+
+def test_sideways_drift_defeats_two_tasks_but_not_four(make_env):
+    # A gait that drifts left while walking (as the SAC probe of the issue did, 3.5 m in 8.9 m): forward and
+    # backward both push it out through a long side; turning towards the centre brings it back.
+    two = make_env(workspace="medium", episode_duration_s=2.0, tasks=2)
+    four = make_env(workspace="medium", episode_duration_s=2.0, tasks=4)
+    _, _, effort_two = run_scripted(two, steps=2500, drift=0.15)
+    path, scheduled, effort_four = run_scripted(four, steps=2500, drift=0.15)
+    assert effort_two.manual_resets_out_of_workspace > 0
+    assert effort_four.manual_resets == 0 and {"left", "right"} & set(scheduled)
+
+
+def test_reset_info_reports_the_scheduled_task_and_switches(make_env):
+    env = make_env(tasks=2)
+    _, info = env.reset(seed=0)
+    assert info["task"] == "forward"  # at the centre: bearing 0
+    env.unwrapped.backend.set_torso_pose((1.0, 0.0), 0.0)  # centre behind
+    env.step(ZERO_ACTION)
+    _, info = env.reset()
+    assert info["task"] == "backward" and info["task_switched"] and info["task_switches"] == 1
+    _, _, _, _, step_info = env.step(ZERO_ACTION)
+    assert step_info["task"] == "backward"
