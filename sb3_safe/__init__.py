@@ -3,13 +3,15 @@
 - :class:`SafeSAC`: SAC with a safety critic and a Lagrange multiplier learned by dual gradient descent.
 - :class:`SafetyReplayBuffer`: SB3's replay buffer with the safety signal of every transition.
 - :class:`SafetyPenaltyWrapper`: the fixed-penalty reward ``r + w f_s`` for the stock SB3 baselines.
-
-The multi-task learner (one SafeSAC per task) arrives with the next release.
+- :class:`MultiTaskSafeSAC`: one SafeSAC per task on one robot, following the env's scheduler.
+- :class:`HumanEffortCallback`: falls, stand-ups, manual resets and reset time, per task, to SB3's logger and CSV.
 """
 
 from sb3_safe.common.buffers import SafetyReplayBuffer
+from sb3_safe.common.callbacks import HumanEffortCallback
 from sb3_safe.common.wrappers import SafetyPenaltyWrapper
+from sb3_safe.multitask import MultiTaskSafeSAC
 from sb3_safe.safe_sac import SafeSAC
 
 __version__ = "0.1.0"
-__all__ = ["SafeSAC", "SafetyPenaltyWrapper", "SafetyReplayBuffer"]
+__all__ = ["HumanEffortCallback", "MultiTaskSafeSAC", "SafeSAC", "SafetyPenaltyWrapper", "SafetyReplayBuffer"]

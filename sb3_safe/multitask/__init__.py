@@ -1,0 +1,3 @@
+from sb3_safe.multitask.multitask import MultiTaskSafeSAC
+
+__all__ = ["MultiTaskSafeSAC"]

@@ -1,0 +1,194 @@
+"""One SafeSAC per task, one robot: the paper's automated multi-task learner (Algorithm 1)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, ProgressBarCallback
+from stable_baselines3.common.logger import Logger, configure
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, TrainFreq, TrainFrequencyUnit
+from stable_baselines3.common.vec_env import VecEnv
+
+from sb3_safe.safe_sac import SafeSAC
+
+
+class MultiTaskSafeSAC:
+    """
+    The paper's multi-task learner: one independent learner per task (no shared actor, critic, replay
+    buffer, lambda or alpha) on one physical robot, after *Learning to Walk in the Real World with
+    Minimal Human Effort* (Ha et al., CoRL 2020), section "Automated Unattended Learning via Multi-Task RL".
+
+    The env schedules the task at every reset (``MinitaurReal-v0`` with ``tasks=2`` or ``4``) and names it
+    in the reset ``info["task"]``. :meth:`learn` hands each episode to that task's learner: SB3's own
+    ``collect_rollouts`` takes one control step with its policy and stores the transition in its replay
+    buffer, then its ``train`` takes ``gradient_steps`` gradient steps. The other learners do nothing
+    meanwhile. Nothing sim-only is used: only the env's API.
+
+    :param policy: the policy of every learner (``"MlpPolicy"``)
+    :param env: the scheduled env; wrapped with SB3's ``Monitor`` and ``DummyVecEnv`` like any SB3 env
+    :param tasks: the task names (default: the env's ``tasks``)
+    :param learner_class: the algorithm of each task (SafeSAC; stock SB3 SAC or TD3 for baselines)
+    :param gradient_steps: gradient steps per control step (the paper: 2)
+    :param seed: seed of the first learner; the others get ``seed + 1``, ...
+    :param verbose: SB3 verbosity
+    :param learner_kwargs: keyword arguments of every learner (``learning_rate``, ``batch_size``, ...)
+    """
+
+    def __init__(
+        self,
+        policy: str,
+        env: GymEnv,
+        tasks: tuple[str, ...] | None = None,
+        learner_class: type[BaseAlgorithm] = SafeSAC,
+        gradient_steps: int = 2,
+        seed: int | None = None,
+        verbose: int = 0,
+        learner_kwargs: dict[str, Any] | None = None,
+        _init_learners: bool = True,
+    ) -> None:
+        if not (isinstance(gradient_steps, int) and gradient_steps >= 1):
+            raise ValueError(f"gradient_steps must be a positive integer, got {gradient_steps!r}")
+        self.env: VecEnv = BaseAlgorithm._wrap_env(env, verbose)
+        if self.env.num_envs != 1:
+            raise ValueError(f"one robot: the multi-task learner drives a single env, got {self.env.num_envs}")
+        if tasks is None:
+            tasks = self.env.get_attr("tasks")[0]
+        if not tasks:
+            raise ValueError("no tasks: make the env with tasks=2 or 4, or pass tasks=")
+        self.tasks = tuple(tasks)
+        self.policy = policy
+        self.learner_class = learner_class
+        self.gradient_steps = gradient_steps
+        self.seed = seed
+        self.verbose = verbose
+        self.learner_kwargs = dict(learner_kwargs or {})
+        self.learners: dict[str, BaseAlgorithm] = {}
+        if _init_learners:
+            for i, task in enumerate(self.tasks):
+                task_seed = None if seed is None else seed + i
+                self.learners[task] = learner_class(
+                    policy, self.env, seed=task_seed, verbose=verbose, gradient_steps=gradient_steps, **self.learner_kwargs
+                )
+        self._logger = configure(None, ["stdout"] if verbose else [])
+        self._last_obs: np.ndarray | None = None
+        self._task: str | None = None
+
+    # --- What SB3 callbacks expect of a model ---------------------------------------------------------------------
+
+    @property
+    def num_timesteps(self) -> int:
+        """Control steps taken by all learners together."""
+        return sum(learner.num_timesteps for learner in self.learners.values())
+
+    @property
+    def logger(self) -> Logger:
+        return self._logger
+
+    def set_logger(self, logger: Logger) -> None:
+        """The logger of the multi-task level (callbacks write the human-effort counters here)."""
+        self._logger = logger
+
+    def get_env(self) -> VecEnv:
+        return self.env
+
+    @property
+    def current_task(self) -> str | None:
+        """The task of the episode under way."""
+        return self._task
+
+    # --- Learning --------------------------------------------------------------------------------------------------
+
+    def learn(self, total_timesteps: int, callback: MaybeCallback = None, log_interval: int = 4, progress_bar: bool = False) -> MultiTaskSafeSAC:
+        """Drive the robot for ``total_timesteps`` control steps, each episode learned by its scheduled task's learner.
+
+        :param total_timesteps: control steps in all (all tasks together), counted from the current ones
+        :param callback: SB3 callback(s), called at every control step with the learner's rollout locals
+        :param log_interval: each learner dumps its logs every this many of its own episodes
+        :param progress_bar: show SB3's progress bar
+        """
+        total_timesteps += self.num_timesteps
+        callback = self._init_callback(callback, progress_bar)
+        if self._last_obs is None:
+            self._last_obs = self.env.reset()
+            self._task = self.env.reset_infos[0]["task"]
+        for task, learner in self.learners.items():
+            learner._last_obs = self._last_obs  # noqa: SLF001 (SB3's rollout state, set as SB3's learn would)
+            # reset_num_timesteps=False and a last observation: SB3 sets up the learner without resetting the robot.
+            learner._setup_learn(total_timesteps, None, reset_num_timesteps=False, tb_log_name=task)  # noqa: SLF001
+        callback.on_training_start(locals(), globals())
+        every_step = TrainFreq(1, TrainFrequencyUnit.STEP)
+        while self.num_timesteps < total_timesteps:
+            learner = self.learners[self._task]
+            learner._last_obs = self._last_obs  # noqa: SLF001 (the robot's latest observation, whoever acted last)
+            rollout = learner.collect_rollouts(
+                self.env,
+                callback=callback,
+                train_freq=every_step,
+                replay_buffer=learner.replay_buffer,
+                action_noise=learner.action_noise,
+                learning_starts=learner.learning_starts,
+                log_interval=log_interval,
+            )
+            self._last_obs = learner._last_obs  # noqa: SLF001
+            if not rollout.continue_training:
+                break
+            if learner.num_timesteps > learner.learning_starts:
+                learner.train(gradient_steps=self.gradient_steps, batch_size=learner.batch_size)
+            if rollout.n_episodes:
+                self._task = self.env.reset_infos[0]["task"]  # the scheduler's choice for the next episode
+        callback.on_training_end()
+        return self
+
+    def _init_callback(self, callback: MaybeCallback, progress_bar: bool) -> BaseCallback:
+        # As SB3's BaseAlgorithm._init_callback, bound to the multi-task learner.
+        if isinstance(callback, list):
+            callback = CallbackList(callback)
+        if not isinstance(callback, BaseCallback):
+            callback = ConvertCallback(callback)
+        if progress_bar:
+            callback = CallbackList([callback, ProgressBarCallback()])
+        callback.init_callback(self)
+        return callback
+
+    def predict(self, observation: np.ndarray, task: str, deterministic: bool = True, **kwargs: Any):
+        """The action of ``task``'s policy (see SB3's ``predict``)."""
+        if task not in self.learners:
+            raise ValueError(f"unknown task {task!r}; this learner has {self.tasks}")
+        return self.learners[task].predict(observation, deterministic=deterministic, **kwargs)
+
+    # --- Save and load ---------------------------------------------------------------------------------------------
+
+    def save(self, path: str | Path, include_replay_buffers: bool = True) -> None:
+        """Save every learner (``<task>.zip``), its replay buffer (``<task>_buffer.pkl``) and the set's description."""
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        for task, learner in self.learners.items():
+            learner.save(path / f"{task}.zip")
+            if include_replay_buffers:
+                learner.save_replay_buffer(path / f"{task}_buffer.pkl")
+        meta = dict(tasks=list(self.tasks), learner_class=self.learner_class.__name__, gradient_steps=self.gradient_steps,
+                    seed=self.seed, num_timesteps={t: l.num_timesteps for t, l in self.learners.items()})
+        (path / "multitask.json").write_text(json.dumps(meta, indent=2))
+
+    @classmethod
+    def load(cls, path: str | Path, env: GymEnv, learner_class: type[BaseAlgorithm] = SafeSAC, verbose: int = 0) -> MultiTaskSafeSAC:
+        """Load a saved set onto ``env``, replay buffers included where they were saved."""
+        path = Path(path)
+        meta_file = path / "multitask.json"
+        if not meta_file.exists():
+            raise FileNotFoundError(f"{meta_file} not found: not a saved multi-task learner")
+        meta = json.loads(meta_file.read_text())
+        if meta["learner_class"] != learner_class.__name__:
+            raise ValueError(f"{path} holds {meta['learner_class']} learners, not {learner_class.__name__}")
+        model = cls("MlpPolicy", env, tasks=tuple(meta["tasks"]), learner_class=learner_class, gradient_steps=meta["gradient_steps"],
+                    seed=meta["seed"], verbose=verbose, _init_learners=False)
+        for task in model.tasks:
+            model.learners[task] = learner_class.load(path / f"{task}.zip", env=model.env)
+            buffer = path / f"{task}_buffer.pkl"
+            if buffer.exists():
+                model.learners[task].load_replay_buffer(buffer)
+        return model

@@ -1,0 +1,124 @@
+"""The multi-task learner: one SafeSAC per task on one robot, separation, save/load, human-effort accounting."""
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+import pytest
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_safe import HumanEffortCallback, MultiTaskSafeSAC
+
+LEARNER = dict(learning_starts=20, batch_size=16, policy_kwargs=dict(net_arch=[16, 16]))
+
+
+class Perturb(gym.Wrapper):
+    """Test fixture: at chosen steps, push the torso over or carry it across the workspace edge."""
+
+    def __init__(self, env, push_at=(), teleport_at=()):
+        super().__init__(env)
+        self.push_at, self.teleport_at, self.t = set(push_at), dict(teleport_at), 0
+
+    def step(self, action):
+        backend = self.env.unwrapped.backend
+        if self.t in self.push_at:
+            for _ in range(10):
+                backend.push((0.0, 120.0, 0.0))
+                backend.advance()
+        if self.t in self.teleport_at:
+            backend.set_torso_pose(self.teleport_at[self.t], backend.read_state().yaw)
+        self.t += 1
+        return self.env.step(action)
+
+
+def make_env(**kwargs):
+    return gym.make("MinitaurReal-v0", **{"tasks": 2, "workspace": "medium", "episode_duration_s": 0.4, **kwargs})
+
+
+class Recorder(BaseCallback):
+    """Per step: the acting learner's task, the reward, and a fingerprint of every learner's parameters."""
+
+    def __init__(self):
+        super().__init__()
+        self.steps = []
+
+    def _on_step(self) -> bool:
+        acting = self.locals["self"]
+        task = next(t for t, learner in self.model.learners.items() if learner is acting)
+        with th.no_grad():
+            prints = {t: float(sum(p.abs().sum() for p in learner.policy.parameters())) for t, learner in self.model.learners.items()}
+        self.steps.append((task, float(self.locals["rewards"][0]), prints))
+        return True
+
+
+def test_each_learner_gets_only_its_own_episodes_and_only_its_own_updates():
+    env = Perturb(make_env(), teleport_at={15: (0.8, 0.0), 60: (-0.8, 0.0)})  # force switches both ways
+    model = MultiTaskSafeSAC("MlpPolicy", env, seed=0, learner_kwargs=LEARNER)
+    recorder = Recorder()
+    model.learn(200, callback=recorder)
+    tasks = [task for task, _, _ in recorder.steps]
+    assert set(tasks) == {"forward", "backward"}
+    for task, learner in model.learners.items():
+        rewards = [r for t, r, _ in recorder.steps if t == task]
+        assert learner.num_timesteps == learner.replay_buffer.pos == len(rewards)
+        np.testing.assert_allclose(learner.replay_buffer.rewards[: len(rewards), 0], rewards, rtol=1e-6)
+    # Parameters change between two steps only for the learner that acted (and then trained) at the first of them.
+    for (task, _, before), (_, _, after) in zip(recorder.steps, recorder.steps[1:]):
+        changed = {t for t in before if before[t] != after[t]}
+        assert changed <= {task}
+    assert model.num_timesteps == 200
+
+
+def test_save_load_the_set_and_continue(tmp_path):
+    model = MultiTaskSafeSAC("MlpPolicy", make_env(), seed=0, learner_kwargs=LEARNER)
+    model.learn(60)
+    model.save(tmp_path / "set")
+    loaded = MultiTaskSafeSAC.load(tmp_path / "set", env=make_env())
+    obs = np.zeros((1, 120), dtype=np.float32)
+    for task in model.tasks:
+        np.testing.assert_array_equal(model.predict(obs, task=task)[0], loaded.predict(obs, task=task)[0])
+        assert loaded.learners[task].replay_buffer.pos == model.learners[task].replay_buffer.pos
+        assert loaded.learners[task].lagrange_multiplier == model.learners[task].lagrange_multiplier
+    loaded.learn(40)
+    assert loaded.num_timesteps == 100
+    with pytest.raises(ValueError, match="sideways"):
+        loaded.predict(obs, task="sideways")
+
+
+def test_boundary_truncation_is_a_timeout_in_the_learners_buffer():
+    env = Perturb(make_env(episode_duration_s=2.0), teleport_at={10: (0.95, 0.0)})  # within 0.2 m of the +x edge, moving out
+    model = MultiTaskSafeSAC("MlpPolicy", env, seed=0, learner_kwargs=LEARNER)
+    effort = HumanEffortCallback()
+    model.learn(30, callback=effort)
+    first = effort.episodes[0]
+    assert first["end"] == "boundary" and first["steps"] == 11
+    buffer = model.learners[first["task"]].replay_buffer
+    assert buffer.dones[10, 0] == 1 and buffer.timeouts[10, 0] == 1  # truncated: the critics bootstrap
+
+
+def test_counters_and_csv_agree_with_what_happened(tmp_path):
+    env = Perturb(make_env(), push_at=(5,), teleport_at={40: (1.3, 0.0)})  # a fall, then out of the workspace
+    model = MultiTaskSafeSAC("MlpPolicy", env, seed=0, learner_kwargs=LEARNER)
+    effort = HumanEffortCallback(tmp_path, path_every=1, save_every_episodes=1)
+    model.learn(120, callback=effort)
+    totals = effort.summary().loc["total"]
+    truth = env.unwrapped.human_effort
+    # The env's counters as of the last reset are the sum of the episodes' rows.
+    last_reset = model.env.reset_infos[0]["human_effort"]
+    for name in ("falls", "stand_ups", "manual_resets_out_of_workspace", "boundary_truncations", "stand_up_time_s"):
+        assert totals[name] == pytest.approx(last_reset[name])
+    assert totals["falls"] == 1 and totals["stand_ups"] == 1 and totals["manual_resets_out_of_workspace"] == 1
+    assert totals["manual_reset_time_s"] == pytest.approx(30.0) and totals["stand_up_time_s"] > 0
+    assert truth.falls == 1
+    episodes = pd.read_csv(tmp_path / "episodes.csv")
+    assert len(episodes) == len(effort.episodes) and episodes["steps"].sum() <= 120
+    assert episodes.loc[episodes["falls"] == 1, "end"].tolist() == ["fall"]
+    assert "manual_reset_out_of_workspace" in episodes["reset_kind"].tolist()
+    path = pd.read_csv(tmp_path / "path.csv")
+    assert list(path.columns) == ["timestep", "episode", "x", "y", "task"] and len(path) == 120
+    assert set(path["task"]) <= {"forward", "backward"}
+
+
+def test_needs_a_scheduled_env():
+    with pytest.raises(ValueError, match="tasks"):
+        MultiTaskSafeSAC("MlpPolicy", gym.make("MinitaurReal-v0"))
