@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 from conftest import ZERO_ACTION
 
-from minitaur_env.robot import CONTROL_PERIOD_S
 from minitaur_env.scheduler import FOUR_TASKS, TWO_TASKS, centre_bearing, schedule_task, task_set
+from minitaur_env.testing import run_scripted as run_walker
 from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace, workspace_size
 
 EPS = 1e-6
@@ -62,29 +62,9 @@ def test_workspace_leaving_is_near_and_moving_out():
     assert not ws.leaving((0.5, 0.0), (0.01, 0.0))  # moving out, but far from the edge
 
 
-def scripted_step(env, speed=0.4, turn_rate=1.0, drift=0.0):
-    """Move the torso in the current task's direction (no learning): forward/backward at ``speed`` m/s, turns at
-    ``turn_rate`` rad/s, plus a sideways ``drift`` (m/s, to the robot's left) while walking."""
-    backend = env.unwrapped.backend
-    state = backend.read_state()
-    w1, _, w3 = env.unwrapped.task
-    heading = np.array([np.cos(state.yaw), np.sin(state.yaw)])
-    left = np.array([-heading[1], heading[0]])
-    step = CONTROL_PERIOD_S * (np.sign(w1) * speed * heading + (drift * left if w1 else 0.0))
-    backend.set_torso_pose(tuple(state.position[:2] + step), state.yaw + CONTROL_PERIOD_S * np.sign(w3) * turn_rate)
-    return env.step(ZERO_ACTION)
-
-
-def run_scripted(env, steps, **kwargs):
-    """Drive the env with the scripted walker for ``steps`` control steps; the path, the scheduled tasks, the effort."""
-    env.reset(seed=0)
-    path, tasks = [], []
-    for _ in range(steps):
-        _, _, terminated, truncated, info = scripted_step(env, **kwargs)
-        path.append((info["x"], info["y"]))
-        if terminated or truncated:
-            tasks.append(env.reset()[1]["task"])
-    return np.array(path), tasks, env.unwrapped.human_effort
+def run_scripted(env, steps, **walker):
+    path, tasks = run_walker(env, steps, **walker)
+    return path, tasks, env.unwrapped.human_effort
 
 
 @pytest.mark.parametrize("tasks", [2, 4])
