@@ -119,6 +119,16 @@ def test_counters_and_csv_agree_with_what_happened(tmp_path):
     assert set(path["task"]) <= {"forward", "backward"}
 
 
+def test_log_dir_gets_sb3_csv_logs_per_task_and_for_the_set(tmp_path):
+    model = MultiTaskSafeSAC("MlpPolicy", make_env(), seed=0, log_dir=tmp_path, learner_kwargs=LEARNER)
+    model.learn(120, callback=HumanEffortCallback(), log_interval=1)
+    overall = pd.read_csv(tmp_path / "progress.csv")
+    assert {"effort/falls", "effort/manual_resets", "effort/reset_time_s"} <= set(overall.columns)
+    for task in model.tasks:
+        progress = pd.read_csv(tmp_path / task / "progress.csv")
+        assert {"train/lambda", "train/safety_critic_loss", "rollout/safety_violation_rate"} <= set(progress.columns)
+
+
 def test_needs_a_scheduled_env():
     with pytest.raises(ValueError, match="tasks"):
         MultiTaskSafeSAC("MlpPolicy", gym.make("MinitaurReal-v0"))

@@ -35,6 +35,8 @@ class MultiTaskSafeSAC:
     :param gradient_steps: gradient steps per control step (the paper: 2)
     :param seed: seed of the first learner; the others get ``seed + 1``, ...
     :param verbose: SB3 verbosity
+    :param log_dir: folder for SB3's CSV logs: ``<log_dir>/<task>/progress.csv`` per learner (``train/lambda``, ...)
+        and ``<log_dir>/progress.csv`` for the set (the callbacks' ``effort/...`` keys); ``None``: no files
     :param learner_kwargs: keyword arguments of every learner (``learning_rate``, ``batch_size``, ...)
     """
 
@@ -47,6 +49,7 @@ class MultiTaskSafeSAC:
         gradient_steps: int = 2,
         seed: int | None = None,
         verbose: int = 0,
+        log_dir: str | Path | None = None,
         learner_kwargs: dict[str, Any] | None = None,
         _init_learners: bool = True,
     ) -> None:
@@ -66,6 +69,7 @@ class MultiTaskSafeSAC:
         self.seed = seed
         self.verbose = verbose
         self.learner_kwargs = dict(learner_kwargs or {})
+        self.log_dir = None if log_dir is None else Path(log_dir)
         self.learners: dict[str, BaseAlgorithm] = {}
         if _init_learners:
             for i, task in enumerate(self.tasks):
@@ -73,7 +77,8 @@ class MultiTaskSafeSAC:
                 self.learners[task] = learner_class(
                     policy, self.env, seed=task_seed, verbose=verbose, gradient_steps=gradient_steps, **self.learner_kwargs
                 )
-        self._logger = configure(None, ["stdout"] if verbose else [])
+        formats = ["stdout"] if verbose else []
+        self._logger = configure(None if self.log_dir is None else str(self.log_dir), formats + (["csv"] if self.log_dir else []))
         self._last_obs: np.ndarray | None = None
         self._task: str | None = None
 
@@ -116,11 +121,14 @@ class MultiTaskSafeSAC:
             self._last_obs = self.env.reset()
             self._task = self.env.reset_infos[0]["task"]
         for task, learner in self.learners.items():
+            if self.log_dir is not None:
+                learner.set_logger(configure(str(self.log_dir / task), (["stdout"] if self.verbose else []) + ["csv"]))
             learner._last_obs = self._last_obs  # noqa: SLF001 (SB3's rollout state, set as SB3's learn would)
             # reset_num_timesteps=False and a last observation: SB3 sets up the learner without resetting the robot.
             learner._setup_learn(total_timesteps, None, reset_num_timesteps=False, tb_log_name=task)  # noqa: SLF001
         callback.on_training_start(locals(), globals())
         every_step = TrainFreq(1, TrainFrequencyUnit.STEP)
+        episodes = 0
         while self.num_timesteps < total_timesteps:
             learner = self.learners[self._task]
             learner._last_obs = self._last_obs  # noqa: SLF001 (the robot's latest observation, whoever acted last)
@@ -140,7 +148,11 @@ class MultiTaskSafeSAC:
                 learner.train(gradient_steps=self.gradient_steps, batch_size=learner.batch_size)
             if rollout.n_episodes:
                 self._task = self.env.reset_infos[0]["task"]  # the scheduler's choice for the next episode
+                episodes += 1
+                if log_interval and episodes % log_interval == 0:
+                    self._logger.dump(step=self.num_timesteps)  # what callbacks recorded at the set's level
         callback.on_training_end()
+        self._logger.dump(step=self.num_timesteps)
         return self
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool) -> BaseCallback:
