@@ -16,6 +16,7 @@ class HumanEffort:
     :param manual_resets_stuck: a person put the robot upright because the stand-up failed
     :param boundary_truncations: episodes ended early near the workspace boundary
     :param time_limit_truncations: episodes ended by the time limit
+    :param task_switches: resets at which the scheduler changed the task
     :param stand_up_time_s: time spent by the stand-up controller (s)
     :param manual_reset_time_s: time spent on manual resets (s)
     """
@@ -27,6 +28,7 @@ class HumanEffort:
     manual_resets_stuck: int = 0
     boundary_truncations: int = 0
     time_limit_truncations: int = 0
+    task_switches: int = 0
     stand_up_time_s: float = 0.0
     manual_reset_time_s: float = 0.0
 

@@ -157,13 +157,11 @@ class MinitaurRealEnv(gym.Env):
         if not (isinstance(render_width, int) and isinstance(render_height, int) and render_width > 0 and render_height > 0):
             raise ValueError(f"render size must be positive integers, got {render_width!r} x {render_height!r}")
 
-        self._backend_name = backend
         self._terrain = get_terrain(terrain)
         self._workspace = Workspace(*workspace_size(workspace), tuple(map(float, workspace_center)), boundary_margin)
         self._episode_steps = int(round(episode_duration_s / CONTROL_PERIOD_S))
         self._task = task_vector(task)
         self._tasks = None if tasks is None else task_set(tasks)
-        self.task_switches = 0
         self._reward_scale = float(reward_scale)
         self._smoothness_weight = float(smoothness_weight)
         self._history_length = history_length
@@ -226,7 +224,7 @@ class MinitaurRealEnv(gym.Env):
         if self._tasks is not None:  # the scheduler picks the task after the robot has been stood up or carried back
             scheduled = task_vector(schedule_task(centre_bearing(state.position, state.yaw, self._workspace.center), self._tasks))
             switched = not np.array_equal(scheduled, self._task)
-            self.task_switches += switched
+            self.human_effort.task_switches += switched
             self._task = scheduled
         self._start_xy, self._start_yaw = state.position[:2].copy(), state.yaw
         self._last_xy, self._last_yaw = state.position[:2].copy(), state.yaw
@@ -244,7 +242,6 @@ class MinitaurRealEnv(gym.Env):
             "task": self._task_name,
             "task_vector": self._task.copy(),
             "task_switched": switched,
-            "task_switches": self.task_switches,
             "x": float(state.position[0]),
             "y": float(state.position[1]),
             "yaw": float(state.yaw),

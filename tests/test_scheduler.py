@@ -102,6 +102,6 @@ def test_reset_info_reports_the_scheduled_task_and_switches(make_env):
     env.unwrapped.backend.set_torso_pose((1.0, 0.0), 0.0)  # centre behind
     env.step(ZERO_ACTION)
     _, info = env.reset()
-    assert info["task"] == "backward" and info["task_switched"] and info["task_switches"] == 1
+    assert info["task"] == "backward" and info["task_switched"] and info["human_effort"]["task_switches"] == 1
     _, _, _, _, step_info = env.step(ZERO_ACTION)
     assert step_info["task"] == "backward"

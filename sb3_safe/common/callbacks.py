@@ -13,12 +13,12 @@ from stable_baselines3.common.callbacks import BaseCallback
 #: The env's human-effort counters (``info["human_effort"]``), counted per episode.
 EFFORT_COUNTERS = [
     "falls", "stand_ups", "stand_up_failures", "manual_resets_out_of_workspace", "manual_resets_stuck", "manual_resets",
-    "boundary_truncations", "time_limit_truncations", "stand_up_time_s", "manual_reset_time_s", "reset_time_s",
+    "boundary_truncations", "time_limit_truncations", "task_switches", "stand_up_time_s", "manual_reset_time_s", "reset_time_s",
 ]
 #: Columns of the episode table (``episodes.csv``), one row per finished episode.
 EPISODE_COLUMNS = [
     "episode", "task", "timestep", "steps", "return", "speed_m_s", "yaw_rate_rad_s", "end", "reset_kind",
-    "x_end", "y_end", "task_switched", *EFFORT_COUNTERS,
+    "x_end", "y_end", *EFFORT_COUNTERS,
 ]
 
 
@@ -57,7 +57,6 @@ class HumanEffortCallback(BaseCallback):
         self.episodes: list[dict[str, Any]] = []
         self.path: list[tuple[int, int, float, float, str]] = []
         self._running: dict[int, dict[str, Any]] = {}
-        self._last_task: str | None = None
         self._effort: dict[int, dict[str, float]] = {}  # the latest human_effort snapshot per env
 
     def _on_training_start(self) -> None:
@@ -106,10 +105,8 @@ class HumanEffortCallback(BaseCallback):
             "reset_kind": reset_info.get("reset_kind", ""),
             "x_end": info["x"],
             "y_end": info["y"],
-            "task_switched": self._last_task is not None and task != self._last_task,
             **{name: after.get(name, 0) - before.get(name, 0) for name in EFFORT_COUNTERS},
         }
-        self._last_task = task
         self.episodes.append(row)
         for name, value in self.summary().loc["total"].items():
             self.logger.record(f"effort/{name}", value)
@@ -121,7 +118,7 @@ class HumanEffortCallback(BaseCallback):
     def summary(self) -> pd.DataFrame:
         """Counters per task (rows) and in total (row ``total``)."""
         table = pd.DataFrame(self.episodes, columns=EPISODE_COLUMNS)
-        counters = table[["task", "steps", *EFFORT_COUNTERS]].assign(episodes=1, task_switches=table["task_switched"].astype(int))
+        counters = table[["task", "steps", *EFFORT_COUNTERS]].assign(episodes=1)
         per_task = counters.groupby("task").sum(numeric_only=True)
         per_task.loc["total"] = per_task.sum()
         return per_task
