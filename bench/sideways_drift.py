@@ -8,7 +8,7 @@ prints the distance walked along the start heading and the drift across it.
 
 Usage::
 
-    python -m bench.sideways_drift [--algo sac] [--steps 15000] [--eval-s 10] [--seed 0] [--threads 1]
+    python -m bench.sideways_drift [--algo sac] [--steps 15000] [--eval-s 10] [--seed 0] [--threads 1] [--reward-scale 1]
 """
 
 from __future__ import annotations
@@ -32,10 +32,11 @@ def main() -> None:
     parser.add_argument("--eval-s", type=float, default=10.0)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--reward-scale", type=float, default=1.0, help="the env's reward_scale")
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
-    env = gym.make("MinitaurReal-v0", workspace=(1000.0, 1000.0), task="forward")
+    env = gym.make("MinitaurReal-v0", workspace=(1000.0, 1000.0), task="forward", reward_scale=args.reward_scale)
     algo = SAC if args.algo == "sac" else SafeSAC
     model = algo("MlpPolicy", env, gradient_steps=2, seed=args.seed, learning_starts=1000)
     start = time.perf_counter()
@@ -54,7 +55,8 @@ def main() -> None:
     along = offset @ [np.cos(yaw0), np.sin(yaw0)]
     across = offset @ [-np.sin(yaw0), np.cos(yaw0)]
     effort = env.unwrapped.human_effort
-    print(f"{args.algo}, {args.steps} steps ({train_s / 60:.1f} min), seed {args.seed}; falls in training {effort.falls}")
+    print(f"{args.algo}, {args.steps} steps ({train_s / 60:.1f} min), seed {args.seed}, reward scale {args.reward_scale}; "
+          f"falls in training {effort.falls}")
     print(f"deterministic {args.eval_s:.0f} s episode ({'fell' if terminated else 'no fall'}): "
           f"{along:+.2f} m along the start heading ({along / args.eval_s:+.3f} m/s), {across:+.2f} m sideways, "
           f"heading change {np.rad2deg(info['yaw'] - yaw0):+.0f} deg")
