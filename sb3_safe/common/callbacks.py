@@ -71,7 +71,7 @@ class HumanEffortCallback(BaseCallback):
             run = self._running.setdefault(i, {"steps": 0, "return": 0.0, "speed": 0.0, "yaw_rate": 0.0})
             run["steps"] += 1
             run["return"] += float(reward)
-            run["speed"] += float(info.get("forward_velocity", 0.0)) * np.sign(self._direction(info))
+            run["speed"] += float(info.get("forward_velocity", 0.0)) * self._direction(info)
             run["yaw_rate"] += float(info.get("yaw_rate", 0.0))
             if self.path_every and self.num_timesteps % self.path_every == 0:
                 self.path.append((self.num_timesteps, len(self.episodes), info["x"], info["y"], info["task"]))

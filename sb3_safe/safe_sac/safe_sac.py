@@ -85,7 +85,7 @@ class SafeSAC(SAC):
         self.lambda_learning_rate = float(lambda_learning_rate)
         self.safety_gamma = safety_gamma
         self.lambda_tensor: th.Tensor | None = None
-        self.lambda_optimizer: th.optim.Adam | None = None
+        self.lambda_optimizer: th.optim.Optimizer | None = None
         self._violations = [0, 0]  # [steps with f_s < 0, steps] since the last log dump
         if _init_setup_model:
             self._setup_model()
