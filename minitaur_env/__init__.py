@@ -11,11 +11,12 @@ Importing it registers ``MinitaurReal-v0``::
 from gymnasium.envs.registration import register
 
 from minitaur_env.effort import HumanEffort
+from minitaur_env.scheduler import FOUR_TASKS, TWO_TASKS
 from minitaur_env.tasks import TASKS
 from minitaur_env.terrain import TERRAINS
-from minitaur_env.workspace import Workspace
+from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace
 
-__all__ = ["HumanEffort", "TASKS", "TERRAINS", "Workspace"]
+__all__ = ["FOUR_TASKS", "TASKS", "TERRAINS", "TWO_TASKS", "WORKSPACE_PRESETS", "HumanEffort", "Workspace"]
 
 # No max_episode_steps: the env enforces its own time limit (``episode_duration_s``), so that a user's duration
 # and the truncation reason stay in one place.
