@@ -22,6 +22,7 @@ import torch as th
 from stable_baselines3 import SAC
 
 import minitaur_env  # noqa: F401
+from minitaur_env.robot import CONTROL_PERIOD_S
 from sb3_safe import SafeSAC
 
 
@@ -46,19 +47,20 @@ def main() -> None:
     eval_env = gym.make("MinitaurReal-v0", workspace=(1000.0, 1000.0), task="forward", episode_duration_s=args.eval_s)
     obs, info = eval_env.reset(seed=args.seed)
     x0, y0, yaw0 = info["x"], info["y"], info["yaw"]
-    done = False
+    done, steps = False, 0
     while not done:
         action, _ = model.predict(obs, deterministic=True)
         obs, _, terminated, truncated, info = eval_env.step(action)
-        done = terminated or truncated
+        done, steps = terminated or truncated, steps + 1
+    walked_s = steps * CONTROL_PERIOD_S
     offset = np.array([info["x"] - x0, info["y"] - y0])
     along = offset @ [np.cos(yaw0), np.sin(yaw0)]
     across = offset @ [-np.sin(yaw0), np.cos(yaw0)]
     effort = env.unwrapped.human_effort
     print(f"{args.algo}, {args.steps} steps ({train_s / 60:.1f} min), seed {args.seed}, reward scale {args.reward_scale}; "
           f"falls in training {effort.falls}")
-    print(f"deterministic {args.eval_s:.0f} s episode ({'fell' if terminated else 'no fall'}): "
-          f"{along:+.2f} m along the start heading ({along / args.eval_s:+.3f} m/s), {across:+.2f} m sideways, "
+    print(f"deterministic episode of up to {args.eval_s:.0f} s: {'fell after' if terminated else 'no fall in'} {walked_s:.1f} s; "
+          f"{along:+.2f} m along the start heading ({along / walked_s:+.3f} m/s), {across:+.2f} m sideways, "
           f"heading change {np.rad2deg(info['yaw'] - yaw0):+.0f} deg")
 
 
