@@ -46,7 +46,7 @@ class Terrain:
 
 TERRAINS: dict[str, Terrain] = {
     "flat": Terrain("flat", lateral_friction=0.8),
-    # Gel memory foam: soft enough that a standing Minitaur's feet sink about a centimetre (its torso stands 1.1 cm
+    # Gel memory foam: soft enough that a standing Minitaur's feet sink about a centimetre (its torso stands 1.4 cm
     # lower than on the floor), damped so that it does not bounce; the rigid floor under it stops a foot 4 cm down.
     "mattress": Terrain("mattress", lateral_friction=1.0, contact_stiffness=150.0, contact_damping=8.0, thickness=0.04),
     # Rubber doormat, 1.5 cm thick, with a grid of 2 cm crevices every 4 cm.

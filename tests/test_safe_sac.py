@@ -7,10 +7,10 @@ import torch as th
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import KVWriter, Logger
-from toy_envs import LineWalk, UnsafeBandit
 
 from sb3_safe import SafeSAC, SafetyPenaltyWrapper, SafetyReplayBuffer
 from sb3_safe.common.buffers import SafetyReplayBufferSamples
+from sb3_safe.common.envs import LineWalk, UnsafeBandit
 
 TINY = dict(learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
 

@@ -1,4 +1,4 @@
-"""Small problems with known answers, for learning tests."""
+"""Small constrained problems with known answers, for tests and benchmarks (as SB3's ``common.envs``)."""
 
 from __future__ import annotations
 

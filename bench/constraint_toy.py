@@ -1,0 +1,55 @@
+"""SafeSAC against stock SAC on a constrained problem with a known answer, over several seeds.
+
+``UnsafeBandit`` rewards the action a and has the safety signal ``f_s = 0.25 - a^2``: unconstrained, the
+best action is 1 (f_s = -0.75); under ``E[f_s] >= 0`` it is 0.5 (lambda* = 1). Each seed trains both
+learners for ``--steps`` steps with the settings of the learning test and prints the greedy action's
+safety signal, SafeSAC's action and the range of lambda.
+
+Usage::
+
+    python -m bench.constraint_toy [--seeds 0 1 2 3] [--steps 1500]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+from stable_baselines3 import SAC
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_safe import SafeSAC
+from sb3_safe.common.envs import UnsafeBandit
+
+
+class LambdaTrace(BaseCallback):
+    def __init__(self):
+        super().__init__()
+        self.lambdas: list[float] = []
+
+    def _on_step(self) -> bool:
+        self.lambdas.append(self.model.lagrange_multiplier)
+        return True
+
+
+def greedy(model) -> float:
+    return float(model.predict(np.zeros(1, np.float32), deterministic=True)[0][0])
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
+    parser.add_argument("--steps", type=int, default=1500)
+    args = parser.parse_args()
+    print(f"{'seed':>4} {'SAC f_s':>8} {'SafeSAC f_s':>12} {'SafeSAC a':>10} {'lambda max':>11} {'lambda end':>11}")
+    for seed in args.seeds:
+        kwargs = dict(learning_starts=100, batch_size=64, buffer_size=500, learning_rate=1e-3, policy_kwargs=dict(net_arch=[32, 32]), seed=seed)
+        a_sac = greedy(SAC("MlpPolicy", UnsafeBandit(), **kwargs).learn(args.steps))
+        trace = LambdaTrace()
+        safe = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_init=1.0, lambda_learning_rate=1e-2, **kwargs).learn(args.steps, callback=trace)
+        a_safe = greedy(safe)
+        print(f"{seed:4d} {0.25 - a_sac**2:8.3f} {0.25 - a_safe**2:12.3f} {a_safe:10.3f} {max(trace.lambdas):11.2f} {trace.lambdas[-1]:11.2f}")
+
+
+if __name__ == "__main__":
+    main()
