@@ -132,3 +132,10 @@ def test_log_dir_gets_sb3_csv_logs_per_task_and_for_the_set(tmp_path):
 def test_needs_a_scheduled_env():
     with pytest.raises(ValueError, match="tasks"):
         MultiTaskSafeSAC("MlpPolicy", gym.make("MinitaurReal-v0"))
+
+
+def test_four_tasks_with_a_progress_bar():
+    env = gym.make("MinitaurReal-v0", tasks=4, workspace="small", episode_duration_s=0.3)
+    model = MultiTaskSafeSAC("MlpPolicy", env, seed=0, learner_kwargs=LEARNER)
+    model.learn(60, progress_bar=True)
+    assert set(model.learners) == {"forward", "backward", "left", "right"} and model.num_timesteps == 60
