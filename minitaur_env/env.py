@@ -64,7 +64,7 @@ class MinitaurRealEnv(gym.Env):
 
     ``R0`` is the torso's yaw rotation when the episode began, ``a_dd`` the second difference of the
     desired motor angles (rad per step^2). ``info`` carries ``reward_displacement``, ``reward_turn``,
-    ``reward_smoothness`` (a cost, <= 0), the safety signal ``safety`` =
+    ``reward_smoothness`` and ``reward_drift`` (costs, <= 0; the drift cost is 0 unless ``drift_weight`` is set), the safety signal ``safety`` =
     ``min(pi/12 - |pitch|, pi/6 - |roll|)`` (positive is safe), the task-frame velocities
     ``forward_velocity``, ``lateral_velocity`` (m/s), ``yaw_rate`` (rad/s), and ``x``, ``y``, ``yaw``.
 
@@ -97,6 +97,8 @@ class MinitaurRealEnv(gym.Env):
       ``4`` (and turn left, turn right): at every reset the scheduler picks the task whose sector of directions
       holds the workspace centre, seen from the robot (reset ``info["task"]``, ``"task_switched"``).
     - ``reward_scale``, ``smoothness_weight`` (0.001), ``history_length`` (6).
+    - ``drift_weight`` (0): an optional cost, not in the paper, on displacement across the task's walking direction
+      (``info["reward_drift"]``), against gaits that drift sideways out of the workspace.
     - ``swing_range``, ``extension_range``: the leg model's reach (rad), 0.5 each.
     - ``filter_cutoff_hz``: the action filter's cutoff, 5 Hz.
     - ``fall_tilt`` (rad, pi/4), ``fall_height`` (m, 0.08).
@@ -120,6 +122,7 @@ class MinitaurRealEnv(gym.Env):
         tasks: int | Sequence[str] | None = None,
         reward_scale: float = 1.0,
         smoothness_weight: float = 0.001,
+        drift_weight: float = 0.0,
         history_length: int = 6,
         swing_range: float = 0.5,
         extension_range: float = 0.5,
@@ -146,8 +149,9 @@ class MinitaurRealEnv(gym.Env):
         for name, value in dict(reward_scale=reward_scale, fall_height=fall_height).items():
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be positive, got {value!r}")
-        if not (np.isfinite(smoothness_weight) and smoothness_weight >= 0):
-            raise ValueError(f"smoothness_weight must be non-negative, got {smoothness_weight!r}")
+        for name, value in dict(smoothness_weight=smoothness_weight, drift_weight=drift_weight).items():
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be non-negative, got {value!r}")
         if not (isinstance(history_length, int) and history_length >= 1):
             raise ValueError(f"history_length must be a positive integer, got {history_length!r}")
         if not np.pi / 6 < fall_tilt < np.pi:
@@ -164,6 +168,7 @@ class MinitaurRealEnv(gym.Env):
         self._tasks = None if tasks is None else task_set(tasks)
         self._reward_scale = float(reward_scale)
         self._smoothness_weight = float(smoothness_weight)
+        self._drift_weight = float(drift_weight)
         self._history_length = history_length
         self._leg_model = LegModel(swing_range, extension_range)
         self._filter = ButterworthFilter(filter_cutoff_hz, CONTROL_FREQUENCY_HZ)
@@ -311,7 +316,9 @@ class MinitaurRealEnv(gym.Env):
     def _get_rew(self, state: RobotState, acceleration: np.ndarray) -> tuple[float, dict[str, Any]]:
         displacement = state.position[:2] - self._last_xy
         yaw_change = wrap_angle(state.yaw - self._last_yaw)
-        terms = task_reward_terms(self._task, self._start_yaw, displacement, yaw_change, acceleration, self._smoothness_weight)
+        terms = task_reward_terms(
+            self._task, self._start_yaw, displacement, yaw_change, acceleration, self._smoothness_weight, self._drift_weight
+        )
         reward = self._reward_scale * sum(terms.values())
         cos, sin = np.cos(self._start_yaw), np.sin(self._start_yaw)
         info = {

@@ -50,6 +50,7 @@ def task_reward_terms(
     yaw_change: float,
     desired_acceleration: np.ndarray,
     smoothness_weight: float = 0.001,
+    drift_weight: float = 0.0,
 ) -> dict[str, float]:
     """The terms of the paper's reward for one control step:
 
@@ -61,13 +62,21 @@ def task_reward_terms(
     :param yaw_change: torso yaw change over the step, wrapped (rad)
     :param desired_acceleration: second difference of the desired motor angles (rad per step^2)
     :param smoothness_weight: weight of the action-smoothness cost
-    :return: ``reward_displacement``, ``reward_turn`` and ``reward_smoothness`` (a cost, <= 0)
+    :param drift_weight: weight of an optional drift cost, not in the paper: the displacement (m) across the
+        task's walking direction [w1, w2], or all of it for a turn task, which should stay in place
+    :return: ``reward_displacement``, ``reward_turn``, ``reward_smoothness`` and ``reward_drift`` (costs, <= 0)
     """
     cos, sin = np.cos(start_yaw), np.sin(start_yaw)
     # R0^-1 (x_t - x_{t-1}): the displacement in the frame the robot had when the episode began.
     local = np.array([cos * displacement[0] + sin * displacement[1], -sin * displacement[0] + cos * displacement[1]])
+    walk = task[:2]
+    if np.any(walk):
+        across = abs(float(local[0] * walk[1] - local[1] * walk[0])) / float(np.hypot(*walk))
+    else:
+        across = float(np.hypot(*local))
     return {
-        "reward_displacement": float(task[:2] @ local),
+        "reward_displacement": float(walk @ local),
         "reward_turn": float(task[2] * yaw_change),
         "reward_smoothness": -smoothness_weight * float(desired_acceleration @ desired_acceleration),
+        "reward_drift": -drift_weight * across,
     }

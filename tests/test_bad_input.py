@@ -56,6 +56,7 @@ def test_backend_refuses_unsafe_motor_targets(targets):
         (dict(substeps=0), "substeps"),
         (dict(swing_range=2.0), "swing_range"),
         (dict(reward_scale=0.0), "reward_scale"),
+        (dict(drift_weight=-1.0), "drift_weight"),
         (dict(history_length=0), "history_length"),
     ],
 )

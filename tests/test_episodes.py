@@ -91,6 +91,16 @@ def test_reward_terms_follow_the_papers_equation():
     assert terms["reward_smoothness"] == pytest.approx(-0.001 * 8 * 0.25)
 
 
+@pytest.mark.parametrize("task", ["forward", "backward"])
+def test_drift_cost_counts_only_the_sideways_part_and_is_off_by_default(task):
+    terms = task_reward_terms(np.array([1.0, 0.0, 0.0]) * (1 if task == "forward" else -1), np.pi / 2,
+                              np.array([0.03, 0.05]), 0.0, np.zeros(8), drift_weight=2.0)
+    assert terms["reward_drift"] == pytest.approx(-2.0 * 0.03)  # heading +y: the x part is sideways
+    assert task_reward_terms(np.array([1.0, 0.0, 0.0]), 0.0, np.array([0.0, 0.05]), 0.0, np.zeros(8))["reward_drift"] == 0.0
+    turn = task_reward_terms(np.array([0.0, 0.0, 0.5]), 0.0, np.array([0.03, 0.04]), 0.0, np.zeros(8), drift_weight=1.0)
+    assert turn["reward_drift"] == pytest.approx(-0.05)  # a turn should stay in place
+
+
 def test_smoothness_cost_is_negative_for_jerky_actions_and_zero_for_constant_ones(make_env):
     env = make_env()
     env.reset(seed=0)
