@@ -16,9 +16,9 @@ from minitaur_env.backends.sim import MotorModel, PyBulletBackend
 from minitaur_env.effort import HumanEffort
 from minitaur_env.robot import CONTROL_FREQUENCY_HZ, CONTROL_PERIOD_S, GYRO_RANGE_RAD_S, NUM_MOTORS, safety_signal, torso_tilt
 from minitaur_env.standup import StandUpController
-from minitaur_env.tasks import task_name, task_reward_terms, task_vector, wrap_angle
-from minitaur_env.terrain import get_terrain
 from minitaur_env.scheduler import centre_bearing, schedule_task, task_set
+from minitaur_env.tasks import task_name, task_reward_terms, task_vector, to_frame, wrap_angle
+from minitaur_env.terrain import get_terrain
 from minitaur_env.workspace import Workspace, workspace_size
 
 BACKENDS = ("sim", "hardware")
@@ -64,7 +64,8 @@ class MinitaurRealEnv(gym.Env):
 
     ``R0`` is the torso's yaw rotation when the episode began, ``a_dd`` the second difference of the
     desired motor angles (rad per step^2). ``info`` carries ``reward_displacement``, ``reward_turn``,
-    ``reward_smoothness`` and ``reward_drift`` (costs, <= 0; the drift cost is 0 unless ``drift_weight`` is set), the safety signal ``safety`` =
+    ``reward_smoothness`` and ``reward_drift`` (costs, <= 0; the drift cost is 0 unless ``drift_weight`` is
+    set), the safety signal ``safety`` =
     ``min(pi/12 - |pitch|, pi/6 - |roll|)`` (positive is safe), the task-frame velocities
     ``forward_velocity``, ``lateral_velocity`` (m/s), ``yaw_rate`` (rad/s), and ``x``, ``y``, ``yaw``.
 
@@ -314,19 +315,17 @@ class MinitaurRealEnv(gym.Env):
         return np.concatenate(self._history)
 
     def _get_rew(self, state: RobotState, acceleration: np.ndarray) -> tuple[float, dict[str, Any]]:
-        displacement = state.position[:2] - self._last_xy
+        # R0^-1 (x_t - x_{t-1}): the displacement in the frame the robot had when the episode began.
+        displacement = to_frame(state.position[:2] - self._last_xy, self._start_yaw)
         yaw_change = wrap_angle(state.yaw - self._last_yaw)
-        terms = task_reward_terms(
-            self._task, self._start_yaw, displacement, yaw_change, acceleration, self._smoothness_weight, self._drift_weight
-        )
+        terms = task_reward_terms(self._task, displacement, yaw_change, acceleration, self._smoothness_weight, self._drift_weight)
         reward = self._reward_scale * sum(terms.values())
-        cos, sin = np.cos(self._start_yaw), np.sin(self._start_yaw)
         info = {
             **terms,
             "task": self._task_name,
             "safety": safety_signal(state.roll, state.pitch),
-            "forward_velocity": float(cos * displacement[0] + sin * displacement[1]) / CONTROL_PERIOD_S,
-            "lateral_velocity": float(-sin * displacement[0] + cos * displacement[1]) / CONTROL_PERIOD_S,
+            "forward_velocity": float(displacement[0]) / CONTROL_PERIOD_S,
+            "lateral_velocity": float(displacement[1]) / CONTROL_PERIOD_S,
             "yaw_rate": yaw_change / CONTROL_PERIOD_S,
             "x": float(state.position[0]),
             "y": float(state.position[1]),

@@ -11,6 +11,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from minitaur_env.tasks import to_frame
+
 TWO_TASKS = ("forward", "backward")
 FOUR_TASKS = ("forward", "backward", "left", "right")
 TASK_SETS: dict[int, tuple[str, ...]] = {2: TWO_TASKS, 4: FOUR_TASKS}
@@ -34,10 +36,7 @@ def task_set(tasks: int | Sequence[str]) -> tuple[str, ...]:
 
 def centre_bearing(position: Sequence[float], yaw: float, centre: Sequence[float]) -> float:
     """Direction (rad, in (-pi, pi], 0 ahead, positive to the left) of ``centre`` seen from the robot."""
-    dx, dy = centre[0] - position[0], centre[1] - position[1]
-    # Rotate the world offset by -yaw: R0^-1 (c - x).
-    ahead = np.cos(yaw) * dx + np.sin(yaw) * dy
-    left = -np.sin(yaw) * dx + np.cos(yaw) * dy
+    ahead, left = to_frame((centre[0] - position[0], centre[1] - position[1]), yaw)
     return float(np.arctan2(left, ahead))
 
 

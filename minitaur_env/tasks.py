@@ -43,9 +43,14 @@ def wrap_angle(angle: float) -> float:
     return float((angle + np.pi) % (2 * np.pi) - np.pi)
 
 
+def to_frame(vector: Sequence[float] | np.ndarray, yaw: float) -> np.ndarray:
+    """A horizontal world vector in the frame of a robot facing ``yaw``: (ahead, left). This is ``R^-1 v``."""
+    cos, sin = np.cos(yaw), np.sin(yaw)
+    return np.array([cos * vector[0] + sin * vector[1], -sin * vector[0] + cos * vector[1]])
+
+
 def task_reward_terms(
     task: np.ndarray,
-    start_yaw: float,
     displacement: np.ndarray,
     yaw_change: float,
     desired_acceleration: np.ndarray,
@@ -57,8 +62,7 @@ def task_reward_terms(
     ``r = [w1, w2] . R0^-1 (x_t - x_{t-1}) + w3 (yaw_t - yaw_{t-1}) - 0.001 |a_dd|^2``
 
     :param task: task vector w
-    :param start_yaw: torso yaw at the start of the episode (R0 is the rotation by it)
-    :param displacement: torso displacement in the world's horizontal plane over the step (m)
+    :param displacement: the step's torso displacement in the start frame, ``R0^-1 (x_t - x_{t-1})`` (m; see :func:`to_frame`)
     :param yaw_change: torso yaw change over the step, wrapped (rad)
     :param desired_acceleration: second difference of the desired motor angles (rad per step^2)
     :param smoothness_weight: weight of the action-smoothness cost
@@ -66,16 +70,13 @@ def task_reward_terms(
         task's walking direction [w1, w2], or all of it for a turn task, which should stay in place
     :return: ``reward_displacement``, ``reward_turn``, ``reward_smoothness`` and ``reward_drift`` (costs, <= 0)
     """
-    cos, sin = np.cos(start_yaw), np.sin(start_yaw)
-    # R0^-1 (x_t - x_{t-1}): the displacement in the frame the robot had when the episode began.
-    local = np.array([cos * displacement[0] + sin * displacement[1], -sin * displacement[0] + cos * displacement[1]])
     walk = task[:2]
     if np.any(walk):
-        across = abs(float(local[0] * walk[1] - local[1] * walk[0])) / float(np.hypot(*walk))
+        across = abs(float(displacement[0] * walk[1] - displacement[1] * walk[0])) / float(np.hypot(*walk))
     else:
-        across = float(np.hypot(*local))
+        across = float(np.hypot(*displacement))
     return {
-        "reward_displacement": float(walk @ local),
+        "reward_displacement": float(walk @ displacement),
         "reward_turn": float(task[2] * yaw_change),
         "reward_smoothness": -smoothness_weight * float(desired_acceleration @ desired_acceleration),
         "reward_drift": -drift_weight * across,

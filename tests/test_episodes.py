@@ -5,7 +5,7 @@ import pytest
 from conftest import ZERO_ACTION, run_until_done, tip_over
 
 from minitaur_env.robot import CONTROL_PERIOD_S
-from minitaur_env.tasks import task_reward_terms
+from minitaur_env.tasks import task_reward_terms, to_frame
 
 
 def test_standing_action_stays_upright_and_safe_for_a_whole_episode(make_env):
@@ -84,20 +84,23 @@ def test_yaw_change_earns_w3_dyaw(make_env, task, w3):
 
 
 def test_reward_terms_follow_the_papers_equation():
-    terms = task_reward_terms(np.array([1.0, 0.0, 0.0]), np.pi / 2, np.array([0.0, 0.1]), 0.0, np.zeros(8))
-    assert terms["reward_displacement"] == pytest.approx(0.1)  # along the start heading (+y), rotated by R0^-1
-    terms = task_reward_terms(np.array([0.0, 0.0, 0.5]), 0.0, np.zeros(2), 0.3, np.full(8, 0.5))
+    # Facing +y at the start, a world step along +y is straight ahead in the start frame.
+    local = to_frame(np.array([0.0, 0.1]), np.pi / 2)
+    np.testing.assert_allclose(local, [0.1, 0.0], atol=1e-12)
+    terms = task_reward_terms(np.array([1.0, 0.0, 0.0]), local, 0.0, np.zeros(8))
+    assert terms["reward_displacement"] == pytest.approx(0.1)
+    terms = task_reward_terms(np.array([0.0, 0.0, 0.5]), np.zeros(2), 0.3, np.full(8, 0.5))
     assert terms["reward_turn"] == pytest.approx(0.15)
     assert terms["reward_smoothness"] == pytest.approx(-0.001 * 8 * 0.25)
 
 
 @pytest.mark.parametrize("task", ["forward", "backward"])
 def test_drift_cost_counts_only_the_sideways_part_and_is_off_by_default(task):
-    terms = task_reward_terms(np.array([1.0, 0.0, 0.0]) * (1 if task == "forward" else -1), np.pi / 2,
-                              np.array([0.03, 0.05]), 0.0, np.zeros(8), drift_weight=2.0)
-    assert terms["reward_drift"] == pytest.approx(-2.0 * 0.03)  # heading +y: the x part is sideways
-    assert task_reward_terms(np.array([1.0, 0.0, 0.0]), 0.0, np.array([0.0, 0.05]), 0.0, np.zeros(8))["reward_drift"] == 0.0
-    turn = task_reward_terms(np.array([0.0, 0.0, 0.5]), 0.0, np.array([0.03, 0.04]), 0.0, np.zeros(8), drift_weight=1.0)
+    w = np.array([1.0, 0.0, 0.0]) * (1 if task == "forward" else -1)
+    terms = task_reward_terms(w, np.array([0.05, -0.03]), 0.0, np.zeros(8), drift_weight=2.0)
+    assert terms["reward_drift"] == pytest.approx(-2.0 * 0.03)  # only the part across the walking direction
+    assert task_reward_terms(w, np.array([0.0, 0.05]), 0.0, np.zeros(8))["reward_drift"] == 0.0  # off by default
+    turn = task_reward_terms(np.array([0.0, 0.0, 0.5]), np.array([0.03, 0.04]), 0.0, np.zeros(8), drift_weight=1.0)
     assert turn["reward_drift"] == pytest.approx(-0.05)  # a turn should stay in place
 
 
