@@ -124,9 +124,14 @@ def test_log_dir_gets_sb3_csv_logs_per_task_and_for_the_set(tmp_path):
     model.learn(120, callback=HumanEffortCallback(), log_interval=1)
     overall = pd.read_csv(tmp_path / "progress.csv")
     assert {"effort/falls", "effort/manual_resets", "effort/reset_time_s"} <= set(overall.columns)
+    rows = {}
     for task in model.tasks:
         progress = pd.read_csv(tmp_path / task / "progress.csv")
         assert {"train/lambda", "train/safety_critic_loss", "rollout/safety_violation_rate"} <= set(progress.columns)
+        rows[task] = len(progress)
+    model.learn(60, log_interval=1)  # a second learn() appends to the logs, it does not start them afresh
+    assert sum(len(pd.read_csv(tmp_path / task / "progress.csv")) for task in model.tasks) > sum(rows.values())
+    assert len(pd.read_csv(tmp_path / "progress.csv")) > len(overall)
 
 
 def test_needs_a_scheduled_env():

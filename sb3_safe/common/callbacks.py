@@ -108,9 +108,10 @@ class HumanEffortCallback(BaseCallback):
             **{name: after.get(name, 0) - before.get(name, 0) for name in EFFORT_COUNTERS},
         }
         self.episodes.append(row)
-        for name, value in self.summary().loc["total"].items():
+        summary = self.summary()
+        for name, value in summary.loc["total"].items():
             self.logger.record(f"effort/{name}", value)
-        for name, value in self.summary().loc[task].items():
+        for name, value in summary.loc[task].items():
             self.logger.record(f"effort/{task}/{name}", value)
         if self.log_dir is not None and len(self.episodes) % self.save_every_episodes == 0:
             self.save()

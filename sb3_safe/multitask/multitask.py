@@ -77,10 +77,20 @@ class MultiTaskSafeSAC:
                 self.learners[task] = learner_class(
                     policy, self.env, seed=task_seed, verbose=verbose, gradient_steps=gradient_steps, **self.learner_kwargs
                 )
-        formats = ["stdout"] if verbose else []
-        self._logger = configure(None if self.log_dir is None else str(self.log_dir), formats + (["csv"] if self.log_dir else []))
+        self._logger = self._make_logger(self.log_dir)
+        self._configure_learner_loggers()
         self._last_obs: np.ndarray | None = None
         self._task: str | None = None
+
+    def _make_logger(self, folder: Path | None) -> Logger:
+        formats = ["stdout"] if self.verbose else []
+        return configure(None if folder is None else str(folder), formats + (["csv"] if folder is not None else []))
+
+    def _configure_learner_loggers(self) -> None:
+        # Once per learner, not per learn() call: SB3's CSV writer truncates its file when it is opened.
+        if self.log_dir is not None:
+            for task, learner in self.learners.items():
+                learner.set_logger(self._make_logger(self.log_dir / task))
 
     # --- What SB3 callbacks expect of a model ---------------------------------------------------------------------
 
@@ -121,8 +131,6 @@ class MultiTaskSafeSAC:
             self._last_obs = self.env.reset()
             self._task = self.env.reset_infos[0]["task"]
         for task, learner in self.learners.items():
-            if self.log_dir is not None:
-                learner.set_logger(configure(str(self.log_dir / task), (["stdout"] if self.verbose else []) + ["csv"]))
             learner._last_obs = self._last_obs  # noqa: SLF001 (SB3's rollout state, set as SB3's learn would)
             # reset_num_timesteps=False and a last observation: SB3 sets up the learner without resetting the robot.
             learner._setup_learn(total_timesteps, None, reset_num_timesteps=False, tb_log_name=task)  # noqa: SLF001
@@ -187,8 +195,18 @@ class MultiTaskSafeSAC:
         (path / "multitask.json").write_text(json.dumps(meta, indent=2))
 
     @classmethod
-    def load(cls, path: str | Path, env: GymEnv, learner_class: type[BaseAlgorithm] = SafeSAC, verbose: int = 0) -> MultiTaskSafeSAC:
-        """Load a saved set onto ``env``, replay buffers included where they were saved."""
+    def load(
+        cls,
+        path: str | Path,
+        env: GymEnv,
+        learner_class: type[BaseAlgorithm] = SafeSAC,
+        verbose: int = 0,
+        log_dir: str | Path | None = None,
+    ) -> MultiTaskSafeSAC:
+        """Load a saved set onto ``env``, replay buffers included where they were saved.
+
+        :param log_dir: where to write the SB3 CSV logs from now on (a new folder: SB3's CSV writer starts its files afresh)
+        """
         path = Path(path)
         meta_file = path / "multitask.json"
         if not meta_file.exists():
@@ -197,10 +215,11 @@ class MultiTaskSafeSAC:
         if meta["learner_class"] != learner_class.__name__:
             raise ValueError(f"{path} holds {meta['learner_class']} learners, not {learner_class.__name__}")
         model = cls("MlpPolicy", env, tasks=tuple(meta["tasks"]), learner_class=learner_class, gradient_steps=meta["gradient_steps"],
-                    seed=meta["seed"], verbose=verbose, _init_learners=False)
+                    seed=meta["seed"], verbose=verbose, log_dir=log_dir, _init_learners=False)
         for task in model.tasks:
             model.learners[task] = learner_class.load(path / f"{task}.zip", env=model.env)
             buffer = path / f"{task}_buffer.pkl"
             if buffer.exists():
                 model.learners[task].load_replay_buffer(buffer)
+        model._configure_learner_loggers()
         return model
