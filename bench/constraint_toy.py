@@ -43,12 +43,23 @@ def main() -> None:
     args = parser.parse_args()
     print(f"{'seed':>4} {'SAC f_s':>8} {'SafeSAC f_s':>12} {'SafeSAC a':>10} {'lambda max':>11} {'lambda end':>11}")
     for seed in args.seeds:
-        kwargs = dict(learning_starts=100, batch_size=64, buffer_size=500, learning_rate=1e-3, policy_kwargs=dict(net_arch=[32, 32]), seed=seed)
+        kwargs = dict(
+            learning_starts=100,
+            batch_size=64,
+            buffer_size=500,
+            learning_rate=1e-3,
+            policy_kwargs=dict(net_arch=[32, 32]),
+            seed=seed,
+        )
         a_sac = greedy(SAC("MlpPolicy", UnsafeBandit(), **kwargs).learn(args.steps))
         trace = LambdaTrace()
-        safe = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_init=1.0, lambda_learning_rate=1e-2, **kwargs).learn(args.steps, callback=trace)
-        a_safe = greedy(safe)
-        print(f"{seed:4d} {0.25 - a_sac**2:8.3f} {0.25 - a_safe**2:12.3f} {a_safe:10.3f} {max(trace.lambdas):11.2f} {trace.lambdas[-1]:11.2f}")
+        safe = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_init=1.0, lambda_learning_rate=1e-2, **kwargs)
+        a_safe = greedy(safe.learn(args.steps, callback=trace))
+        lambdas = trace.lambdas
+        print(
+            f"{seed:4d} {0.25 - a_sac**2:8.3f} {0.25 - a_safe**2:12.3f} {a_safe:10.3f} "
+            f"{max(lambdas):11.2f} {lambdas[-1]:11.2f}"
+        )
 
 
 if __name__ == "__main__":

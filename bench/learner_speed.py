@@ -68,11 +68,10 @@ def main() -> None:
     if args.threads:
         th.set_num_threads(args.threads)
 
-    common = dict(batch_size=args.batch_size, buffer_size=20_000, learning_starts=0, policy_kwargs=dict(net_arch=[256, 256]), seed=0)
-    sac = SAC("MlpPolicy", MinitaurShapedEnv(), **common)
-    safe = SafeSAC(
-        "MlpPolicy", MinitaurShapedEnv(), **{**common, "policy_kwargs": dict(net_arch=[256, 256], n_safety_critics=args.n_safety_critics)}
-    )
+    common = dict(batch_size=args.batch_size, buffer_size=20_000, learning_starts=0, seed=0)
+    sac = SAC("MlpPolicy", MinitaurShapedEnv(), policy_kwargs=dict(net_arch=[256, 256]), **common)
+    safety_critics = dict(net_arch=[256, 256], n_safety_critics=args.n_safety_critics)
+    safe = SafeSAC("MlpPolicy", MinitaurShapedEnv(), policy_kwargs=safety_critics, **common)
     for model in (sac, safe):
         model.set_logger(configure(None, []))  # train() records its losses; keep them quiet
         fill(model, 5_000, np.random.default_rng(0))
@@ -82,10 +81,13 @@ def main() -> None:
         sac_ms.append(ms_per_gradient_step(sac, args.steps))
         safe_ms.append(ms_per_gradient_step(safe, args.steps))
     sac_t, safe_t = float(np.median(sac_ms)), float(np.median(safe_ms))
-    print(f"networks 256-256, batch {args.batch_size}, torch threads {th.get_num_threads()}, "
-          f"{args.rounds} rounds x {args.steps} gradient steps, median")
+    print(
+        f"networks 256-256, batch {args.batch_size}, torch threads {th.get_num_threads()}, "
+        f"{args.rounds} rounds x {args.steps} gradient steps, median"
+    )
     print(f"stock SB3 SAC   : {sac_t:6.2f} ms per gradient step")
-    print(f"SafeSAC ({args.n_safety_critics} safety critic{'s' if args.n_safety_critics > 1 else ''}): {safe_t:6.2f} ms per gradient step")
+    critics = f"{args.n_safety_critics} safety critic{'s' if args.n_safety_critics > 1 else ''}"
+    print(f"SafeSAC ({critics}): {safe_t:6.2f} ms per gradient step")
     print(f"SafeSAC / SAC   : {safe_t / sac_t:.3f}x (goal <= 1.3x); 2 steps per 50 Hz control step: {2 * safe_t:.1f} of 20 ms")
 
 

@@ -34,8 +34,19 @@ def main() -> None:
     model.learn(args.steps, callback=effort)
     minutes = (time.perf_counter() - start) / 60
     print(f"{args.steps} control steps, tasks={args.tasks}, workspace {args.workspace}, seed {args.seed}: {minutes:.1f} min")
-    columns = ["episodes", "steps", "falls", "stand_ups", "stand_up_failures", "manual_resets_out_of_workspace",
-               "manual_resets_stuck", "boundary_truncations", "time_limit_truncations", "task_switches", "reset_time_s"]
+    columns = [
+        "episodes",
+        "steps",
+        "falls",
+        "stand_ups",
+        "stand_up_failures",
+        "manual_resets_out_of_workspace",
+        "manual_resets_stuck",
+        "boundary_truncations",
+        "time_limit_truncations",
+        "task_switches",
+        "reset_time_s",
+    ]
     with pd.option_context("display.width", 200, "display.max_columns", 20):
         print(effort.summary()[columns].to_string())
 

@@ -57,11 +57,16 @@ def main() -> None:
     along = offset @ [np.cos(yaw0), np.sin(yaw0)]
     across = offset @ [-np.sin(yaw0), np.cos(yaw0)]
     effort = env.unwrapped.human_effort
-    print(f"{args.algo}, {args.steps} steps ({train_s / 60:.1f} min), seed {args.seed}, reward scale {args.reward_scale}; "
-          f"falls in training {effort.falls}")
-    print(f"deterministic episode of up to {args.eval_s:.0f} s: {'fell after' if terminated else 'no fall in'} {walked_s:.1f} s; "
-          f"{along:+.2f} m along the start heading ({along / walked_s:+.3f} m/s), {across:+.2f} m sideways, "
-          f"heading change {np.rad2deg(info['yaw'] - yaw0):+.0f} deg")
+    print(
+        f"{args.algo}, {args.steps} steps ({train_s / 60:.1f} min), seed {args.seed}, reward scale {args.reward_scale}; "
+        f"falls in training {effort.falls}"
+    )
+    ending = "fell after" if terminated else "no fall in"
+    print(
+        f"deterministic episode of up to {args.eval_s:.0f} s: {ending} {walked_s:.1f} s; "
+        f"{along:+.2f} m along the start heading ({along / walked_s:+.3f} m/s), {across:+.2f} m sideways, "
+        f"heading change {np.rad2deg(info['yaw'] - yaw0):+.0f} deg"
+    )
 
 
 if __name__ == "__main__":

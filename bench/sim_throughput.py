@@ -66,7 +66,8 @@ def main() -> None:
     env = gym.make("MinitaurReal-v0", terrain=args.terrain, substeps=args.substeps)
     env.reset(seed=0)
     env.action_space.seed(0)
-    bare = gym.make("MinitaurReal-v0", terrain=args.terrain, substeps=args.substeps).unwrapped  # its own world, driven directly
+    # A world of its own, driven directly by the bare loop.
+    bare = gym.make("MinitaurReal-v0", terrain=args.terrain, substeps=args.substeps).unwrapped
     rng = np.random.default_rng(0)
     env_rates, bare_rates, resets = [], [], 0
     for _ in range(args.rounds):

@@ -40,9 +40,11 @@ def main() -> None:
         start, end = stand(backend, args.seconds)
         contacts = backend.foot_contact_heights()
         creep = np.linalg.norm(end.position[:2] - start.position[:2])
-        print(f"  {name:9s}: torso {end.position[2]:.3f} m; contacts {len(contacts)} at {contacts.min() * 100:+.2f} .. "
-              f"{contacts.max() * 100:+.2f} cm (median {np.median(contacts) * 100:+.2f}); motors {end.motor_angles.mean():.2f} rad; "
-              f"creep {creep * 100:.1f} cm")
+        low, median, high = np.percentile(contacts, [0, 50, 100]) * 100
+        print(
+            f"  {name:9s}: torso {end.position[2]:.3f} m; contacts {len(contacts)} at {low:+.2f} .. {high:+.2f} cm "
+            f"(median {median:+.2f}); motors {end.motor_angles.mean():.2f} rad; creep {creep * 100:.1f} cm"
+        )
         backend.close()
     print("creep on flat ground by physics setting")
     for substeps, iterations in [(5, 50), (10, 50), (5, 100), (2, 50)]:
@@ -50,8 +52,10 @@ def main() -> None:
         backend.bullet_client.setPhysicsEngineParameter(numSolverIterations=iterations)
         start, end = stand(backend, args.seconds)
         creep = end.position[:2] - start.position[:2]
-        print(f"  substeps {substeps:2d}, solver iterations {iterations:3d}: creep {np.linalg.norm(creep) * 100:.1f} cm "
-              f"({creep[0] * 100:+.1f}, {creep[1] * 100:+.1f})")
+        print(
+            f"  substeps {substeps:2d}, solver iterations {iterations:3d}: creep {np.linalg.norm(creep) * 100:.1f} cm "
+            f"({creep[0] * 100:+.1f}, {creep[1] * 100:+.1f})"
+        )
         backend.close()
 
 

@@ -15,8 +15,8 @@ from minitaur_env.backends.base import RobotBackend, RobotState
 from minitaur_env.backends.sim import MotorModel, PyBulletBackend
 from minitaur_env.effort import HumanEffort
 from minitaur_env.robot import CONTROL_FREQUENCY_HZ, CONTROL_PERIOD_S, GYRO_RANGE_RAD_S, NUM_MOTORS, safety_signal, torso_tilt
-from minitaur_env.standup import StandUpController
 from minitaur_env.scheduler import centre_bearing, schedule_task, task_set
+from minitaur_env.standup import StandUpController
 from minitaur_env.tasks import task_name, task_reward_terms, task_vector, to_frame, wrap_angle
 from minitaur_env.terrain import get_terrain
 from minitaur_env.workspace import Workspace, workspace_size
@@ -146,7 +146,9 @@ class MinitaurRealEnv(gym.Env):
                 "backend='hardware' is not implemented yet (the real-robot bridge is issue 6); use backend='sim'"
             )
         if not (np.isfinite(episode_duration_s) and episode_duration_s >= CONTROL_PERIOD_S):
-            raise ValueError(f"episode_duration_s must be at least one control period ({CONTROL_PERIOD_S} s), got {episode_duration_s!r}")
+            raise ValueError(
+                f"episode_duration_s must be at least one control period ({CONTROL_PERIOD_S} s), got {episode_duration_s!r}"
+            )
         for name, value in dict(reward_scale=reward_scale, fall_height=fall_height).items():
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be positive, got {value!r}")
@@ -228,7 +230,9 @@ class MinitaurRealEnv(gym.Env):
         state = self._backend.read_state()
         switched = False
         if self._tasks is not None:  # the scheduler picks the task after the robot has been stood up or carried back
-            scheduled = task_vector(schedule_task(centre_bearing(state.position, state.yaw, self._workspace.center), self._tasks))
+            scheduled = task_vector(
+                schedule_task(centre_bearing(state.position, state.yaw, self._workspace.center), self._tasks)
+            )
             switched = not np.array_equal(scheduled, self._task)
             self.human_effort.task_switches += switched
             self._task = scheduled
@@ -318,7 +322,9 @@ class MinitaurRealEnv(gym.Env):
         # R0^-1 (x_t - x_{t-1}): the displacement in the frame the robot had when the episode began.
         displacement = to_frame(state.position[:2] - self._last_xy, self._start_yaw)
         yaw_change = wrap_angle(state.yaw - self._last_yaw)
-        terms = task_reward_terms(self._task, displacement, yaw_change, acceleration, self._smoothness_weight, self._drift_weight)
+        terms = task_reward_terms(
+            self._task, displacement, yaw_change, acceleration, self._smoothness_weight, self._drift_weight
+        )
         reward = self._reward_scale * sum(terms.values())
         info = {
             **terms,

@@ -57,7 +57,8 @@ class StandUpController:
             raise ValueError(f"max_attempts must be a positive integer, got {max_attempts!r}")
         if not 0 < tuck_extension < STANDING_EXTENSION < kick_extension < np.pi:
             raise ValueError(
-                f"need 0 < tuck_extension ({tuck_extension}) < {STANDING_EXTENSION:.3f} < kick_extension ({kick_extension}) < pi"
+                f"need 0 < tuck_extension ({tuck_extension}) < {STANDING_EXTENSION:.3f} "
+                f"< kick_extension ({kick_extension}) < pi"
             )
         if not min_height > 0:
             raise ValueError(f"min_height must be positive, got {min_height}")

@@ -62,7 +62,8 @@ def task_reward_terms(
     ``r = [w1, w2] . R0^-1 (x_t - x_{t-1}) + w3 (yaw_t - yaw_{t-1}) - 0.001 |a_dd|^2``
 
     :param task: task vector w
-    :param displacement: the step's torso displacement in the start frame, ``R0^-1 (x_t - x_{t-1})`` (m; see :func:`to_frame`)
+    :param displacement: the step's torso displacement in the start frame, ``R0^-1 (x_t - x_{t-1})`` (m; see
+        :func:`to_frame`)
     :param yaw_change: torso yaw change over the step, wrapped (rad)
     :param desired_acceleration: second difference of the desired motor angles (rad per step^2)
     :param smoothness_weight: weight of the action-smoothness cost

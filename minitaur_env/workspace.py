@@ -6,7 +6,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
 #: The paper's workspace sizes (length x width, m): like the mattress, the doormat and the flat-ground areas.
 WORKSPACE_PRESETS: dict[str, tuple[float, float]] = {"small": (1.2, 0.8), "medium": (2.0, 1.4), "large": (5.0, 2.0)}
 
@@ -18,7 +17,9 @@ def workspace_size(workspace: str | tuple[float, float]) -> tuple[float, float]:
     """
     if isinstance(workspace, str):
         if workspace not in WORKSPACE_PRESETS:
-            raise ValueError(f"unknown workspace preset {workspace!r}; choose one of {sorted(WORKSPACE_PRESETS)} or give (length, width)")
+            raise ValueError(
+                f"unknown workspace preset {workspace!r}; choose one of {sorted(WORKSPACE_PRESETS)} or give (length, width)"
+            )
         return WORKSPACE_PRESETS[workspace]
     if len(workspace) != 2:
         raise ValueError(f"workspace must be (length, width) in metres or a preset name, got {workspace!r}")
@@ -62,7 +63,8 @@ class Workspace:
         return bool(np.all(np.abs(np.asarray(xy[:2]) - self.center) <= self.half_extent))
 
     def leaving(self, xy: np.ndarray, velocity: np.ndarray) -> bool:
-        """Whether the point lies within ``margin`` of an edge *and* moves towards that edge (the paper's early termination)."""
+        """Whether the point lies within ``margin`` of an edge *and* moves towards that edge (the paper's early
+        termination)."""
         offset = np.asarray(xy[:2]) - self.center
         near_edge = np.abs(offset) > self.half_extent - self.margin
         moving_out = np.sign(offset) * np.asarray(velocity[:2]) > 0

@@ -48,7 +48,9 @@ def test_truncation_keeps_the_pose_and_reanchors_the_task_frame(make_env):
     before = env.unwrapped.backend.read_state()
     _, reset_info = env.reset()
     assert reset_info["reset_kind"] == "continue"
-    assert (reset_info["x"], reset_info["y"], reset_info["yaw"]) == pytest.approx((before.position[0], before.position[1], before.yaw))
+    assert (reset_info["x"], reset_info["y"], reset_info["yaw"]) == pytest.approx(
+        (before.position[0], before.position[1], before.yaw)
+    )
     assert reset_info["human_effort"]["manual_resets"] == 0
     # Moving 5 cm along the new heading is forward progress in the re-anchored task frame.
     heading = before.yaw

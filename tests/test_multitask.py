@@ -46,7 +46,9 @@ class Recorder(BaseCallback):
         acting = self.locals["self"]
         task = next(t for t, learner in self.model.learners.items() if learner is acting)
         with th.no_grad():
-            prints = {t: float(sum(p.abs().sum() for p in learner.policy.parameters())) for t, learner in self.model.learners.items()}
+            prints = {
+                t: float(sum(p.abs().sum() for p in learner.policy.parameters())) for t, learner in self.model.learners.items()
+            }
         self.steps.append((task, float(self.locals["rewards"][0]), prints))
         return True
 

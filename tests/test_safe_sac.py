@@ -39,7 +39,9 @@ def greedy_action(model) -> float:
 
 def test_safe_sac_satisfies_the_constraint_that_sac_breaks():
     # UnsafeBandit: reward a, safety 0.25 - a^2. Unconstrained a -> 1; constrained a -> 0.5 (lambda* = 1).
-    kwargs = dict(learning_starts=100, batch_size=64, buffer_size=500, learning_rate=1e-3, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
+    kwargs = dict(
+        learning_starts=100, batch_size=64, buffer_size=500, learning_rate=1e-3, policy_kwargs=dict(net_arch=[32, 32]), seed=0
+    )
     sac = SAC("MlpPolicy", UnsafeBandit(), **kwargs).learn(1500)
     a_sac = greedy_action(sac)
     assert 0.25 - a_sac**2 < -0.1  # stock SAC ends up unsafe
@@ -93,7 +95,9 @@ def test_fixed_lambda_zero_is_plain_sac_on_the_same_batch():
     safe.critic_target.load_state_dict(safe.critic.state_dict())
     np.random.seed(1)
     fill_with_random_transitions(sac)
-    safe.replay_buffer.__dict__.update({k: np.copy(v) if isinstance(v, np.ndarray) else v for k, v in sac.replay_buffer.__dict__.items()})
+    safe.replay_buffer.__dict__.update(
+        {k: np.copy(v) if isinstance(v, np.ndarray) else v for k, v in sac.replay_buffer.__dict__.items()}
+    )
     for model in (sac, safe):
         np.random.seed(2)
         th.manual_seed(3)
@@ -115,8 +119,10 @@ def test_save_load_round_trips_lambda_safety_critic_and_buffer(tmp_path):
 
     assert loaded.lagrange_multiplier == model.lagrange_multiplier != 0.7
     assert loaded.lambda_optimizer.state_dict() == model.lambda_optimizer.state_dict()
-    for a, b in zip(model.policy.safety_critic_networks + model.policy.safety_critic_target_networks,
-                    loaded.policy.safety_critic_networks + loaded.policy.safety_critic_target_networks):
+    for a, b in zip(
+        model.policy.safety_critic_networks + model.policy.safety_critic_target_networks,
+        loaded.policy.safety_critic_networks + loaded.policy.safety_critic_target_networks,
+    ):
         for pa, pb in zip(a.parameters(), b.parameters()):
             th.testing.assert_close(pa, pb)
     obs = np.array([[0.3, 0.5], [-0.2, 0.1]], dtype=np.float32)
@@ -196,8 +202,15 @@ def test_logs_the_safety_keys_next_to_sacs():
     model.set_logger(Logger(folder=None, output_formats=[writer]))
     model.learn(200, log_interval=2)
     keys = set().union(*writer.rows)
-    expected = {"train/lambda", "train/safety_critic_loss", "train/safety_value", "rollout/safety_violation_rate",
-                "train/critic_loss", "train/actor_loss", "train/ent_coef"}
+    expected = {
+        "train/lambda",
+        "train/safety_critic_loss",
+        "train/safety_value",
+        "rollout/safety_violation_rate",
+        "train/critic_loss",
+        "train/actor_loss",
+        "train/ent_coef",
+    }
     assert expected <= keys
     rates = [row["rollout/safety_violation_rate"] for row in writer.rows if "rollout/safety_violation_rate" in row]
     assert all(0 <= rate <= 1 for rate in rates) and max(rates) > 0  # x passes 0.05 in most episodes
@@ -205,9 +218,13 @@ def test_logs_the_safety_keys_next_to_sacs():
 
 @pytest.mark.parametrize(
     "kwargs, named",
-    [(dict(lambda_init=-1.0), "lambda_init"), (dict(lambda_learning_rate=0.0), "lambda_learning_rate"),
-     (dict(safety_gamma=1.5), "safety_gamma"), (dict(n_steps=3), "n_steps"),
-     (dict(policy_kwargs=dict(n_safety_critics=0)), "n_safety_critics")],
+    [
+        (dict(lambda_init=-1.0), "lambda_init"),
+        (dict(lambda_learning_rate=0.0), "lambda_learning_rate"),
+        (dict(safety_gamma=1.5), "safety_gamma"),
+        (dict(n_steps=3), "n_steps"),
+        (dict(policy_kwargs=dict(n_safety_critics=0)), "n_safety_critics"),
+    ],
 )
 def test_bad_arguments_raise_value_error_naming_them(kwargs, named):
     with pytest.raises(ValueError, match=named):

@@ -30,8 +30,15 @@ def test_robots_at_given_poses_get_the_expected_task(position, yaw, two, four):
     assert schedule_task(bearing, FOUR_TASKS) == four
 
 
-@pytest.mark.parametrize("border, before, after", [(np.pi / 4, "forward", "left"), (3 * np.pi / 4, "left", "backward"),
-                                                   (-np.pi / 4, "forward", "right"), (-3 * np.pi / 4, "right", "backward")])
+@pytest.mark.parametrize(
+    "border, before, after",
+    [
+        (np.pi / 4, "forward", "left"),
+        (3 * np.pi / 4, "left", "backward"),
+        (-np.pi / 4, "forward", "right"),
+        (-3 * np.pi / 4, "right", "backward"),
+    ],
+)
 def test_headings_either_side_of_the_four_task_borders(border, before, after):
     inner, outer = np.sign(border) * (abs(border) - EPS), np.sign(border) * (abs(border) + EPS)
     assert schedule_task(inner, FOUR_TASKS) == before

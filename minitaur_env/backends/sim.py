@@ -188,9 +188,7 @@ class PyBulletBackend(RobotBackend):
             cameraTargetPosition=target, distance=1.2, yaw=30.0, pitch=-25.0, roll=0.0, upAxisIndex=2
         )
         projection = self._client.computeProjectionMatrixFOV(fov=60.0, aspect=width / height, nearVal=0.05, farVal=20.0)
-        _, _, rgba, _, _ = self._client.getCameraImage(
-            width, height, view, projection, renderer=pybullet.ER_TINY_RENDERER
-        )
+        _, _, rgba, _, _ = self._client.getCameraImage(width, height, view, projection, renderer=pybullet.ER_TINY_RENDERER)
         return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
 
     def close(self) -> None:

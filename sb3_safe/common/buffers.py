@@ -31,7 +31,15 @@ class SafetyReplayBuffer(ReplayBuffer):
     :param kwargs: SB3's ``ReplayBuffer`` keyword arguments
     """
 
-    def __init__(self, buffer_size: int, observation_space: spaces.Space, action_space: spaces.Space, *args, safety_key: str = "safety", **kwargs):
+    def __init__(
+        self,
+        buffer_size: int,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        *args,
+        safety_key: str = "safety",
+        **kwargs,
+    ):
         super().__init__(buffer_size, observation_space, action_space, *args, **kwargs)
         if not isinstance(safety_key, str) or not safety_key:
             raise ValueError(f"safety_key must be a non-empty string, got {safety_key!r}")

@@ -6,19 +6,38 @@ import os
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 from stable_baselines3.common.callbacks import BaseCallback
 
 #: The env's human-effort counters (``info["human_effort"]``), counted per episode.
 EFFORT_COUNTERS = [
-    "falls", "stand_ups", "stand_up_failures", "manual_resets_out_of_workspace", "manual_resets_stuck", "manual_resets",
-    "boundary_truncations", "time_limit_truncations", "task_switches", "stand_up_time_s", "manual_reset_time_s", "reset_time_s",
+    "falls",
+    "stand_ups",
+    "stand_up_failures",
+    "manual_resets_out_of_workspace",
+    "manual_resets_stuck",
+    "manual_resets",
+    "boundary_truncations",
+    "time_limit_truncations",
+    "task_switches",
+    "stand_up_time_s",
+    "manual_reset_time_s",
+    "reset_time_s",
 ]
 #: Columns of the episode table (``episodes.csv``), one row per finished episode.
 EPISODE_COLUMNS = [
-    "episode", "task", "timestep", "steps", "return", "speed_m_s", "yaw_rate_rad_s", "end", "reset_kind",
-    "x_end", "y_end", *EFFORT_COUNTERS,
+    "episode",
+    "task",
+    "timestep",
+    "steps",
+    "return",
+    "speed_m_s",
+    "yaw_rate_rad_s",
+    "end",
+    "reset_kind",
+    "x_end",
+    "y_end",
+    *EFFORT_COUNTERS,
 ]
 
 
@@ -47,7 +66,9 @@ class HumanEffortCallback(BaseCallback):
     :param save_every_episodes: rewrite the CSV files every this many episodes (and at the end)
     """
 
-    def __init__(self, log_dir: str | Path | None = None, path_every: int = 5, save_every_episodes: int = 10, verbose: int = 0):
+    def __init__(
+        self, log_dir: str | Path | None = None, path_every: int = 5, save_every_episodes: int = 10, verbose: int = 0
+    ):
         super().__init__(verbose)
         if path_every < 0 or save_every_episodes < 1:
             raise ValueError(f"need path_every >= 0 and save_every_episodes >= 1, got {path_every!r}, {save_every_episodes!r}")

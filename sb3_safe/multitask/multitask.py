@@ -117,7 +117,9 @@ class MultiTaskSafeSAC:
 
     # --- Learning --------------------------------------------------------------------------------------------------
 
-    def learn(self, total_timesteps: int, callback: MaybeCallback = None, log_interval: int = 4, progress_bar: bool = False) -> MultiTaskSafeSAC:
+    def learn(
+        self, total_timesteps: int, callback: MaybeCallback = None, log_interval: int = 4, progress_bar: bool = False
+    ) -> MultiTaskSafeSAC:
         """Drive the robot for ``total_timesteps`` control steps, each episode learned by its scheduled task's learner.
 
         :param total_timesteps: control steps in all (all tasks together), counted from the current ones
@@ -190,8 +192,13 @@ class MultiTaskSafeSAC:
             learner.save(path / f"{task}.zip")
             if include_replay_buffers:
                 learner.save_replay_buffer(path / f"{task}_buffer.pkl")
-        meta = dict(tasks=list(self.tasks), learner_class=self.learner_class.__name__, gradient_steps=self.gradient_steps,
-                    seed=self.seed, num_timesteps={t: l.num_timesteps for t, l in self.learners.items()})
+        meta = dict(
+            tasks=list(self.tasks),
+            learner_class=self.learner_class.__name__,
+            gradient_steps=self.gradient_steps,
+            seed=self.seed,
+            num_timesteps={task: learner.num_timesteps for task, learner in self.learners.items()},
+        )
         (path / "multitask.json").write_text(json.dumps(meta, indent=2))
 
     @classmethod
@@ -214,8 +221,17 @@ class MultiTaskSafeSAC:
         meta = json.loads(meta_file.read_text())
         if meta["learner_class"] != learner_class.__name__:
             raise ValueError(f"{path} holds {meta['learner_class']} learners, not {learner_class.__name__}")
-        model = cls("MlpPolicy", env, tasks=tuple(meta["tasks"]), learner_class=learner_class, gradient_steps=meta["gradient_steps"],
-                    seed=meta["seed"], verbose=verbose, log_dir=log_dir, _init_learners=False)
+        model = cls(
+            "MlpPolicy",
+            env,
+            tasks=tuple(meta["tasks"]),
+            learner_class=learner_class,
+            gradient_steps=meta["gradient_steps"],
+            seed=meta["seed"],
+            verbose=verbose,
+            log_dir=log_dir,
+            _init_learners=False,
+        )
         for task in model.tasks:
             model.learners[task] = learner_class.load(path / f"{task}.zip", env=model.env)
             buffer = path / f"{task}_buffer.pkl"

@@ -202,7 +202,10 @@ class SafeSAC(SAC):
         next_q = next_q - ent_coef * next_log_prob.reshape(-1, 1)
         next_s, _ = th.min(next_values[:, n_reward:], dim=1, keepdim=True)
         not_terminal = 1 - replay_data.dones
-        return replay_data.rewards + not_terminal * self.gamma * next_q, replay_data.safeties + not_terminal * safety_gamma * next_s
+        return (
+            replay_data.rewards + not_terminal * self.gamma * next_q,
+            replay_data.safeties + not_terminal * safety_gamma * next_s,
+        )
 
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
