@@ -1,0 +1,116 @@
+"""The training script end to end, with tiny budgets and small networks: files, plots, resume, baselines."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from sb3_safe.common.callbacks import EPISODE_COLUMNS
+from train.train import EVAL_COLUMNS, TrainConfig, TrainingRun, parse_args
+
+TINY = ["--learning-starts", "50", "--net-arch", "8", "--batch-size", "16", "--no-progress-bar"]
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def train_command(out: Path, *args: str) -> list[str]:
+    return [sys.executable, "-m", "train.train", "--out", str(out), *TINY, *args]
+
+
+def test_the_script_writes_its_configuration_logs_models_and_plots(tmp_path):
+    command = train_command(tmp_path, "--steps", "400", "--checkpoint-every", "200", "--eval-every", "200")
+    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    run = tmp_path / TrainConfig().run_name
+    assert run.name == "safe_sac-2task-flat-large-seed0"
+    config = json.loads((run / "config.json").read_text())
+    assert config["algo"] == "safe_sac" and config["tasks"] == 2 and config["workspace"] == "large"
+    episodes = pd.read_csv(run / "episodes.csv")
+    assert list(episodes.columns) == EPISODE_COLUMNS and len(episodes) >= 1
+    assert list(pd.read_csv(run / "path.csv").columns) == ["timestep", "episode", "x", "y", "task"]
+    evals = pd.read_csv(run / "eval.csv")
+    assert list(evals.columns) == EVAL_COLUMNS
+    assert sorted(evals["task"]) == ["backward", "backward", "forward", "forward"]  # at steps 200 and 400
+    for name in ("forward.zip", "backward.zip", "multitask.json"):
+        assert (run / "final" / name).exists()
+    for name in ("learning_curves.png", "human_effort.png", "path.png"):
+        assert (run / "plots" / name).stat().st_size > 10_000
+    assert json.loads((run / "checkpoint" / "state.json").read_text())["num_timesteps"] == 400
+    assert (run / "logs" / "segment0" / "forward" / "progress.csv").exists()
+    # The same run again without --resume would overwrite it: refused, nothing lost.
+    again = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert again.returncode != 0 and "--resume" in again.stderr
+    assert len(pd.read_csv(run / "episodes.csv")) == len(episodes)
+
+
+def test_a_killed_run_resumes_from_its_checkpoint_with_its_counters(tmp_path):
+    command = train_command(tmp_path, "--steps", "5000", "--checkpoint-every", "300")
+    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    run = tmp_path / TrainConfig().run_name
+    state = run / "checkpoint" / "state.json"
+    deadline = time.monotonic() + 240
+    while not (state.exists() and json.loads(state.read_text())["num_timesteps"] >= 600):
+        assert process.poll() is None and time.monotonic() < deadline, "no checkpoint at step 600"
+        time.sleep(0.2)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    checkpoint_step = json.loads(state.read_text())["num_timesteps"]
+    saved_episodes = pd.read_csv(run / "checkpoint" / "episodes.csv")
+
+    resumed = subprocess.run(
+        train_command(tmp_path, "--steps", str(checkpoint_step + 300), "--resume"),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"from step {checkpoint_step}" in resumed.stdout
+    assert json.loads(state.read_text())["num_timesteps"] == checkpoint_step + 300
+    episodes = pd.read_csv(run / "episodes.csv")
+    # The episodes up to the checkpoint are kept as they were, and the new ones continue the count.
+    pd.testing.assert_frame_equal(episodes.iloc[: len(saved_episodes)], saved_episodes, check_dtype=False)
+    assert list(episodes["episode"]) == list(range(len(episodes)))
+    assert episodes["timestep"].is_monotonic_increasing and episodes["timestep"].iloc[-1] <= checkpoint_step + 300
+    # The replay buffers came back: each learner holds its steps from before the kill and after.
+    meta = json.loads((run / "checkpoint" / "multitask.json").read_text())
+    assert sum(meta["num_timesteps"].values()) == checkpoint_step + 300
+    assert (run / "logs" / "segment1").is_dir()  # the first segment's SB3 logs are not overwritten
+    assert (run / "logs" / "segment0" / "forward" / "progress.csv").exists()
+
+
+@pytest.mark.parametrize(("algo", "weight", "tasks"), [("sac", 1.0, 2), ("td3", 0.0, 2), ("ppo", 100.0, 1)])
+def test_the_stock_baselines_train_with_a_fixed_safety_weight(tmp_path, algo, weight, tasks):
+    argv = ["--algo", algo, "--safety-weight", str(weight), "--tasks", str(tasks), "--steps", "300", "--rollout-steps", "128"]
+    config, _, _, _ = parse_args([*argv, *TINY, "--checkpoint-every", "1000"])
+    run = TrainingRun(config, out=tmp_path).learn(progress_bar=False)
+    run.close()
+    assert run.model.num_timesteps >= 300
+    assert (run.folder / "final" / "forward.zip").exists()
+    assert run.folder.name == f"{algo}_w{weight:g}-{tasks}task-flat-large-seed0"
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("algo", "dqn"), ("tasks", 3), ("terrain", "ice"), ("workspace", "huge"), ("steps", 0), ("safety_weight", -1.0)],
+)
+def test_bad_configurations_are_refused_naming_the_value(field, value):
+    kwargs = {field: value}
+    if field == "safety_weight":
+        kwargs["algo"] = "sac"
+    with pytest.raises(ValueError, match=field if field != "tasks" else "tasks must be"):
+        TrainConfig(**kwargs)
+
+
+def test_ppo_is_refused_for_several_tasks_and_safe_sac_for_a_fixed_weight():
+    with pytest.raises(ValueError, match="on-policy"):
+        TrainConfig(algo="ppo", tasks=2)
+    with pytest.raises(ValueError, match="safety_weight"):
+        TrainConfig(algo="safe_sac", safety_weight=1.0)

@@ -1,0 +1,152 @@
+"""Plots of a training run: learning curves per task, human effort over training, the path in the workspace.
+
+Usage (re-plot a run folder at any time, also while it trains)::
+
+    python -m train.plots runs/safe_sac-2task-flat-large-seed0
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: training runs headless
+import matplotlib.pyplot as plt  # noqa: E402
+import pandas as pd  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
+
+from minitaur_env.workspace import workspace_size  # noqa: E402
+
+#: One colour per task, the same in every figure.
+TASK_COLOURS = {"forward": "tab:blue", "backward": "tab:orange", "left": "tab:green", "right": "tab:red"}
+#: The human-effort counters plotted over training (``episodes.csv`` columns).
+EFFORT_CURVES = {
+    "falls": "falls",
+    "stand_up_failures": "stand-up failures",
+    "manual_resets": "manual resets",
+    "boundary_truncations": "boundary truncations",
+}
+
+
+def _rolling(series: pd.Series, window: int = 10) -> pd.Series:
+    return series.rolling(window, min_periods=1).mean()
+
+
+def plot_learning_curves(episodes: pd.DataFrame, path: Path) -> Path:
+    """Return and speed along the task direction (turns: yaw rate) per task against control steps."""
+    fig, (ax_return, ax_speed) = plt.subplots(1, 2, figsize=(11, 4))
+    for task, rows in episodes.groupby("task"):
+        colour = TASK_COLOURS.get(task)
+        turning = task in ("left", "right")
+        speed = rows["yaw_rate_rad_s"] * (1 if task == "left" else -1) if turning else rows["speed_m_s"]
+        ax_return.plot(rows["timestep"], _rolling(rows["return"]), color=colour, label=task)
+        ax_speed.plot(rows["timestep"], _rolling(speed), color=colour, label=f"{task} ({'rad/s' if turning else 'm/s'})")
+    ax_return.set(xlabel="control steps (all tasks)", ylabel="episode return (mean of 10)", title="Return")
+    ax_speed.set(xlabel="control steps (all tasks)", ylabel="speed in the task direction", title="Speed (mean of 10)")
+    for ax in (ax_return, ax_speed):
+        ax.grid(alpha=0.3)
+        ax.legend()
+    return _save(fig, path)
+
+
+def plot_effort(episodes: pd.DataFrame, path: Path) -> Path:
+    """Falls, stand-up failures, manual resets and boundary truncations accumulated over training, and the
+    time spent resetting."""
+    fig, (ax_counts, ax_time) = plt.subplots(1, 2, figsize=(11, 4))
+    for column, label in EFFORT_CURVES.items():
+        ax_counts.plot(episodes["timestep"], episodes[column].cumsum(), label=label)
+    ax_time.plot(episodes["timestep"], episodes["stand_up_time_s"].cumsum() / 60, label="standing up")
+    ax_time.plot(episodes["timestep"], episodes["manual_reset_time_s"].cumsum() / 60, label="manual resets")
+    ax_counts.set(xlabel="control steps (all tasks)", ylabel="count", title="Human effort, accumulated")
+    ax_time.set(xlabel="control steps (all tasks)", ylabel="minutes", title="Time spent resetting, accumulated")
+    for ax in (ax_counts, ax_time):
+        ax.grid(alpha=0.3)
+        ax.legend()
+    return _save(fig, path)
+
+
+def plot_path(
+    path_table: pd.DataFrame,
+    episodes: pd.DataFrame,
+    size: tuple[float, float],
+    center: tuple[float, float],
+    margin: float,
+    path: Path,
+) -> Path:
+    """Top-down map of the torso's path inside the workspace boundary, coloured by task, falls and manual
+    resets marked."""
+    length, width = size
+    fig, ax = plt.subplots(figsize=(10, 10 * width / length + 1))
+    ax.add_patch(Rectangle((center[0] - length / 2, center[1] - width / 2), length, width, fill=False, lw=2, color="k"))
+    inner = (length - 2 * margin, width - 2 * margin)
+    ax.add_patch(
+        Rectangle((center[0] - inner[0] / 2, center[1] - inner[1] / 2), *inner, fill=False, ls="--", color="grey", lw=1)
+    )
+    for (_, task), rows in path_table.groupby(["episode", "task"]):
+        ax.plot(rows["x"], rows["y"], color=TASK_COLOURS.get(task), lw=0.6, alpha=0.6)
+    for task, colour in TASK_COLOURS.items():
+        if task in set(path_table["task"]):
+            ax.plot([], [], color=colour, label=task)
+    falls = episodes[episodes["end"] == "fall"]
+    ax.scatter(falls["x_end"], falls["y_end"], marker="x", color="k", s=25, label=f"falls ({len(falls)})", zorder=3)
+    manual = episodes[episodes["manual_resets"] > 0]
+    ax.scatter(
+        manual["x_end"], manual["y_end"], marker="o", facecolor="none", color="r", s=40, label=f"manual resets ({len(manual)})"
+    )
+    pad = 0.3
+    ax.set(
+        xlim=(center[0] - length / 2 - pad, center[0] + length / 2 + pad),
+        ylim=(center[1] - width / 2 - pad, center[1] + width / 2 + pad),
+        xlabel="x (m)",
+        ylabel="y (m)",
+        title=f"Path in the {length} x {width} m workspace (dashed: the boundary margin)",
+        aspect="equal",
+    )
+    ax.legend(loc="upper right", fontsize=8)
+    return _save(fig, path)
+
+
+def _save(fig: plt.Figure, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def plot_run(folder: str | Path) -> list[Path]:
+    """Write ``plots/learning_curves.png``, ``plots/human_effort.png`` and ``plots/path.png`` for a run folder.
+
+    :return: the files written (none while the run has no finished episode)
+    """
+    folder = Path(folder)
+    config = json.loads((folder / "config.json").read_text())
+    episodes_file = folder / "episodes.csv"
+    if not episodes_file.exists():
+        return []
+    episodes = pd.read_csv(episodes_file)
+    if episodes.empty:
+        return []
+    plots = folder / "plots"
+    written = [
+        plot_learning_curves(episodes, plots / "learning_curves.png"),
+        plot_effort(episodes, plots / "human_effort.png"),
+    ]
+    path_table = pd.read_csv(folder / "path.csv")
+    size = workspace_size(config["workspace"])
+    written.append(plot_path(path_table, episodes, size, (0.0, 0.0), config["boundary_margin"], plots / "path.png"))
+    return written
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run", type=Path, help="a run folder written by train.train")
+    for written in plot_run(parser.parse_args().run):
+        print(written)
+
+
+if __name__ == "__main__":
+    main()
