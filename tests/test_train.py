@@ -10,10 +10,12 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
 from sb3_safe.common.callbacks import EPISODE_COLUMNS
+from train.navigate import DirectionalController, choose_gait
 from train.train import EVAL_COLUMNS, TrainConfig, TrainingRun, parse_args
 
 TINY = ["--learning-starts", "50", "--net-arch", "8", "--batch-size", "16", "--no-progress-bar"]
@@ -95,6 +97,10 @@ def test_the_stock_baselines_train_with_a_fixed_safety_weight(tmp_path, algo, we
     assert run.model.num_timesteps >= 300
     assert (run.folder / "final" / "forward.zip").exists()
     assert run.folder.name == f"{algo}_w{weight:g}-{tasks}task-flat-large-seed0"
+    # The learner's return holds the penalty w f_s; the task return, which the analysis compares, does not.
+    episodes = pd.read_csv(run.folder / "episodes.csv")
+    penalty = episodes["return"] - episodes["task_return"]
+    assert (penalty > 0).all() if weight > 0 else (penalty == 0).all()
 
 
 @pytest.mark.parametrize(
@@ -114,3 +120,76 @@ def test_ppo_is_refused_for_several_tasks_and_safe_sac_for_a_fixed_weight():
         TrainConfig(algo="ppo", tasks=2)
     with pytest.raises(ValueError, match="safety_weight"):
         TrainConfig(algo="safe_sac", safety_weight=1.0)
+
+
+# --- Navigation ---------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def four_task_run(tmp_path_factory):
+    """A saved, barely trained four-task run: navigation must run with any saved policies."""
+    config = TrainConfig(tasks=4, steps=100, learning_starts=50, net_arch=(8,), batch_size=16)
+    run = TrainingRun(config, out=tmp_path_factory.mktemp("runs")).learn(progress_bar=False)
+    run.close()
+    return run.folder
+
+
+@pytest.mark.parametrize(
+    ("yaw", "target", "gait"),
+    [
+        (0.0, (1.0, 0.1), "forward"),  # 6 deg off ahead
+        (0.0, (-1.0, 0.1), "backward"),  # behind
+        (0.0, (0.5, 1.0), "left"),
+        (0.0, (0.5, -1.0), "right"),
+        (np.pi / 2, (0.0, 1.0), "forward"),  # facing +y
+        (np.pi, (1.0, 0.0), "backward"),
+        (3.0, (-1.0, -0.2), "forward"),  # across the +-pi seam: bearing +0.34 rad
+    ],
+)
+def test_the_directional_controller_turns_towards_the_waypoint_then_walks(yaw, target, gait):
+    assert choose_gait(0.0, 0.0, yaw, np.array(target), heading_tolerance=0.35) == gait
+
+
+def test_the_waypoint_mode_runs_with_saved_policies_and_reports_each_point(four_task_run):
+    command = [sys.executable, "-m", "train.navigate", "--run", str(four_task_run), "--waypoints", "0.5,0", "0,0.5"]
+    result = subprocess.run([*command, "--max-s", "1"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "reached 0 of 2 waypoints" in result.stdout  # an untrained robot does not walk 0.5 m in 1 s
+    closest = [float(line.split()[4]) for line in result.stdout.splitlines() if line.strip()[:1] in ("0", "1")]
+    assert len(closest) == 2 and all(0.3 < c <= 0.71 for c in closest)
+
+
+def test_the_interactive_mode_switches_gaits_on_keys(four_task_run):
+    command = [sys.executable, "-m", "train.navigate", "--run", str(four_task_run), "--interactive"]
+    result = subprocess.run(command, cwd=ROOT, input="www" + "aa" + "  " + "q", capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "{'forward': 3, 'backward': 0, 'left': 2, 'right': 0, 'stand': 2}" in result.stdout
+
+
+def test_navigation_needs_the_four_tasks(tmp_path):
+    run = TrainingRun(TrainConfig(steps=10, learning_starts=5, net_arch=(8,), batch_size=4), out=tmp_path)
+    with pytest.raises(ValueError, match="lacks"):
+        DirectionalController(run.model)
+    run.close()
+
+
+# --- Analysis -----------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("experiment", "files", "columns"),
+    [
+        ("workspace", ["workspace_failures.png", "workspace_failures.csv"], ["variant", "seed", "out_of_workspace"]),
+        ("algorithms", ["algorithms.png", "algorithms.csv"], ["variant", "seed", "falls", "final_task_return"]),
+    ],
+)
+def test_the_analysis_scripts_run_in_a_tiny_configuration(tmp_path, experiment, files, columns):
+    command = [sys.executable, "-m", "train.analysis", experiment, "--small", "--steps", "260", "--seeds", "0"]
+    result = subprocess.run([*command, "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr
+    out = tmp_path / experiment
+    assert (out / files[0]).stat().st_size > 10_000  # the figure
+    table = pd.read_csv(out / files[1])
+    assert set(columns) <= set(table.columns) and len(table) == 6  # six variants, one seed
+    curves = pd.read_csv(out / files[1].replace(".csv", "_curves.csv"))
+    assert curves["timestep"].max() == 260 and curves["seed"].unique().tolist() == [0]

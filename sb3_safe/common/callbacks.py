@@ -31,6 +31,7 @@ EPISODE_COLUMNS = [
     "timestep",
     "steps",
     "return",
+    "task_return",
     "speed_m_s",
     "yaw_rate_rad_s",
     "end",
@@ -51,7 +52,8 @@ def _write_csv(frame: pd.DataFrame, path: Path) -> None:
 class HumanEffortCallback(BaseCallback):
     """Counts what the paper counts, per task and in total, from the ``MinitaurReal-v0`` infos.
 
-    Each finished episode becomes a row of a pandas table: its task, return, length, mean speed along the
+    Each finished episode becomes a row of a pandas table: its task, return (``task_return``: less the fixed
+    safety penalty of :class:`SafetyPenaltyWrapper`, so baselines compare in task reward), length, mean speed along the
     task direction (m/s) and yaw rate (rad/s), how it ended (``fall``, ``time_limit``, ``boundary``,
     ``out_of_workspace``), the kind of the reset that followed, and how much each of the env's counters
     (falls, stand-ups, manual resets, time spent resetting, ...) grew over the episode and that reset, so
@@ -89,9 +91,10 @@ class HumanEffortCallback(BaseCallback):
     def _on_step(self) -> bool:
         rewards, dones, infos = self.locals["rewards"], self.locals["dones"], self.locals["infos"]
         for i, (reward, done, info) in enumerate(zip(rewards, dones, infos)):
-            run = self._running.setdefault(i, {"steps": 0, "return": 0.0, "speed": 0.0, "yaw_rate": 0.0})
+            run = self._running.setdefault(i, {"steps": 0, "return": 0.0, "penalty": 0.0, "speed": 0.0, "yaw_rate": 0.0})
             run["steps"] += 1
             run["return"] += float(reward)
+            run["penalty"] += float(info.get("reward_safety", 0.0))  # SafetyPenaltyWrapper's w f_s, if any
             run["speed"] += float(info.get("forward_velocity", 0.0)) * self._direction(info)
             run["yaw_rate"] += float(info.get("yaw_rate", 0.0))
             if self.path_every and self.num_timesteps % self.path_every == 0:
@@ -120,6 +123,7 @@ class HumanEffortCallback(BaseCallback):
             "timestep": self.num_timesteps,
             "steps": run["steps"],
             "return": run["return"],
+            "task_return": run["return"] - run["penalty"],
             "speed_m_s": run["speed"] / run["steps"],
             "yaw_rate_rad_s": run["yaw_rate"] / run["steps"],
             "end": "fall" if info.get("truncation_reason") is None else info["truncation_reason"],
@@ -141,6 +145,7 @@ class HumanEffortCallback(BaseCallback):
         """Counters per task (rows) and in total (row ``total``)."""
         table = pd.DataFrame(self.episodes, columns=EPISODE_COLUMNS)
         counters = table[["task", "steps", *EFFORT_COUNTERS]].assign(episodes=1)
+        counters = counters.astype({name: float for name in ["steps", *EFFORT_COUNTERS]})  # numeric even when empty
         per_task = counters.groupby("task").sum(numeric_only=True)
         per_task.loc["total"] = per_task.sum()
         return per_task

@@ -1,0 +1,220 @@
+"""The paper's two analysis figures, reproduced in simulation (``DESIGN.md``, "The paper's analysis").
+
+``workspace``
+    Out-of-workspace failures (manual resets after the robot left the workspace) of the multi-task learner
+    (forward and backward, scheduled) against the single-task baseline (one forward policy, no scheduler),
+    in the 1.2x0.8, 2.0x1.4 and 5.0x2.0 m workspaces. The paper: multi-task has 5-10 % of the baseline's.
+``algorithms``
+    Task reward and falls over training, single-task forward: SafeSAC against stock SAC with a fixed safety
+    weight w = 0, 1, 100, TD3 and PPO (w = 1). The paper: SafeSAC about 40 falls, SAC with w = 0 over 100.
+
+Each (variant, seed) is one ``train.train`` run folder under ``--out``, run ``--jobs`` at a time as separate
+processes (one torch thread each); a finished run is not run again and a killed one resumes, so rerunning
+the command completes an interrupted analysis. The figure (PNG) shows the mean over seeds with the min/max
+range shaded; the CSV tables behind it (final figures per run, and the curves) lie beside it.
+
+Usage::
+
+    python -m train.analysis workspace [--seeds 0 1 2 3 4] [--steps 20000] [--jobs 2] [--out runs/analysis] [--small]
+    python -m train.analysis algorithms [...]
+
+``--small`` is a configuration that finishes in minutes (2 seeds, 1500 steps, small networks): it shows that
+the pipeline works, not the paper's result, which needs the robot to walk (see the README for timings).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+
+from train.train import TrainConfig, TrainingRun  # noqa: E402
+
+#: variant label -> TrainConfig fields
+WORKSPACE_VARIANTS: dict[str, dict[str, Any]] = {
+    f"{method} {workspace}": dict(tasks=tasks, workspace=workspace)
+    for workspace in ("small", "medium", "large")
+    for method, tasks in (("multi-task", 2), ("single-task", 1))
+}
+ALGORITHM_VARIANTS: dict[str, dict[str, Any]] = {
+    "SafeSAC": dict(algo="safe_sac", tasks=1),
+    "SAC w=0": dict(algo="sac", safety_weight=0.0, tasks=1),
+    "SAC w=1": dict(algo="sac", safety_weight=1.0, tasks=1),
+    "SAC w=100": dict(algo="sac", safety_weight=100.0, tasks=1),
+    "TD3 w=1": dict(algo="td3", safety_weight=1.0, tasks=1),
+    "PPO w=1": dict(algo="ppo", safety_weight=1.0, tasks=1),
+}
+SMALL = dict(steps=1500, net_arch=(32, 32), learning_starts=200, batch_size=64, rollout_steps=256, checkpoint_every=500)
+
+
+def run_one(config: TrainConfig, out: Path) -> Path:
+    """Train one run to its steps; a finished run is left as it is, a killed one resumes."""
+    folder = out / config.run_name
+    state = folder / "checkpoint" / "state.json"
+    if state.exists() and json.loads(state.read_text())["num_timesteps"] >= config.steps:
+        return folder
+    run = TrainingRun(config, out=out, resume=(folder / "config.json").exists())
+    run.learn(progress_bar=False)
+    run.close()
+    return folder
+
+
+def run_all(configs: list[TrainConfig], out: Path, jobs: int) -> list[Path]:
+    """The runs as ``jobs`` parallel processes (spawned: a fresh interpreter per worker, no shared torch state)."""
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return list(pool.map(run_one, configs, [out] * len(configs)))
+
+
+def curve(episodes: pd.DataFrame, column: str, grid: np.ndarray, cumulative: bool) -> np.ndarray:
+    """``column`` at the control steps of ``grid``: its running sum, or its mean over the last 10 episodes."""
+    if episodes.empty:
+        return np.zeros(len(grid)) if cumulative else np.full(len(grid), np.nan)
+    values = episodes[column].cumsum() if cumulative else episodes[column].rolling(10, min_periods=1).mean()
+    index = np.searchsorted(episodes["timestep"].to_numpy(), grid, side="right") - 1  # the latest episode by then
+    result = values.to_numpy(dtype=float)[np.clip(index, 0, None)]
+    result[index < 0] = 0.0 if cumulative else np.nan
+    return result
+
+
+def band(ax: plt.Axes, grid: np.ndarray, runs: np.ndarray, label: str) -> None:
+    """Mean over seeds, min/max shaded."""
+    (line,) = ax.plot(grid, np.nanmean(runs, axis=0), label=label)
+    ax.fill_between(grid, np.nanmin(runs, axis=0), np.nanmax(runs, axis=0), color=line.get_color(), alpha=0.2)
+
+
+def collect(variants: dict[str, dict[str, Any]], base: TrainConfig, seeds: list[int], out: Path, jobs: int):
+    """Run every (variant, seed) and read back the episode tables: ``{variant: [episodes per seed]}``."""
+    configs = {
+        (label, seed): dataclasses.replace(base, seed=seed, **fields) for label, fields in variants.items() for seed in seeds
+    }
+    folders = dict(zip(configs, run_all(list(configs.values()), out, jobs)))
+    return {label: [pd.read_csv(folders[label, seed] / "episodes.csv") for seed in seeds] for label in variants}
+
+
+def _curves_table(tables, grid: np.ndarray, seeds: list[int], columns: dict[str, tuple[str, bool]]) -> pd.DataFrame:
+    rows = []
+    for label, per_seed in tables.items():
+        for seed, episodes in zip(seeds, per_seed):
+            frame = pd.DataFrame({"variant": label, "seed": seed, "timestep": grid})
+            for name, (column, cumulative) in columns.items():
+                frame[name] = curve(episodes, column, grid, cumulative)
+            rows.append(frame)
+    return pd.concat(rows, ignore_index=True)
+
+
+def workspace_analysis(base: TrainConfig, seeds: list[int], out: Path, jobs: int) -> pd.DataFrame:
+    """Out-of-workspace failures, multi-task vs single-task, per workspace size: figure, tables, summary."""
+    tables = collect(WORKSPACE_VARIANTS, base, seeds, out, jobs)
+    grid = np.linspace(0, base.steps, 51)
+    curves = _curves_table(tables, grid, seeds, {"out_of_workspace": ("manual_resets_out_of_workspace", True)})
+    curves.to_csv(out / "workspace_failures_curves.csv", index=False)
+    final = pd.DataFrame(
+        [
+            dict(
+                variant=label,
+                seed=seed,
+                steps=int(episodes["steps"].sum()),
+                out_of_workspace=int(episodes["manual_resets_out_of_workspace"].sum()),
+                boundary_truncations=int(episodes["boundary_truncations"].sum()),
+                task_switches=int(episodes["task_switches"].sum()),
+                falls=int(episodes["falls"].sum()),
+            )
+            for label, per_seed in tables.items()
+            for seed, episodes in zip(seeds, per_seed)
+        ]
+    )
+    final.to_csv(out / "workspace_failures.csv", index=False)
+
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4), sharey=True)
+    for ax, workspace in zip(axes, ("small", "medium", "large")):
+        for method in ("multi-task", "single-task"):
+            label = f"{method} {workspace}"
+            band(
+                ax,
+                grid,
+                np.stack([curves[(curves.variant == label) & (curves.seed == s)]["out_of_workspace"] for s in seeds]),
+                method,
+            )
+        ax.set(title=f"{workspace} workspace", xlabel="control steps")
+        ax.grid(alpha=0.3)
+        ax.legend()
+    axes[0].set_ylabel("out-of-workspace failures, accumulated")
+    fig.tight_layout()
+    fig.savefig(out / "workspace_failures.png", dpi=100)
+    plt.close(fig)
+    return final.groupby("variant", sort=False)[["out_of_workspace", "boundary_truncations", "falls"]].mean()
+
+
+def algorithms_analysis(base: TrainConfig, seeds: list[int], out: Path, jobs: int) -> pd.DataFrame:
+    """Task reward and falls over training for SafeSAC and the fixed-weight baselines: figure, tables, summary."""
+    tables = collect(ALGORITHM_VARIANTS, base, seeds, out, jobs)
+    grid = np.linspace(0, base.steps, 51)
+    curves = _curves_table(tables, grid, seeds, {"task_return": ("task_return", False), "falls": ("falls", True)})
+    curves.to_csv(out / "algorithms_curves.csv", index=False)
+    final = pd.DataFrame(
+        [
+            dict(
+                variant=label,
+                seed=seed,
+                falls=int(episodes["falls"].sum()),
+                final_task_return=float(episodes["task_return"].tail(10).mean()),
+                final_speed_m_s=float(episodes["speed_m_s"].tail(10).mean()),
+            )
+            for label, per_seed in tables.items()
+            for seed, episodes in zip(seeds, per_seed)
+        ]
+    )
+    final.to_csv(out / "algorithms.csv", index=False)
+
+    fig, (ax_reward, ax_falls) = plt.subplots(1, 2, figsize=(12, 4.5))
+    for label in tables:
+        rows = curves[curves.variant == label]
+        band(ax_reward, grid, np.stack([rows[rows.seed == s]["task_return"] for s in seeds]), label)
+        band(ax_falls, grid, np.stack([rows[rows.seed == s]["falls"] for s in seeds]), label)
+    ax_reward.set(xlabel="control steps", ylabel="task return (mean of 10 episodes)", title="Reward")
+    ax_falls.set(xlabel="control steps", ylabel="falls, accumulated", title="Falls")
+    for ax in (ax_reward, ax_falls):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "algorithms.png", dpi=100)
+    plt.close(fig)
+    return final.groupby("variant", sort=False)[["falls", "final_task_return", "final_speed_m_s"]].mean()
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("experiment", choices=["workspace", "algorithms"])
+    parser.add_argument("--seeds", type=int, nargs="+", help="default: 0 1 2 3 4 (with --small: 0 1)")
+    parser.add_argument("--steps", type=int, help="control steps per run (default: 20000; with --small: 1500)")
+    parser.add_argument("--jobs", type=int, default=2, help="runs at a time (one process, one torch thread each)")
+    parser.add_argument("--out", type=Path, default=Path("runs/analysis"))
+    parser.add_argument("--small", action="store_true", help="a configuration that finishes in minutes")
+    args = parser.parse_args(argv)
+    if args.jobs < 1:
+        parser.error(f"--jobs must be at least 1, got {args.jobs}")
+    base = TrainConfig(**SMALL) if args.small else TrainConfig(steps=20_000)
+    if args.steps is not None:
+        base = dataclasses.replace(base, steps=args.steps)
+    seeds = args.seeds or ([0, 1] if args.small else [0, 1, 2, 3, 4])
+    out = args.out / args.experiment
+    out.mkdir(parents=True, exist_ok=True)
+    analysis = workspace_analysis if args.experiment == "workspace" else algorithms_analysis
+    summary = analysis(base, seeds, out, args.jobs)
+    print(f"{out}: mean over seeds {seeds}, {base.steps} control steps per run")
+    print(summary.to_string())
+
+
+if __name__ == "__main__":
+    main()
