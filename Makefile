@@ -1,12 +1,13 @@
 # Two commands do all the setup on a fresh machine (see README.md):
-#   make demo   - create .venv if needed, install the package, run the main job on the simulated robot
+#   make train  - create .venv if needed, install the package, train the simulated robot (the main job)
 #   make test   - create .venv if needed, install the package with its test extra, run the tests
+#   make demo   - a one-minute look at the env: a standing and a random policy
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test bench install clean
+.PHONY: train demo test bench install clean
 
 $(STAMP): setup.cfg pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -15,6 +16,9 @@ $(STAMP): setup.cfg pyproject.toml constraints.txt
 	touch $(STAMP)
 
 install: $(STAMP)
+
+train: $(STAMP)
+	$(BIN)/python -m train.train $(ARGS)
 
 demo: $(STAMP)
 	$(BIN)/python -m train.demo $(ARGS)

@@ -19,6 +19,7 @@ class HumanEffort:
     :param task_switches: resets at which the scheduler changed the task
     :param stand_up_time_s: time spent by the stand-up controller (s)
     :param manual_reset_time_s: time spent on manual resets (s)
+    :param link_losses: episodes ended because the robot's state or pose went stale (hardware)
     """
 
     falls: int = 0
@@ -31,6 +32,7 @@ class HumanEffort:
     task_switches: int = 0
     stand_up_time_s: float = 0.0
     manual_reset_time_s: float = 0.0
+    link_losses: int = 0
 
     @property
     def manual_resets(self) -> int:

@@ -12,6 +12,7 @@ from gymnasium import spaces
 
 from minitaur_env.actions import ButterworthFilter, LegModel
 from minitaur_env.backends.base import RobotBackend, RobotState
+from minitaur_env.backends.hardware import HardwareBackend, LinkLost
 from minitaur_env.backends.sim import MotorModel, PyBulletBackend
 from minitaur_env.effort import HumanEffort
 from minitaur_env.robot import CONTROL_FREQUENCY_HZ, CONTROL_PERIOD_S, GYRO_RANGE_RAD_S, NUM_MOTORS, safety_signal, torso_tilt
@@ -87,7 +88,11 @@ class MinitaurRealEnv(gym.Env):
 
     ## Arguments
 
-    - ``backend``: ``"sim"`` (PyBullet, default) or ``"hardware"`` (the real robot; not available yet).
+    - ``backend``: ``"sim"`` (PyBullet, default) or ``"hardware"`` (the real robot over the network:
+      :class:`~minitaur_env.backends.hardware.HardwareBackend`, configured by ``backend_options``).
+    - ``backend_options``: keyword arguments of the hardware backend (``robot_address``, ``pose_address``,
+      ``operator``, timeouts); only with ``backend="hardware"``. A lost link (stale state or pose, emergency
+      stop) ends the episode as ``truncated`` with ``info["truncation_reason"]`` naming it.
     - ``terrain``: ``"flat"``, ``"mattress"`` (soft gel foam, 4 cm) or ``"doormat"`` (rubber, 1.5 cm crevices).
     - ``workspace``: (length along x, width along y) in m, or a preset of the paper: ``"small"`` (1.2 x 0.8),
       ``"medium"`` (2.0 x 1.4), ``"large"`` (5.0 x 2.0, the default); ``workspace_center``.
@@ -114,6 +119,7 @@ class MinitaurRealEnv(gym.Env):
     def __init__(
         self,
         backend: str = "sim",
+        backend_options: dict[str, Any] | None = None,
         terrain: str = "flat",
         workspace: str | Sequence[float] = "large",
         workspace_center: Sequence[float] = (0.0, 0.0),
@@ -141,10 +147,8 @@ class MinitaurRealEnv(gym.Env):
     ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
-        if backend == "hardware":
-            raise NotImplementedError(
-                "backend='hardware' is not implemented yet (the real-robot bridge is issue 6); use backend='sim'"
-            )
+        if backend_options is not None and backend != "hardware":
+            raise ValueError(f"backend_options are for backend='hardware', got backend={backend!r}")
         if not (np.isfinite(episode_duration_s) and episode_duration_s >= CONTROL_PERIOD_S):
             raise ValueError(
                 f"episode_duration_s must be at least one control period ({CONTROL_PERIOD_S} s), got {episode_duration_s!r}"
@@ -178,6 +182,7 @@ class MinitaurRealEnv(gym.Env):
         self._fall_tilt = float(fall_tilt)
         self._fall_height = float(fall_height)
         self._kp, self._kd, self._substeps = kp, kd, substeps
+        self._backend_kind, self._backend_options = backend, dict(backend_options or {})
         self._manual_reset_time_s = manual_reset_time_s
         self._stand_up = StandUpController(max_attempts=max_stand_up_attempts, ground_height=self._terrain.surface_height)
         self.render_mode = render_mode
@@ -221,7 +226,7 @@ class MinitaurRealEnv(gym.Env):
         options = options or {}
         if "task" in options:
             self._task = task_vector(options["task"])
-        if seed is not None and self._started:
+        if seed is not None and self._started and self._backend_kind == "sim":  # the real world cannot be rebuilt
             self._backend.close()
             self._make_backend()
         reset_info = self._recover() if self._started else {"reset_kind": "start", "reset_time_s": 0.0}
@@ -237,7 +242,7 @@ class MinitaurRealEnv(gym.Env):
             self.human_effort.task_switches += switched
             self._task = scheduled
         self._start_xy, self._start_yaw = state.position[:2].copy(), state.yaw
-        self._last_xy, self._last_yaw = state.position[:2].copy(), state.yaw
+        self._last_xy, self._last_yaw, self._last_state = state.position[:2].copy(), state.yaw, state
         held = self._backend.motor_targets
         held = state.motor_angles if held is None else held
         self._filter.reset(held)  # the first command continues the one being held: no jump
@@ -269,8 +274,11 @@ class MinitaurRealEnv(gym.Env):
             raise ValueError(f"action must be finite, got {action}; nothing was sent to the motors")
         action = np.clip(action, -1.0, 1.0)
         desired = self._leg_model.motor_targets(action)
-        self._backend.apply_motor_targets(self._filter(desired))
-        state = self._backend.advance()
+        try:
+            self._backend.apply_motor_targets(self._filter(desired))
+            state = self._backend.advance()
+        except LinkLost as lost:
+            return self._link_lost(lost)
         self._steps += 1
 
         acceleration = desired - 2 * self._desired[-1] + self._desired[-2]
@@ -290,8 +298,15 @@ class MinitaurRealEnv(gym.Env):
         if terminated or truncation_reason:
             info["truncation_reason"] = truncation_reason
             info["human_effort"] = self.human_effort.as_dict()
-        self._last_xy, self._last_yaw = state.position[:2].copy(), state.yaw
+        self._last_xy, self._last_yaw, self._last_state = state.position[:2].copy(), state.yaw, state
         return self._get_obs(), reward, terminated, truncation_reason is not None, info
+
+    def _link_lost(self, lost: LinkLost) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """End the episode where the link to the robot was lost: no reward, the last good reading, the reason."""
+        self.human_effort.link_losses += 1
+        _, info = self._get_rew(self._last_state, np.zeros(NUM_MOTORS))
+        info.update(truncation_reason=lost.reason, link_lost=str(lost), human_effort=self.human_effort.as_dict())
+        return self._get_obs(), 0.0, False, True, info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode == "rgb_array":
@@ -383,6 +398,9 @@ class MinitaurRealEnv(gym.Env):
         return spent
 
     def _make_backend(self) -> None:
+        if self._backend_kind == "hardware":
+            self._backend = HardwareBackend(kp=self._kp, kd=self._kd, **self._backend_options)
+            return
         extent = (self._workspace.length + 4.0, self._workspace.width + 4.0)
         self._backend = PyBulletBackend(
             self._terrain,

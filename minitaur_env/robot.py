@@ -17,6 +17,9 @@ MOTOR_NAMES = tuple(f"motor_{leg}{side}_joint" for leg in LEG_NAMES for side in 
 # Joint angle = direction * motor angle (the left side's motors are mounted mirrored).
 MOTOR_DIRECTIONS = np.array([-1, -1, -1, -1, 1, 1, 1, 1], dtype=np.float64)
 
+#: Both motors of every leg in the standing pose (rad, in the motor-angle convention above).
+STANDING_MOTOR_ANGLE = np.pi / 2
+
 #: Control rate of the paper's system (Appendix: "at about 50 Hz").
 CONTROL_FREQUENCY_HZ = 50.0
 CONTROL_PERIOD_S = 1.0 / CONTROL_FREQUENCY_HZ

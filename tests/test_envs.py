@@ -65,9 +65,12 @@ def test_same_seed_gives_same_trajectory(make_env):
     np.testing.assert_array_equal(first, rollout(env_a))  # a seeded reset restarts the world
 
 
-def test_hardware_backend_says_it_is_not_there_yet():
-    with pytest.raises(NotImplementedError, match="hardware"):
-        gym.make("MinitaurReal-v0", backend="hardware")
+def test_the_hardware_backend_without_a_robot_fails_to_connect_naming_both_links():
+    options = dict(robot_address=("127.0.0.1", 9), pose_address=("127.0.0.1", 9), connect_timeout_s=0.3)
+    with pytest.raises(ConnectionError, match="no robot state and no pose"):
+        gym.make("MinitaurReal-v0", backend="hardware", backend_options=options)
+    with pytest.raises(ValueError, match="backend_options"):
+        gym.make("MinitaurReal-v0", backend_options=options)
 
 
 def test_rgb_array_frames_follow_the_robot(make_env):

@@ -12,14 +12,13 @@ import pybullet_data
 from pybullet_utils import bullet_client
 
 from minitaur_env.backends.base import MotorLimits, RobotBackend, RobotState
-from minitaur_env.robot import CONTROL_PERIOD_S, LEG_NAMES, MOTOR_DIRECTIONS, MOTOR_NAMES, NUM_MOTORS
+from minitaur_env.robot import CONTROL_PERIOD_S, LEG_NAMES, MOTOR_DIRECTIONS, MOTOR_NAMES, NUM_MOTORS, STANDING_MOTOR_ANGLE
 from minitaur_env.terrain import Terrain, build_terrain
 
 URDF = "quadruped/minitaur.urdf"
 # Four-bar closure of each leg (from pybullet_envs' Minitaur): the two lower links meet at the foot.
 KNEE_CONSTRAINT_POINT_R = (0.0, 0.005, 0.2)
 KNEE_CONSTRAINT_POINT_L = (0.0, 0.01, 0.2)
-STANDING_MOTOR_ANGLE = np.pi / 2
 STANDING_KNEE_ANGLE = -2.1834
 SPAWN_HEIGHT = 0.2
 
