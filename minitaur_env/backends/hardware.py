@@ -13,7 +13,9 @@ turns into a safe end of the episode with the reason.
 from __future__ import annotations
 
 import itertools
+import os
 import socket
+import sys
 import threading
 import time
 from collections import deque
@@ -25,6 +27,15 @@ import numpy as np
 from minitaur_env.backends.base import MotorLimits, RobotBackend, RobotState
 from minitaur_env.hardware.protocol import MAX_KD, MAX_KP, Command, MessageChecker, MessageType, Pose, State, Status, encode
 from minitaur_env.robot import CONTROL_PERIOD_S, NUM_MOTORS, STANDING_MOTOR_ANGLE
+
+#: Python's thread switch interval while a hardware backend runs (s).
+SWITCH_INTERVAL_S = 0.0002
+
+#: SCHED_FIFO priority of the control thread, where the OS grants one (1-99; modest on purpose).
+REALTIME_PRIORITY = 10
+
+#: How long before a tick the control thread stops sleeping and polls (s).
+SPIN_S = 0.0015
 
 #: ``operator(request)`` is called when a person must act (a manual reset); it returns once they have.
 Operator = Callable[[str], None]
@@ -58,6 +69,16 @@ def terminal_operator(request: str) -> None:
     input(f"\n[operator] {request} -- press Enter when done ")
 
 
+def _try_realtime_priority() -> bool:
+    """Ask Linux to run the calling thread before ordinary ones (SCHED_FIFO): the learner then cannot keep
+    the control thread off a core. Needs the privilege (root, or CAP_SYS_NICE); without it, nothing changes."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+    except (AttributeError, OSError):
+        return False
+    return True
+
+
 class HardwareBackend(RobotBackend):
     """A Minitaur that speaks the protocol of :mod:`minitaur_env.hardware.protocol`, and a motion-capture source.
 
@@ -71,6 +92,8 @@ class HardwareBackend(RobotBackend):
     :param pose_timeout_s: a pose received longer ago than this ends the episode (``LinkLost("stale_pose")``); the
         motion capture's own latency cannot be measured without synchronised clocks
     :param deadline_miss_s: a tick later than this against its schedule counts as a deadline miss
+    :param decision_time_s: what :meth:`advance` leaves the policy before the next tick when the robot's answer
+        is late (s)
     :param connect_timeout_s: how long to wait for the first state and pose
     :param motor_limits: accepted range of motor targets
     :param control_period_s: the loop's period (s)
@@ -86,6 +109,7 @@ class HardwareBackend(RobotBackend):
         state_timeout_s: float = 0.2,
         pose_timeout_s: float = 0.2,
         deadline_miss_s: float = 0.004,
+        decision_time_s: float = 0.005,
         connect_timeout_s: float = 2.0,
         motor_limits: MotorLimits | None = None,
         control_period_s: float = CONTROL_PERIOD_S,
@@ -97,6 +121,7 @@ class HardwareBackend(RobotBackend):
             state_timeout_s=state_timeout_s,
             pose_timeout_s=pose_timeout_s,
             deadline_miss_s=deadline_miss_s,
+            decision_time_s=decision_time_s,
             connect_timeout_s=connect_timeout_s,
         ).items():
             if not (np.isfinite(value) and value > 0):
@@ -115,16 +140,22 @@ class HardwareBackend(RobotBackend):
         self.poses = MessageChecker(accept=(MessageType.POSE,))
         self.timing = LoopTiming(period_errors=deque(maxlen=100_000))
         self.estopped = False
+        self.realtime = False  # whether the control thread got a real-time scheduling priority
         self._state: tuple[float, State] | None = None  # (receive time, message)
         self._pose: tuple[float, Pose] | None = None
         self._targets: np.ndarray | None = None
         self._targets_new = False  # set by the env's command, cleared by the tick that sends it
         self._awaited: int | None = None  # the sequence of that tick's command: advance() waits for its answer
+        self._next_tick = time.monotonic()
+        self.decision_time_s = float(decision_time_s)
         self._sequence = itertools.count(1)  # shared by the control thread and emergency_stop: count() is atomic
         self._sent: dict[int, float] = {}  # command sequence -> send time, for the round trip
         self.round_trip_s = float("nan")  # of the latest state: now - when the command it reports applied was sent
         self._tick = threading.Condition()
         self._stop = threading.Event()
+        # The control thread needs the interpreter within a fraction of a millisecond of its tick, not after
+        # the 5 ms that Python lets a busy thread (the learner's Python code) hold it by default.
+        sys.setswitchinterval(min(sys.getswitchinterval(), SWITCH_INTERVAL_S))
         self._thread = threading.Thread(target=self._control_loop, name="minitaur-control", daemon=True)
         self._thread.start()
         self._wait_for_link(connect_timeout_s)
@@ -144,6 +175,7 @@ class HardwareBackend(RobotBackend):
         return sequence
 
     def _control_loop(self) -> None:
+        self.realtime = _try_realtime_priority()
         next_tick = time.monotonic()
         while not self._stop.is_set():
             self._receive_until(next_tick)
@@ -166,17 +198,20 @@ class HardwareBackend(RobotBackend):
             next_tick += self.control_period_s
             if time.monotonic() - next_tick > 5 * self.control_period_s:
                 next_tick = time.monotonic()  # a stall (counted above): start a fresh schedule rather than burst
+            self._next_tick = next_tick
 
     def _receive_until(self, deadline: float) -> None:
+        """Take in datagrams until ``deadline``: blocking until ``SPIN_S`` before it, then polling, because
+        the OS wakes a sleeping thread up to a millisecond late."""
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return
-            self._socket.settimeout(remaining)
+            self._socket.settimeout(remaining - SPIN_S if remaining > SPIN_S else 0.0)
             try:
                 data, sender = self._socket.recvfrom(2048)
             except (socket.timeout, BlockingIOError):
-                return
+                continue
             except OSError:
                 return
             now = time.monotonic()
@@ -216,16 +251,18 @@ class HardwareBackend(RobotBackend):
         self._targets, self._targets_new = targets.copy(), True  # the control thread sends it at its next tick
 
     def advance(self) -> RobotState:
-        """Wait until the robot reports a period under the latest targets (as the sim's step does), then
-        return that reading."""
-        timeout = self.control_period_s + self.state_timeout_s
+        """Let the next tick send the latest targets, then return the robot's answer to them (as the sim's
+        step does), or, if it is not in by ``decision_time_s`` before the following tick, the freshest
+        reading: the policy then still decides in time for that tick, and the loop stays at 50 Hz."""
         with self._tick:
-            if not self._tick.wait_for(self._answered, timeout=timeout):
-                raise LinkLost("stale_state", f"no state reporting the latest command within {timeout:.3f} s")
+            if not self._tick.wait_for(lambda: not self._targets_new, timeout=self.control_period_s + self.state_timeout_s):
+                raise LinkLost("control_loop_stalled", "the control thread did not send the latest command")
+            decide_by = self._next_tick - self.decision_time_s
+            self._tick.wait_for(self._answered, timeout=max(0.0, decide_by - time.monotonic()))
         return self.read_state()
 
     def _answered(self) -> bool:
-        if self._targets_new or self._awaited is None or self._state is None:
+        if self._awaited is None or self._state is None:
             return False
         return self._state[1].command_sequence >= self._awaited
 
