@@ -287,3 +287,32 @@ def test_the_stand_up_controller_runs_through_the_hardware_backend(emulator):
     state = env.unwrapped.backend.read_state()
     assert abs(state.roll) < np.pi / 6 and abs(state.pitch) < np.pi / 12
     env.close()
+
+
+def test_the_training_script_drives_the_hardware_backend_and_logs_the_loop_timing(emulator, tmp_path):
+    import pandas as pd
+
+    from train.train import TrainConfig, TrainingRun
+
+    emu = emulator()
+    (robot_host, robot_port), (pose_host, pose_port) = emu.robot_address, emu.pose_address
+    config = TrainConfig(
+        backend="hardware",
+        robot_address=f"{robot_host}:{robot_port}",
+        pose_address=f"{pose_host}:{pose_port}",
+        steps=120,
+        episode_s=1.0,
+        learning_starts=40,
+        net_arch=(16,),
+        batch_size=16,
+    )
+    run = TrainingRun(config, out=tmp_path).learn(progress_bar=False)
+    run.close()
+    assert run.model.num_timesteps == 120
+    progress = pd.read_csv(run.folder / "logs" / "segment0" / "progress.csv")  # the multi-task level
+    assert {"hardware/period_error_p99_ms", "hardware/deadline_misses", "hardware/round_trip_ms"} <= set(progress.columns)
+    assert progress["hardware/round_trip_ms"].dropna().between(0, 200).all()
+    with pytest.raises(ValueError, match="eval_every"):
+        TrainConfig(backend="hardware", eval_every=100)
+    with pytest.raises(ValueError, match="robot_address"):
+        TrainConfig(backend="hardware", robot_address="no-port")

@@ -43,11 +43,12 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 
 import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
+from minitaur_env.backends.hardware import terminal_operator
 from minitaur_env.scheduler import task_set
 from minitaur_env.terrain import TERRAINS
 from minitaur_env.workspace import WORKSPACE_PRESETS
 from sb3_safe import HumanEffortCallback, MultiTaskSafeSAC, SafeSAC, SafetyPenaltyWrapper
-from sb3_safe.common.callbacks import EPISODE_COLUMNS
+from sb3_safe.common.callbacks import EPISODE_COLUMNS, ControlTimingCallback
 
 ALGOS: dict[str, type[BaseAlgorithm]] = {"safe_sac": SafeSAC, "sac": SAC, "td3": TD3, "ppo": PPO}
 OFF_POLICY = ("safe_sac", "sac", "td3")
@@ -83,6 +84,9 @@ class TrainConfig:
     checkpoint_every: int = 5000
     eval_every: int = 0
     threads: int = 1
+    backend: str = "sim"
+    robot_address: str = "127.0.0.1:9870"
+    pose_address: str = "127.0.0.1:9871"
 
     def __post_init__(self) -> None:
         self.net_arch = tuple(self.net_arch)
@@ -109,6 +113,12 @@ class TrainConfig:
                 raise ValueError(f"{name} must be a non-negative integer, got {getattr(self, name)!r}")
         if not (np.isfinite(self.safety_weight) and self.safety_weight >= 0):
             raise ValueError(f"safety_weight must be finite and non-negative, got {self.safety_weight!r}")
+        if self.backend not in ("sim", "hardware"):
+            raise ValueError(f"backend must be 'sim' or 'hardware', got {self.backend!r}")
+        if self.backend == "hardware" and self.eval_every:
+            raise ValueError(f"eval_every needs a second robot: use it in sim only, got eval_every={self.eval_every!r}")
+        for name in ("robot_address", "pose_address"):
+            _address(getattr(self, name), name)
         if not self.net_arch or min(self.net_arch) < 1:
             raise ValueError(f"net_arch must be positive layer sizes, got {self.net_arch!r}")
 
@@ -122,7 +132,18 @@ class TrainConfig:
         return f"{algo}-{self.tasks}task-{self.terrain}-{self.workspace}-seed{self.seed}"
 
     def env_kwargs(self) -> dict[str, Any]:
+        hardware = {}
+        if self.backend == "hardware":
+            hardware = dict(
+                backend="hardware",
+                backend_options=dict(
+                    robot_address=_address(self.robot_address, "robot_address"),
+                    pose_address=_address(self.pose_address, "pose_address"),
+                    operator=terminal_operator,  # manual resets: a prompt in this terminal
+                ),
+            )
         return dict(
+            **hardware,
             terrain=self.terrain,
             workspace=self.workspace,
             tasks=None if self.tasks == 1 else self.tasks,
@@ -139,6 +160,13 @@ class TrainConfig:
     @classmethod
     def load(cls, path: Path) -> TrainConfig:
         return cls(**json.loads(path.read_text()))
+
+
+def _address(text: str, name: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    if not (host and port.isdigit() and 0 < int(port) < 65536):
+        raise ValueError(f"{name} must be host:port, got {text!r}")
+    return host, int(port)
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -302,7 +330,7 @@ class TrainingRun:
         """Train up to ``config.steps`` control steps in all, then save the final models and the plots."""
         remaining = self.config.steps - self.model.num_timesteps
         if remaining > 0:
-            callbacks = [self.effort, CheckpointAndEvalCallback(self)]
+            callbacks = [self.effort, CheckpointAndEvalCallback(self), ControlTimingCallback()]
             if isinstance(self.model, MultiTaskSafeSAC):
                 self.model.learn(remaining, callback=callbacks, progress_bar=progress_bar)
             else:
@@ -382,6 +410,9 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
     add("--checkpoint-every", type=int, default=defaults.checkpoint_every, help="control steps")
     add("--eval-every", type=int, default=defaults.eval_every, help="control steps; 0: no evaluation")
     add("--threads", type=int, default=defaults.threads, help="torch threads")
+    add("--backend", choices=["sim", "hardware"], default=defaults.backend, help="hardware: the real robot (README)")
+    add("--robot-address", default=defaults.robot_address, help="host:port of the robot (hardware)")
+    add("--pose-address", default=defaults.pose_address, help="host:port of the motion-capture source (hardware)")
     add("--out", type=Path, default=Path("runs"), help="folder of the run folders")
     add("--resume", action="store_true", help="continue the run from its checkpoint")
     add("--no-progress-bar", action="store_true")

@@ -161,3 +161,27 @@ class HumanEffortCallback(BaseCallback):
     def _on_training_end(self) -> None:
         if self.log_dir is not None:
             self.save()
+
+
+class ControlTimingCallback(BaseCallback):
+    """Logs how well a hardware backend's control loop keeps its period while the learner trains.
+
+    At every rollout end it records ``hardware/period_error_p50_ms``, ``_p99_ms`` and ``_max_ms`` (lateness of
+    the loop's ticks), ``hardware/deadline_misses``, ``hardware/round_trip_ms`` and
+    ``hardware/rejected_messages`` to SB3's logger. Envs whose backend has no ``timing`` (the simulator) are
+    skipped.
+    """
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_end(self) -> None:
+        for backend in self.training_env.get_attr("backend"):
+            timing = getattr(backend, "timing", None)
+            if timing is None:
+                continue
+            for name, value in timing.percentiles().items():
+                self.logger.record(f"hardware/period_error_{name}_ms", value * 1000)
+            self.logger.record("hardware/deadline_misses", timing.deadline_misses)
+            self.logger.record("hardware/round_trip_ms", backend.round_trip_s * 1000)
+            self.logger.record("hardware/rejected_messages", backend.states.rejected.total() + backend.poses.rejected.total())
