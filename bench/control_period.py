@@ -8,7 +8,7 @@ The goal: p99 at most 2 ms with learning on.
 
 Usage::
 
-    python -m bench.control_period [--steps 1000] [--threads 1]
+    python -m bench.control_period [--steps 1000] [--threads 1] [--no-realtime]
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ import numpy as np
 import torch as th
 
 import minitaur_env  # noqa: F401
+from minitaur_env.backends import hardware
 from sb3_safe import SafeSAC
 
 
@@ -53,7 +54,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=1000, help="control steps per phase")
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the learner")
+    parser.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO (as a non-root user)")
     args = parser.parse_args()
+    if args.no_realtime:
+        hardware._try_realtime_priority = lambda: False
     th.set_num_threads(args.threads)
 
     emulator, robot, pose = start_emulator()
