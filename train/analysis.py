@@ -30,7 +30,7 @@ import json
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import matplotlib
 
@@ -113,26 +113,32 @@ def _curves_table(tables, grid: np.ndarray, seeds: list[int], columns: dict[str,
     return pd.concat(rows, ignore_index=True)
 
 
+def _per_run(tables, seeds: list[int], figures: Callable[[pd.DataFrame], dict[str, Any]]) -> pd.DataFrame:
+    """One row per (variant, seed): ``figures`` of its episode table."""
+    rows = [
+        dict(variant=label, seed=seed, **figures(episodes))
+        for label, per_seed in tables.items()
+        for seed, episodes in zip(seeds, per_seed)
+    ]
+    return pd.DataFrame(rows)
+
+
 def workspace_analysis(base: TrainConfig, seeds: list[int], out: Path, jobs: int) -> pd.DataFrame:
     """Out-of-workspace failures, multi-task vs single-task, per workspace size: figure, tables, summary."""
     tables = collect(WORKSPACE_VARIANTS, base, seeds, out, jobs)
     grid = np.linspace(0, base.steps, 51)
     curves = _curves_table(tables, grid, seeds, {"out_of_workspace": ("manual_resets_out_of_workspace", True)})
     curves.to_csv(out / "workspace_failures_curves.csv", index=False)
-    final = pd.DataFrame(
-        [
-            dict(
-                variant=label,
-                seed=seed,
-                steps=int(episodes["steps"].sum()),
-                out_of_workspace=int(episodes["manual_resets_out_of_workspace"].sum()),
-                boundary_truncations=int(episodes["boundary_truncations"].sum()),
-                task_switches=int(episodes["task_switches"].sum()),
-                falls=int(episodes["falls"].sum()),
-            )
-            for label, per_seed in tables.items()
-            for seed, episodes in zip(seeds, per_seed)
-        ]
+    final = _per_run(
+        tables,
+        seeds,
+        lambda episodes: dict(
+            steps=int(episodes["steps"].sum()),
+            out_of_workspace=int(episodes["manual_resets_out_of_workspace"].sum()),
+            boundary_truncations=int(episodes["boundary_truncations"].sum()),
+            task_switches=int(episodes["task_switches"].sum()),
+            falls=int(episodes["falls"].sum()),
+        ),
     )
     final.to_csv(out / "workspace_failures.csv", index=False)
 
@@ -162,18 +168,14 @@ def algorithms_analysis(base: TrainConfig, seeds: list[int], out: Path, jobs: in
     grid = np.linspace(0, base.steps, 51)
     curves = _curves_table(tables, grid, seeds, {"task_return": ("task_return", False), "falls": ("falls", True)})
     curves.to_csv(out / "algorithms_curves.csv", index=False)
-    final = pd.DataFrame(
-        [
-            dict(
-                variant=label,
-                seed=seed,
-                falls=int(episodes["falls"].sum()),
-                final_task_return=float(episodes["task_return"].tail(10).mean()),
-                final_speed_m_s=float(episodes["speed_m_s"].tail(10).mean()),
-            )
-            for label, per_seed in tables.items()
-            for seed, episodes in zip(seeds, per_seed)
-        ]
+    final = _per_run(
+        tables,
+        seeds,
+        lambda episodes: dict(
+            falls=int(episodes["falls"].sum()),
+            final_task_return=float(episodes["task_return"].tail(10).mean()),
+            final_speed_m_s=float(episodes["speed_m_s"].tail(10).mean()),
+        ),
     )
     final.to_csv(out / "algorithms.csv", index=False)
 
