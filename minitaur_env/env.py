@@ -97,6 +97,9 @@ class MinitaurRealEnv(gym.Env):
     - ``workspace``: (length along x, width along y) in m, or a preset of the paper: ``"small"`` (1.2 x 0.8),
       ``"medium"`` (2.0 x 1.4), ``"large"`` (5.0 x 2.0, the default); ``workspace_center``.
     - ``boundary_margin``: m, default 0.2.
+    - ``boundary_grace_s``: s, default 0.2: no early termination in an episode's first 0.2 s, while the robot
+      still coasts on the last episode's momentum and the new task's gait takes over (a manual reset still
+      follows if it leaves the workspace).
     - ``episode_duration_s``: default 5.0 (250 control steps), shorter than a stand-up on the robot.
     - ``task``: ``"forward"``, ``"backward"``, ``"left"``, ``"right"`` or a vector [w1, w2, w3].
     - ``tasks``: ``None`` (the task stays fixed: the paper's single-task baseline), ``2`` (forward, backward) or
@@ -124,6 +127,7 @@ class MinitaurRealEnv(gym.Env):
         workspace: str | Sequence[float] = "large",
         workspace_center: Sequence[float] = (0.0, 0.0),
         boundary_margin: float = 0.2,
+        boundary_grace_s: float = 0.2,
         episode_duration_s: float = 5.0,
         task: str | Sequence[float] = "forward",
         tasks: int | Sequence[str] | None = None,
@@ -159,6 +163,8 @@ class MinitaurRealEnv(gym.Env):
         for name, value in dict(smoothness_weight=smoothness_weight, drift_weight=drift_weight).items():
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be non-negative, got {value!r}")
+        if not (np.isfinite(boundary_grace_s) and 0 <= boundary_grace_s < episode_duration_s):
+            raise ValueError(f"boundary_grace_s must be in [0, episode_duration_s), got {boundary_grace_s!r}")
         if not (isinstance(history_length, int) and history_length >= 1):
             raise ValueError(f"history_length must be a positive integer, got {history_length!r}")
         if not np.pi / 6 < fall_tilt < np.pi:
@@ -171,6 +177,7 @@ class MinitaurRealEnv(gym.Env):
         self._terrain = get_terrain(terrain)
         self._workspace = Workspace(*workspace_size(workspace), tuple(map(float, workspace_center)), boundary_margin)
         self._episode_steps = int(round(episode_duration_s / CONTROL_PERIOD_S))
+        self._grace_steps = int(round(boundary_grace_s / CONTROL_PERIOD_S))
         self._task = task_vector(task)
         self._tasks = None if tasks is None else task_set(tasks)
         self._reward_scale = float(reward_scale)
@@ -364,7 +371,10 @@ class MinitaurRealEnv(gym.Env):
         xy = state.position[:2]
         if not self._workspace.contains(xy):
             return "out_of_workspace"
-        if self._workspace.leaving(xy, xy - self._last_xy):
+        # After the grace steps only: at a reset next to the boundary the robot still moves outward on its
+        # momentum for a few steps, and ending each of those steps' episodes would leave a cascade of
+        # one-step episodes while it coasts (bench.walking found them: 12 in a row).
+        if self._steps > self._grace_steps and self._workspace.leaving(xy, xy - self._last_xy):
             return "boundary"
         if self._steps >= self._episode_steps:
             return "time_limit"

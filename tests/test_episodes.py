@@ -118,18 +118,34 @@ def test_smoothness_cost_is_negative_for_jerky_actions_and_zero_for_constant_one
 
 
 def test_boundary_truncation_when_near_and_moving_out(make_env):
-    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2)
+    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, boundary_grace_s=0.1)
     env.reset(seed=0)
     backend = env.unwrapped.backend
+    for _ in range(5):  # the grace period: 0.1 s
+        env.step(ZERO_ACTION)
     backend.set_torso_pose((0.85, 0.0), 0.0)  # inside the 0.2 m margin of the +x edge
-    _, _, _, truncated, _ = env.step(ZERO_ACTION)  # the jump there counts as moving out
-    assert truncated
+    _, _, _, truncated, info = env.step(ZERO_ACTION)  # the jump there counts as moving out
+    assert truncated and info["truncation_reason"] == "boundary"
     env.reset()
+    for _ in range(5):
+        env.step(ZERO_ACTION)
     backend.set_torso_pose((0.83, 0.0), 0.0)
     env.step(ZERO_ACTION)
     backend.set_torso_pose((0.80, 0.0), 0.0)  # near the edge, moving in: go on
     _, _, terminated, truncated, _ = env.step(ZERO_ACTION)
     assert not terminated and not truncated
+
+
+def test_no_early_termination_while_the_robot_coasts_at_an_episode_start(make_env):
+    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2)  # grace 0.2 s: 10 steps
+    env.reset(seed=0)
+    backend = env.unwrapped.backend
+    for step in range(1, 15):
+        backend.set_torso_pose((0.81 + 0.001 * step, 0.0), 0.0)  # in the margin, creeping outward
+        _, _, _, truncated, info = env.step(ZERO_ACTION)
+        if truncated:
+            break
+    assert info["truncation_reason"] == "boundary" and step == 11
 
 
 def test_leaving_the_workspace_truncates_and_the_next_reset_is_a_manual_one(make_env):
