@@ -15,6 +15,7 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only: training runs headless
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
@@ -35,6 +36,16 @@ def _rolling(series: pd.Series, window: int = 10) -> pd.Series:
     return series.rolling(window, min_periods=1).mean()
 
 
+def _rolling_per_step(values: pd.Series, steps: pd.Series, window_steps: int = 1000) -> np.ndarray:
+    """Per-step mean over the episodes of the last ``window_steps`` control steps (of this task): a run of
+    one-step episodes cut short at the boundary says little about a gait's speed."""
+    total = np.concatenate([[0.0], np.cumsum(steps.to_numpy(dtype=float))])
+    weighted = np.concatenate([[0.0], np.cumsum((values * steps).to_numpy(dtype=float))])
+    first = np.searchsorted(total, total[1:] - window_steps, side="right") - 1  # the window's first episode
+    first = np.clip(first, 0, None)
+    return (weighted[1:] - weighted[first]) / (total[1:] - total[first])
+
+
 def plot_learning_curves(episodes: pd.DataFrame, path: Path) -> Path:
     """Return and speed along the task direction (turns: yaw rate) per task against control steps."""
     fig, (ax_return, ax_speed) = plt.subplots(1, 2, figsize=(11, 4))
@@ -43,9 +54,16 @@ def plot_learning_curves(episodes: pd.DataFrame, path: Path) -> Path:
         turning = task in ("left", "right")
         speed = rows["yaw_rate_rad_s"] * (1 if task == "left" else -1) if turning else rows["speed_m_s"]
         ax_return.plot(rows["timestep"], _rolling(rows["return"]), color=colour, label=task)
-        ax_speed.plot(rows["timestep"], _rolling(speed), color=colour, label=f"{task} ({'rad/s' if turning else 'm/s'})")
+        ax_speed.plot(
+            rows["timestep"],
+            _rolling_per_step(speed, rows["steps"]),
+            color=colour,
+            label=f"{task} ({'rad/s' if turning else 'm/s'})",
+        )
     ax_return.set(xlabel="control steps (all tasks)", ylabel="episode return (mean of 10)", title="Return")
-    ax_speed.set(xlabel="control steps (all tasks)", ylabel="speed in the task direction", title="Speed (mean of 10)")
+    ax_speed.set(
+        xlabel="control steps (all tasks)", ylabel="speed in the task direction", title="Speed (per step, last 1000 steps)"
+    )
     for ax in (ax_return, ax_speed):
         ax.grid(alpha=0.3)
         ax.legend()
