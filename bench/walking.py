@@ -2,7 +2,8 @@
 
 Runs ``python -m train.train`` for each algorithm and seed (``--jobs`` at a time, one torch thread each)
 with a deterministic evaluation episode per task every ``--eval-every`` control steps, then prints per
-run and task: the policy's own control steps when its evaluation speed first reached ``--target`` m/s,
+run and task: the policy's own control steps when its evaluation speed first reached ``--target`` m/s in two
+evaluations in a row (and the manual resets before then),
 its final evaluation speed and drift, and the run's falls, stand-ups, manual resets and time spent
 resetting. The goal: both policies at 0.3 m/s or more within 30k steps each (60k in all), with no
 manual reset, for at least 2 seeds.
@@ -31,18 +32,27 @@ def run_folder(out: Path, algo: str, weight: float, seed: int) -> Path:
     return out / TrainConfig(algo=algo, safety_weight=weight, seed=seed).run_name
 
 
-def summarise(folder: Path, target: float) -> list[dict[str, object]]:
-    """One row per task of a finished (or running) run folder."""
+def summarise(folder: Path, target: float, at_steps: int | None = None) -> list[dict[str, object]]:
+    """One row per task of a finished (or running) run folder, counting up to ``at_steps`` control steps in all
+    (``None``: all of it), so that runs of different lengths compare at the same budget."""
     episodes, evals = pd.read_csv(folder / "episodes.csv"), pd.read_csv(folder / "eval.csv")
+    if at_steps is not None:
+        episodes, evals = episodes[episodes["timestep"] <= at_steps], evals[evals["timestep"] <= at_steps]
     rows = []
     for task, task_evals in evals.groupby("task"):
-        reached = task_evals[task_evals["speed_m_s"] >= target]
+        fast = task_evals["speed_m_s"] >= target
+        reached = task_evals[fast & fast.shift(-1, fill_value=False)]  # two evaluations in a row: not a fluke
         last = task_evals.iloc[-1]
+        reached_at = int(reached["timestep"].iloc[0]) if len(reached) else None
         rows.append(
             dict(
                 run=folder.name,
                 task=task,
                 steps_to_target=int(reached["task_timesteps"].iloc[0]) if len(reached) else None,
+                manual_resets_before=int(episodes[episodes["timestep"] <= reached_at]["manual_resets"].sum())
+                if reached_at is not None
+                else None,
+                total_steps=int(last["timestep"]),
                 policy_steps=int(last["task_timesteps"]),
                 final_speed_m_s=round(float(last["speed_m_s"]), 3),
                 best_speed_m_s=round(float(task_evals["speed_m_s"].max()), 3),
@@ -66,6 +76,7 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path("runs/walking"))
     parser.add_argument("--summarise-only", action="store_true", help="only read the run folders")
+    parser.add_argument("--at-steps", type=int, help="summarise up to this many control steps in all")
     args = parser.parse_args()
 
     runs = [(algo, weight, seed) for algo, weight in ALGOS for seed in args.seeds]
@@ -99,10 +110,15 @@ def main() -> None:
                     running.remove((process, log))
         print(f"{len(runs)} runs in {(time.perf_counter() - started) / 60:.1f} min ({args.jobs} at a time)")
 
-    table = pd.DataFrame(
-        [row for algo, weight, seed in runs for row in summarise(run_folder(args.out, algo, weight, seed), args.target)]
-    )
-    print(table.to_string(index=False))
+    folders = [run_folder(args.out, algo, weight, seed) for algo, weight, seed in runs]
+    for folder in folders:
+        if not (folder / "eval.csv").exists():
+            print(f"{folder.name}: no evaluations yet")
+    rows = [
+        row for folder in folders if (folder / "eval.csv").exists() for row in summarise(folder, args.target, args.at_steps)
+    ]
+    with pd.option_context("display.width", 250, "display.max_columns", 30):
+        print(pd.DataFrame(rows).to_string(index=False))
 
 
 if __name__ == "__main__":
