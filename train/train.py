@@ -197,7 +197,10 @@ def make_model(config: TrainConfig, env: gym.Env, log_dir: Path) -> MultiTaskSaf
         )
         model.set_logger(configure(str(log_dir / "forward"), ["csv"]))
         return model
-    kwargs.update(learning_starts=config.learning_starts, batch_size=config.batch_size)
+    # A learner never holds more than the run's steps; SB3's default of 1M rows would make every checkpoint
+    # pickle about 1 GB of empty buffer per task. Sampling is the same: SB3 samples from the filled part.
+    buffer_size = min(1_000_000, config.steps)
+    kwargs.update(learning_starts=config.learning_starts, batch_size=config.batch_size, buffer_size=buffer_size)
     return MultiTaskSafeSAC(
         "MlpPolicy",
         env,
