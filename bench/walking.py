@@ -58,6 +58,8 @@ def summarise(folder: Path, target: float, at_steps: int | None = None) -> list[
                 best_speed_m_s=round(float(task_evals["speed_m_s"].max()), 3),
                 final_drift_m=round(float(last["drift_m"]), 2),
                 final_fell=bool(last["fell"]),
+                episodes=len(episodes),
+                one_step_episodes=int((episodes["steps"] <= 1).sum()),
                 falls=int(episodes["falls"].sum()),
                 stand_ups=int(episodes["stand_ups"].sum()),
                 manual_resets=int(episodes["manual_resets"].sum()),

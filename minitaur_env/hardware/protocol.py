@@ -251,8 +251,3 @@ class MessageChecker:
         self._last_sequence[key] = message.sequence
         self.accepted += 1
         return message
-
-    def restart(self, sender: object = None) -> None:
-        """Forget a sender's sequence (it restarted and counts from 0 again)."""
-        for key in [key for key in self._last_sequence if key[0] == sender]:
-            del self._last_sequence[key]
