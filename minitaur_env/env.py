@@ -100,11 +100,15 @@ class MinitaurRealEnv(gym.Env):
     - ``boundary_grace_s``: s, default 0.2: no early termination in an episode's first 0.2 s, while the robot
       still coasts on the last episode's momentum and the new task's gait takes over (a manual reset still
       follows if it leaves the workspace).
+    - ``boundary_stopping_s``: s, default 0 (the paper's fixed band): the band widens by the distance the robot
+      covers outward in this time, room for a fast gait to turn round (``train.train`` uses 0.3).
     - ``episode_duration_s``: default 5.0 (250 control steps), shorter than a stand-up on the robot.
     - ``task``: ``"forward"``, ``"backward"``, ``"left"``, ``"right"`` or a vector [w1, w2, w3].
     - ``tasks``: ``None`` (the task stays fixed: the paper's single-task baseline), ``2`` (forward, backward) or
       ``4`` (and turn left, turn right): at every reset the scheduler picks the task whose sector of directions
-      holds the workspace centre, seen from the robot (reset ``info["task"]``, ``"task_switched"``).
+      holds the workspace centre, seen from the robot (reset ``info["task"]``, ``"task_switched"``); within
+      ``boundary_margin`` of an edge, the point straight back in across it
+      (:meth:`~minitaur_env.workspace.Workspace.scheduling_goal`).
     - ``reward_scale``, ``smoothness_weight`` (0.001), ``history_length`` (6).
     - ``drift_weight`` (0): an optional cost, not in the paper, on displacement across the task's walking direction
       (``info["reward_drift"]``), against gaits that drift sideways out of the workspace.
@@ -128,6 +132,7 @@ class MinitaurRealEnv(gym.Env):
         workspace_center: Sequence[float] = (0.0, 0.0),
         boundary_margin: float = 0.2,
         boundary_grace_s: float = 0.2,
+        boundary_stopping_s: float = 0.0,
         episode_duration_s: float = 5.0,
         task: str | Sequence[float] = "forward",
         tasks: int | Sequence[str] | None = None,
@@ -175,7 +180,9 @@ class MinitaurRealEnv(gym.Env):
             raise ValueError(f"render size must be positive integers, got {render_width!r} x {render_height!r}")
 
         self._terrain = get_terrain(terrain)
-        self._workspace = Workspace(*workspace_size(workspace), tuple(map(float, workspace_center)), boundary_margin)
+        self._workspace = Workspace(
+            *workspace_size(workspace), tuple(map(float, workspace_center)), boundary_margin, boundary_stopping_s
+        )
         self._episode_steps = int(round(episode_duration_s / CONTROL_PERIOD_S))
         self._grace_steps = int(round(boundary_grace_s / CONTROL_PERIOD_S))
         self._task = task_vector(task)
@@ -204,6 +211,7 @@ class MinitaurRealEnv(gym.Env):
         self._started = False
         self._history: deque[np.ndarray] = deque(maxlen=history_length)
         self._steps = 0
+        self._velocity = np.zeros(2)
 
     # --- Properties a researcher reads --------------------------------------------------------------------------
 
@@ -242,9 +250,10 @@ class MinitaurRealEnv(gym.Env):
         state = self._backend.read_state()
         switched = False
         if self._tasks is not None:  # the scheduler picks the task after the robot has been stood up or carried back
-            scheduled = task_vector(
-                schedule_task(centre_bearing(state.position, state.yaw, self._workspace.center), self._tasks)
-            )
+            # a robot that walks on from the last episode is still moving: its band is the one that stopped it
+            velocity = self._velocity if reset_info["reset_kind"] == "continue" else np.zeros(2)
+            goal = self._workspace.scheduling_goal(state.position, velocity)
+            scheduled = task_vector(schedule_task(centre_bearing(state.position, state.yaw, goal), self._tasks))
             switched = not np.array_equal(scheduled, self._task)
             self.human_effort.task_switches += switched
             self._task = scheduled
@@ -258,6 +267,7 @@ class MinitaurRealEnv(gym.Env):
         self._history.clear()
         self._history.extend([self._frame(state)] * self._history_length)
         self._steps = 0
+        self._velocity = np.zeros(2)  # the torso's horizontal velocity over the last control step (m/s, world)
         self._task_name = task_name(self._task)
         info = {
             **reset_info,
@@ -294,6 +304,7 @@ class MinitaurRealEnv(gym.Env):
         reward, info = self._get_rew(state, acceleration)
         self._history.appendleft(self._frame(state))
 
+        self._velocity = (state.position[:2] - self._last_xy) / CONTROL_PERIOD_S
         terminated = self._fallen(state)
         truncation_reason = None if terminated else self._truncation_reason(state)
         if terminated:
@@ -374,7 +385,7 @@ class MinitaurRealEnv(gym.Env):
         # After the grace steps only: at a reset next to the boundary the robot still moves outward on its
         # momentum for a few steps, and ending each of those steps' episodes would leave a cascade of
         # one-step episodes while it coasts (bench.walking found them: 12 in a row).
-        if self._steps > self._grace_steps and self._workspace.leaving(xy, xy - self._last_xy):
+        if self._steps > self._grace_steps and self._workspace.leaving(xy, self._velocity):
             return "boundary"
         if self._steps >= self._episode_steps:
             return "time_limit"

@@ -1,7 +1,9 @@
 """The paper's multi-task scheduler: at each reset, practise the task that walks towards the workspace centre.
 
 The workspace centre is expressed in the robot's frame, and the task whose sector of directions holds it
-is chosen (``../shared/DESIGN.md`` item 8). Not round-robin: tasks learn at different rates, and only a
+is chosen (``../shared/DESIGN.md`` item 8). Within the boundary margin of an edge the env asks for the point
+straight back in across that edge instead (:meth:`~minitaur_env.workspace.Workspace.scheduling_goal`). Not
+round-robin: tasks learn at different rates, and only a
 schedule driven by where the robot is keeps it inside.
 """
 

@@ -34,12 +34,17 @@ class Workspace:
     :param width: extent along the world's y axis (m)
     :param center: centre (m)
     :param margin: the band inside the boundary where moving outward ends an episode early (m)
+    :param stopping_time_s: the band widens by the distance the robot covers outward in this time (s, default 0:
+        the paper's fixed band). A gait at 1 m/s needs about 0.3 s and 0.15-0.25 m to turn round, more than a
+        0.2 m band leaves it (bench.walking: forward at 0.96 m/s towards a long side took 14 steps to slow to
+        0.25 m/s, and crossed the side).
     """
 
     length: float
     width: float
     center: tuple[float, float] = (0.0, 0.0)
     margin: float = 0.2
+    stopping_time_s: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("length", "width"):
@@ -53,6 +58,8 @@ class Workspace:
                 f"boundary margin must be in [0, {min(self.length, self.width) / 2}) for a "
                 f"{self.length} x {self.width} m workspace, got {self.margin!r}"
             )
+        if not (np.isfinite(self.stopping_time_s) and self.stopping_time_s >= 0):
+            raise ValueError(f"stopping_time_s must be a non-negative number of seconds, got {self.stopping_time_s!r}")
 
     @property
     def half_extent(self) -> np.ndarray:
@@ -62,10 +69,29 @@ class Workspace:
         """Whether the point lies inside the boundary."""
         return bool(np.all(np.abs(np.asarray(xy[:2]) - self.center) <= self.half_extent))
 
+    def _near_edges(self, xy: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per axis: whether the point is in the band by that axis' nearer edge, and whether it moves towards it."""
+        offset = np.asarray(xy[:2], dtype=float) - self.center
+        outward_speed = np.sign(offset) * np.asarray(velocity[:2], dtype=float)
+        reach = np.abs(offset) + self.stopping_time_s * np.maximum(outward_speed, 0.0)
+        return reach > self.half_extent - self.margin, outward_speed > 0
+
+    def scheduling_goal(self, xy: np.ndarray, velocity: np.ndarray = (0.0, 0.0)) -> np.ndarray:
+        """The point the scheduler heads for from ``xy`` (moving at ``velocity``, m/s): the centre, except in the
+        band by an edge (:meth:`leaving`'s).
+
+        There it is straight back in across that edge (the centre's coordinate across the edge, the robot's own
+        along it; the centre itself in a corner). In a long workspace the centre alone misleads: from next to a
+        long side, the centre lies mostly along the length, and a robot that walks at a steep angle to the long
+        axis was sent on towards the side it had just been stopped at (bench.walking: 7 of 10 manual resets
+        examined, all through a long side). With ``margin=0`` it is the paper's rule everywhere.
+        """
+        near_edge, _ = self._near_edges(xy, velocity)
+        center = np.asarray(self.center, dtype=float)
+        return np.where(near_edge | ~near_edge.any(), center, np.asarray(xy[:2], dtype=float))
+
     def leaving(self, xy: np.ndarray, velocity: np.ndarray) -> bool:
-        """Whether the point lies within ``margin`` of an edge *and* moves towards that edge (the paper's early
-        termination)."""
-        offset = np.asarray(xy[:2]) - self.center
-        near_edge = np.abs(offset) > self.half_extent - self.margin
-        moving_out = np.sign(offset) * np.asarray(velocity[:2]) > 0
+        """Whether the point lies in the band by an edge *and* moves towards that edge (the paper's early
+        termination); ``velocity`` in m/s."""
+        near_edge, moving_out = self._near_edges(xy, velocity)
         return bool(np.any(near_edge & moving_out))

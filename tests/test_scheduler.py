@@ -6,6 +6,7 @@ from conftest import ZERO_ACTION
 
 from minitaur_env.scheduler import FOUR_TASKS, TWO_TASKS, centre_bearing, schedule_task, task_set
 from minitaur_env.testing import run_scripted as run_walker
+from minitaur_env.testing import scripted_step as scripted_walker_step
 from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace, workspace_size
 
 EPS = 1e-6
@@ -67,6 +68,52 @@ def test_workspace_leaving_is_near_and_moving_out():
     assert ws.leaving((0.9, 0.0), (0.01, 0.0)) and not ws.leaving((0.9, 0.0), (-0.01, 0.0))
     assert ws.leaving((0.0, -0.6), (0.0, -0.01)) and not ws.leaving((0.0, -0.6), (0.01, 0.0))
     assert not ws.leaving((0.5, 0.0), (0.01, 0.0))  # moving out, but far from the edge
+
+
+def test_the_band_widens_with_the_outward_speed():
+    ws = Workspace(5.0, 2.0, margin=0.2, stopping_time_s=0.3)
+    assert ws.leaving((0.0, 0.6), (0.0, 1.0))  # 0.3 m from the band at 1 m/s: inside it in 0.3 s
+    assert not ws.leaving((0.0, 0.6), (0.0, 0.5)) and not ws.leaving((0.0, 0.6), (0.0, -1.0))
+    assert not Workspace(5.0, 2.0, margin=0.2).leaving((0.0, 0.6), (0.0, 1.0))  # the paper's fixed band
+    np.testing.assert_allclose(ws.scheduling_goal((1.6, 0.6), (0.0, 1.0)), (1.6, 0.0))
+    np.testing.assert_allclose(ws.scheduling_goal((1.6, 0.6)), (0.0, 0.0))
+    with pytest.raises(ValueError, match="stopping_time_s"):
+        Workspace(5.0, 2.0, stopping_time_s=-0.1)
+
+
+def test_scheduling_goal_is_straight_back_in_from_the_margin():
+    ws = Workspace(5.0, 2.0, margin=0.2)
+    np.testing.assert_allclose(ws.scheduling_goal((1.6, 0.5)), (0.0, 0.0))  # away from the edges: the centre
+    np.testing.assert_allclose(ws.scheduling_goal((1.6, 0.85)), (1.6, 0.0))  # by a long side: across it
+    np.testing.assert_allclose(ws.scheduling_goal((-2.4, 0.1)), (0.0, 0.1))  # by a short side
+    np.testing.assert_allclose(ws.scheduling_goal((2.4, -0.9)), (0.0, 0.0))  # in a corner: the centre
+    np.testing.assert_allclose(Workspace(5.0, 2.0, margin=0.0).scheduling_goal((1.6, 0.99)), (0.0, 0.0))
+
+
+def test_by_a_long_side_a_steep_walker_is_sent_back_across_it_not_on_towards_it():
+    # Stopped at y=0.85 while walking forward at 120 degrees: the centre lies 84 degrees to its right, in the
+    # forward half, but forward would carry it on out through the side it is next to.
+    position, yaw = (1.6, 0.85), np.radians(120)
+    ws = Workspace(5.0, 2.0, margin=0.2)
+    assert schedule_task(centre_bearing(position, yaw, ws.center), TWO_TASKS) == "forward"
+    assert schedule_task(centre_bearing(position, yaw, ws.scheduling_goal(position)), TWO_TASKS) == "backward"
+
+
+def test_two_tasks_keep_a_fast_walker_at_a_steep_angle_inside_the_long_workspace(make_env):
+    # The late gaits of bench.walking: about 1 m/s, headings up to 60 degrees off the long axis. From here it
+    # reaches the long side at x = 1.5 with the centre in its forward half.
+    env = make_env(tasks=2, episode_duration_s=2.0)
+    env.reset(seed=0)
+    env.unwrapped.backend.set_torso_pose((2.1, -0.2), np.radians(120))
+    path, tasks = [], []
+    for _ in range(1500):
+        _, _, terminated, truncated, info = scripted_walker_step(env, speed=1.0)
+        path.append((info["x"], info["y"]))
+        if terminated or truncated:
+            tasks.append(env.reset()[1]["task"])
+    effort = env.unwrapped.human_effort
+    assert effort.manual_resets == 0 and effort.boundary_truncations >= 10 and {"forward", "backward"} <= set(tasks)
+    assert np.all(np.abs(np.array(path)[:, 1]) < 0.85)  # turned back as it entered the margin (0.2 m)
 
 
 def run_scripted(env, steps, **walker):

@@ -46,7 +46,7 @@ import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
 from minitaur_env.backends.hardware import terminal_operator
 from minitaur_env.scheduler import task_set
 from minitaur_env.terrain import TERRAINS
-from minitaur_env.workspace import WORKSPACE_PRESETS
+from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace
 from sb3_safe import HumanEffortCallback, MultiTaskSafeSAC, SafeSAC, SafetyPenaltyWrapper
 from sb3_safe.common.callbacks import EPISODE_COLUMNS, ControlTimingCallback
 
@@ -60,9 +60,10 @@ PATH_COLUMNS = ["timestep", "episode", "x", "y", "task"]
 class TrainConfig:
     """One training run. ``tasks=1`` is the paper's single-task baseline: one forward policy, no scheduler.
 
-    ``reward_scale`` and ``drift_weight`` are this project's defaults, not the paper's (see the README): at
-    reward scale 1 a step's reward (a few mm) is lost beside SAC's entropy bonus, and the drift cost keeps a
-    two-task robot from leaving the workspace by a long side.
+    ``reward_scale``, ``drift_weight`` and ``boundary_stopping_s`` are this project's defaults, not the paper's
+    (see the README): at reward scale 1 a step's reward (a few mm) is lost beside SAC's entropy bonus; the drift
+    cost and the band that widens with the outward speed keep a fast two-task robot from leaving the workspace
+    by a long side.
     """
 
     algo: str = "safe_sac"
@@ -75,6 +76,7 @@ class TrainConfig:
     reward_scale: float = 20.0
     drift_weight: float = 1.0
     boundary_margin: float = 0.2
+    boundary_stopping_s: float = 0.3
     episode_s: float = 5.0
     gradient_steps: int = 2
     learning_starts: int = 1000
@@ -105,6 +107,8 @@ class TrainConfig:
             raise ValueError(f"unknown terrain {self.terrain!r}; choose one of {sorted(TERRAINS)}")
         if self.workspace not in WORKSPACE_PRESETS:
             raise ValueError(f"unknown workspace {self.workspace!r}; choose one of {sorted(WORKSPACE_PRESETS)}")
+        # the boundary band's checks, with their messages naming the value
+        Workspace(*WORKSPACE_PRESETS[self.workspace], margin=self.boundary_margin, stopping_time_s=self.boundary_stopping_s)
         for name in ("steps", "gradient_steps", "batch_size", "rollout_steps", "checkpoint_every", "threads"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
@@ -151,6 +155,7 @@ class TrainConfig:
             reward_scale=self.reward_scale,
             drift_weight=self.drift_weight,
             boundary_margin=self.boundary_margin,
+            boundary_stopping_s=self.boundary_stopping_s,
             episode_duration_s=self.episode_s,
         )
 
@@ -404,6 +409,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
     add("--reward-scale", type=float, default=defaults.reward_scale)
     add("--drift-weight", type=float, default=defaults.drift_weight, help="cost per m of sideways drift")
     add("--boundary-margin", type=float, default=defaults.boundary_margin, help="m")
+    add("--boundary-stopping-s", type=float, default=defaults.boundary_stopping_s, help="band widening, s of outward speed")
     add("--episode-s", type=float, default=defaults.episode_s, help="episode time limit, s")
     add("--gradient-steps", type=int, default=defaults.gradient_steps, help="per control step")
     add("--learning-starts", type=int, default=defaults.learning_starts, help="random steps per learner first")
