@@ -24,7 +24,6 @@ import numpy as np
 import torch as th
 
 import minitaur_env  # noqa: F401
-from minitaur_env.backends import hardware
 from sb3_safe import SafeSAC
 
 
@@ -56,26 +55,22 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the learner")
     parser.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO (as a non-root user)")
     args = parser.parse_args()
-    if args.no_realtime:
-        hardware._try_realtime_priority = lambda: False
     th.set_num_threads(args.threads)
 
     emulator, robot, pose = start_emulator()
     try:
-        options = dict(robot_address=robot, pose_address=pose)
+        options = dict(robot_address=robot, pose_address=pose, realtime=not args.no_realtime)
         env = gym.make("MinitaurReal-v0", backend="hardware", backend_options=options, episode_duration_s=3600.0)
         backend = env.unwrapped.backend
         obs, _ = env.reset(seed=0)
-        backend.timing.period_errors.clear()
-        backend.timing.ticks = backend.timing.deadline_misses = 0
+        backend.reset_timing()
         started = time.perf_counter()
         for _ in range(args.steps):
             env.step(np.zeros(8, dtype=np.float32))
         report("no learning", backend, args.steps, time.perf_counter() - started)
 
         model = SafeSAC("MlpPolicy", env, gradient_steps=2, learning_starts=100, seed=0)
-        backend.timing.period_errors.clear()
-        backend.timing.ticks = backend.timing.deadline_misses = 0
+        backend.reset_timing()
         started = time.perf_counter()
         model.learn(args.steps)
         report("SafeSAC, 2 grad steps", backend, args.steps, time.perf_counter() - started)

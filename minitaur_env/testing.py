@@ -15,31 +15,61 @@ from minitaur_env.robot import CONTROL_PERIOD_S, NUM_MOTORS
 _STAND = np.zeros(NUM_MOTORS, dtype=np.float32)
 
 
-def scripted_step(env: gym.Env, speed: float = 0.4, turn_rate: float = 1.0, drift: float = 0.0):
-    """One env step with the torso moved along the task: forward or backward at ``speed`` (m/s), turning at
-    ``turn_rate`` (rad/s) for turn tasks, and drifting ``drift`` (m/s, to the robot's left) while it walks.
+class ScriptedWalker:
+    """Walks the current task: forward or backward at ``speed`` (m/s), turning at ``turn_rate`` (rad/s) for turn
+    tasks, drifting ``drift`` (m/s, to the robot's left) while it walks.
 
-    :return: the env's ``step`` result for a standing action
+    :param turnaround_s: the time it takes to reverse from full speed one way to full speed the other, at a
+        constant deceleration (0: at once). A learned gait at 1 m/s needs about 0.5 s (``bench.walking``), and
+        covers ``speed * turnaround_s / 4`` m before it stops.
     """
-    backend = env.unwrapped.backend
-    state = backend.read_state()
-    w1, _, w3 = env.unwrapped.task
-    heading = np.array([np.cos(state.yaw), np.sin(state.yaw)])
-    left = np.array([-heading[1], heading[0]])
-    step = CONTROL_PERIOD_S * (np.sign(w1) * speed * heading + (drift * left if w1 else 0.0))
-    backend.set_torso_pose(tuple(state.position[:2] + step), state.yaw + CONTROL_PERIOD_S * np.sign(w3) * turn_rate)
-    return env.step(_STAND)
+
+    def __init__(self, speed: float = 0.4, turn_rate: float = 1.0, drift: float = 0.0, turnaround_s: float = 0.0):
+        for name, value in dict(speed=speed, turn_rate=turn_rate, turnaround_s=turnaround_s).items():
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be a non-negative number, got {value!r}")
+        if not np.isfinite(drift):
+            raise ValueError(f"drift must be finite, got {drift!r}")
+        self.speed, self.turn_rate, self.drift, self.turnaround_s = speed, turn_rate, drift, turnaround_s
+        self.velocity = np.zeros(2)  # world frame, m/s
+
+    def step(self, env: gym.Env):
+        """One env step with the torso moved along the task.
+
+        :return: the env's ``step`` result for a standing action
+        """
+        backend = env.unwrapped.backend
+        state = backend.read_state()
+        w1, _, w3 = env.unwrapped.task
+        heading = np.array([np.cos(state.yaw), np.sin(state.yaw)])
+        left = np.array([-heading[1], heading[0]])
+        target = np.sign(w1) * self.speed * heading + (self.drift * left if w1 else 0.0)
+        if self.turnaround_s > 0:
+            change, limit = target - self.velocity, 2 * self.speed / self.turnaround_s * CONTROL_PERIOD_S
+            self.velocity = self.velocity + change * min(1.0, limit / max(np.linalg.norm(change), 1e-12))
+        else:
+            self.velocity = target
+        yaw = state.yaw + CONTROL_PERIOD_S * np.sign(w3) * self.turn_rate
+        backend.set_torso_pose(tuple(state.position[:2] + CONTROL_PERIOD_S * self.velocity), yaw)
+        return env.step(_STAND)
+
+
+def scripted_step(env: gym.Env, **walker):
+    """One step of a :class:`ScriptedWalker` that changes speed at once (keyword arguments as its)."""
+    return ScriptedWalker(**walker).step(env)
 
 
 def run_scripted(env: gym.Env, steps: int, seed: int = 0, **walker) -> tuple[np.ndarray, list[str]]:
-    """Drive ``env`` with the scripted walker for ``steps`` control steps, resetting after each episode.
+    """Drive ``env`` with a :class:`ScriptedWalker` (``walker`` its keyword arguments) for ``steps`` control
+    steps, resetting after each episode. The walker keeps its momentum across resets, as a robot does.
 
     :return: the torso's path (steps x 2) and the task of every episode after the first
     """
     env.reset(seed=seed)
+    walker = ScriptedWalker(**walker)
     path, tasks = [], []
     for _ in range(steps):
-        _, _, terminated, truncated, info = scripted_step(env, **walker)
+        _, _, terminated, truncated, info = walker.step(env)
         path.append((info["x"], info["y"]))
         if terminated or truncated:
             tasks.append(env.reset()[1]["task"])

@@ -224,6 +224,46 @@ def test_beyond_the_tolerated_link_the_episode_ends_safely_with_the_reason(emula
     env.close()
 
 
+def test_the_control_loop_keeps_its_period_while_the_env_process_holds_the_interpreter(emulator_process):
+    robot, pose = emulator_process
+    backend = HardwareBackend(robot_address=robot, pose_address=pose)
+    backend.apply_motor_targets(STAND)
+    backend.advance()
+    backend.reset_timing()
+    started = time.monotonic()
+    re.match(r"(a+)+$", "a" * 21 + "b")  # holds the interpreter throughout, as a long C call of a learner can
+    held = time.monotonic() - started
+    timing = backend.timing
+    backend.close()
+    assert held > 0.1
+    assert timing.ticks >= 0.7 * held / backend.control_period_s - 2  # a control thread would have stood still
+
+
+def test_the_control_process_stops_when_the_env_process_dies(emulator_process):
+    robot, pose = emulator_process
+    script = (
+        "import os, sys; from minitaur_env.backends.hardware import HardwareBackend\n"
+        "if __name__ == '__main__':\n"
+        f"    backend = HardwareBackend(robot_address={robot!r}, pose_address={pose!r})\n"
+        "    print(backend._process.pid, flush=True); os._exit(1)  # no close(): a crash\n"
+    )
+    crashed = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    pid = int(crashed.stdout.readline())
+    crashed.wait(timeout=60)
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline and process_running(pid):
+        time.sleep(0.05)
+    assert not process_running(pid)  # it does not go on commanding the robot
+
+
+def process_running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/status") as status:
+            return "\tZ" not in next(line for line in status if line.startswith("State:"))
+    except FileNotFoundError:
+        return False
+
+
 def test_the_watchdog_relaxes_the_robot_when_commands_stop(emulator):
     emu = emulator(watchdog_s=0.1)
     backend = HardwareBackend(emu.robot_address, emu.pose_address)

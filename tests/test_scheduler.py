@@ -6,7 +6,7 @@ from conftest import ZERO_ACTION
 
 from minitaur_env.scheduler import FOUR_TASKS, TWO_TASKS, centre_bearing, schedule_task, task_set
 from minitaur_env.testing import run_scripted as run_walker
-from minitaur_env.testing import scripted_step as scripted_walker_step
+from minitaur_env.testing import ScriptedWalker
 from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace, workspace_size
 
 EPS = 1e-6
@@ -99,21 +99,34 @@ def test_by_a_long_side_a_steep_walker_is_sent_back_across_it_not_on_towards_it(
     assert schedule_task(centre_bearing(position, yaw, ws.scheduling_goal(position)), TWO_TASKS) == "backward"
 
 
-def test_two_tasks_keep_a_fast_walker_at_a_steep_angle_inside_the_long_workspace(make_env):
-    # The late gaits of bench.walking: about 1 m/s, headings up to 60 degrees off the long axis. From here it
-    # reaches the long side at x = 1.5 with the centre in its forward half.
-    env = make_env(tasks=2, episode_duration_s=2.0)
+def walk_steep_and_fast(env, steps=1500, **walker):
+    """The late gaits of bench.walking: 1 m/s, 60 degrees off the long axis. From (2.1, -0.2) it reaches the
+    long side at x = 1.5, with the centre in its forward half."""
     env.reset(seed=0)
     env.unwrapped.backend.set_torso_pose((2.1, -0.2), np.radians(120))
-    path, tasks = [], []
-    for _ in range(1500):
-        _, _, terminated, truncated, info = scripted_walker_step(env, speed=1.0)
+    walker, path, tasks = ScriptedWalker(speed=1.0, **walker), [], []
+    for _ in range(steps):
+        _, _, terminated, truncated, info = walker.step(env)
         path.append((info["x"], info["y"]))
         if terminated or truncated:
             tasks.append(env.reset()[1]["task"])
-    effort = env.unwrapped.human_effort
+    return np.array(path), tasks, env.unwrapped.human_effort
+
+
+def test_two_tasks_keep_a_fast_walker_at_a_steep_angle_inside_the_long_workspace(make_env):
+    path, tasks, effort = walk_steep_and_fast(make_env(tasks=2, episode_duration_s=2.0))
     assert effort.manual_resets == 0 and effort.boundary_truncations >= 10 and {"forward", "backward"} <= set(tasks)
-    assert np.all(np.abs(np.array(path)[:, 1]) < 0.85)  # turned back as it entered the margin (0.2 m)
+    assert np.all(np.abs(path[:, 1]) < 0.85)  # turned back as it entered the margin (0.2 m)
+
+
+def test_a_band_that_widens_with_speed_leaves_a_slow_turner_room(make_env):
+    # Reversing 1 m/s in 1 s, it covers 0.25 m before it stops: more than the 0.2 m band.
+    fixed = make_env(tasks=2, episode_duration_s=2.0)
+    widening = make_env(tasks=2, episode_duration_s=2.0, boundary_stopping_s=0.3)
+    _, _, fixed_effort = walk_steep_and_fast(fixed, turnaround_s=1.0)
+    path, _, widening_effort = walk_steep_and_fast(widening, turnaround_s=1.0)
+    assert fixed_effort.manual_resets_out_of_workspace >= 1
+    assert widening_effort.manual_resets == 0 and np.all(np.abs(path[:, 1]) < 0.9)
 
 
 def run_scripted(env, steps, **walker):

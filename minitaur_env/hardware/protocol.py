@@ -80,6 +80,21 @@ PAYLOADS = {
 }
 
 
+#: Every reason a :class:`ProtocolError` gives (the counters of :class:`MessageChecker` use them).
+REJECT_REASONS = (
+    "truncated",
+    "bad_magic",
+    "bad_version",
+    "unknown_type",
+    "bad_length",
+    "bad_checksum",
+    "non_finite",
+    "out_of_range",
+    "unexpected_type",
+    "stale_sequence",
+)
+
+
 class ProtocolError(ValueError):
     """A message that must not be acted on; ``reason`` names the check it failed."""
 

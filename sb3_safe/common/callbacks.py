@@ -166,16 +166,29 @@ class HumanEffortCallback(BaseCallback):
 class ControlTimingCallback(BaseCallback):
     """Logs how well a hardware backend's control loop keeps its period while the learner trains.
 
-    At every rollout end it records ``hardware/period_error_p50_ms``, ``_p99_ms`` and ``_max_ms`` (lateness of
-    the loop's ticks), ``hardware/deadline_misses``, ``hardware/round_trip_ms`` and
-    ``hardware/rejected_messages`` to SB3's logger. Envs whose backend has no ``timing`` (the simulator) are
-    skipped.
+    At a rollout end, at most once every ``every`` control steps, it records ``hardware/period_error_p50_ms``,
+    ``_p99_ms`` and ``_max_ms`` (lateness of the loop's ticks), ``hardware/deadline_misses``,
+    ``hardware/round_trip_ms`` and ``hardware/rejected_messages`` to SB3's logger. Envs whose backend has no
+    ``timing`` (the simulator) are skipped.
+
+    :param every: control steps between records (the multi-task learner ends a rollout at every step, and the
+        percentiles cover up to 100k ticks)
     """
+
+    def __init__(self, every: int = 50, verbose: int = 0) -> None:
+        super().__init__(verbose)
+        if not (isinstance(every, int) and every >= 1):
+            raise ValueError(f"every must be a positive integer, got {every!r}")
+        self.every = every
+        self._recorded_at: int | None = None
 
     def _on_step(self) -> bool:
         return True
 
     def _on_rollout_end(self) -> None:
+        if self._recorded_at is not None and self.num_timesteps - self._recorded_at < self.every:
+            return
+        self._recorded_at = self.num_timesteps
         for backend in self.training_env.get_attr("backend"):
             timing = getattr(backend, "timing", None)
             if timing is None:
