@@ -61,9 +61,8 @@ def main() -> None:
     for tasks in (None, 2, 4):
         for margin in args.margins:
             for stopping in args.stopping_s:
-                env = gym.make(
-                    "MinitaurReal-v0", workspace=args.workspace, boundary_margin=margin, boundary_stopping_s=stopping, tasks=tasks
-                )
+                band = dict(boundary_margin=margin, boundary_stopping_s=stopping)
+                env = gym.make("MinitaurReal-v0", workspace=args.workspace, tasks=tasks, **band)
                 walker = ScriptedWalker(speed=args.speed, drift=args.drift, turnaround_s=args.turnaround_s)
                 episodes = walk(env, steps, tuple(args.start), np.radians(args.heading), walker)
                 effort = env.unwrapped.human_effort

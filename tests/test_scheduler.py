@@ -5,8 +5,8 @@ import pytest
 from conftest import ZERO_ACTION
 
 from minitaur_env.scheduler import FOUR_TASKS, TWO_TASKS, centre_bearing, schedule_task, task_set
-from minitaur_env.testing import run_scripted as run_walker
 from minitaur_env.testing import ScriptedWalker
+from minitaur_env.testing import run_scripted as run_walker
 from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace, workspace_size
 
 EPS = 1e-6
