@@ -356,3 +356,10 @@ def test_the_training_script_drives_the_hardware_backend_and_logs_the_loop_timin
         TrainConfig(backend="hardware", eval_every=100)
     with pytest.raises(ValueError, match="robot_address"):
         TrainConfig(backend="hardware", robot_address="no-port")
+
+
+def test_the_timing_callback_validates_its_period():
+    from sb3_safe.common.callbacks import ControlTimingCallback
+
+    with pytest.raises(ValueError, match="every"):
+        ControlTimingCallback(every=0)
