@@ -62,6 +62,14 @@ def emulator():
         emu.stop()
 
 
+def wait_for(condition, timeout_s: float = 5.0) -> None:
+    """Until ``condition()`` holds or ``timeout_s`` has passed (the assertion after it says which): on a loaded
+    machine the emulator's thread and the control process take their time."""
+    deadline = time.monotonic() + timeout_s
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+
 def hardware_env(emu, **kwargs):
     options = dict(robot_address=emu.robot_address, pose_address=emu.pose_address, operator=kwargs.pop("operator", None))
     return gym.make("MinitaurReal-v0", backend="hardware", backend_options=options, **kwargs)
@@ -138,7 +146,7 @@ def test_the_emulated_robot_never_acts_on_a_bad_command(emulator):
     time.sleep(0.1)
     for datagram in bad:
         sender.sendto(datagram, emu.robot_address)
-    time.sleep(0.1)
+    wait_for(lambda: emu.commands.rejected.total() == len(bad))  # the emulator's thread takes them in at its pace
     sender.close()
     assert emu.commands.accepted == 1
     assert emu.commands.rejected == {"non_finite": 1, "out_of_range": 1, "bad_length": 1, "stale_sequence": 1}
@@ -282,7 +290,7 @@ def test_the_emergency_stop_relaxes_the_robot_and_refuses_commands(emulator):
     env.reset()
     env.step(np.zeros(8, dtype=np.float32))
     env.unwrapped.backend.emergency_stop()
-    time.sleep(0.1)
+    wait_for(lambda: emu.status & Status.ESTOP and emu.robot.motor_model.kp == 0.0)
     assert emu.status & Status.ESTOP and emu.robot.motor_model.kp == 0.0
     _, _, terminated, truncated, info = env.step(np.zeros(8, dtype=np.float32))
     assert truncated and info["truncation_reason"] == "estop"
