@@ -28,9 +28,6 @@ from minitaur_env.hardware.link import ERROR_RING, LoopConfig, SharedLink, run_c
 from minitaur_env.hardware.protocol import MAX_KD, MAX_KP, Status
 from minitaur_env.robot import CONTROL_PERIOD_S, NUM_MOTORS, STANDING_MOTOR_ANGLE
 
-#: How often :meth:`HardwareBackend.advance` looks at the control process's report while it waits (s).
-POLL_S = 0.0002
-
 #: How long the control process may take to start (s): a spawned interpreter imports numpy and this package.
 START_TIMEOUT_S = 60.0
 
@@ -237,11 +234,11 @@ class HardwareBackend(RobotBackend):
             if time.monotonic() > give_up or not self._process.is_alive():
                 exit_code = self._process.exitcode
                 raise LinkLost("control_loop_stalled", f"the control process (exit code {exit_code}) did not send the command")
-            time.sleep(POLL_S)
+            self._link.wait(give_up - time.monotonic())
             report = self._link.report.snapshot()
         decide_by = report["next_tick"][0] - self.decision_time_s
         while not self._answered(report) and time.monotonic() < decide_by:  # nothing sent: a period passes all the same
-            time.sleep(POLL_S)
+            self._link.wait(decide_by - time.monotonic())
             report = self._link.report.snapshot()
         return self.read_state()
 

@@ -12,12 +12,16 @@ two processes share two blocks of float64 slots:
 
 Each block has one writer and is guarded by a sequence lock (the writer makes the version odd while it
 writes, then even again; a reader retries a copy during which the version changed), so neither side ever
-waits for the other. The period error of every tick goes into a ring buffer beside them.
+waits for the other. The period error of every tick goes into a ring buffer beside them. After each tick
+and each robot state, the loop drops a byte into a pipe without blocking (:attr:`SharedLink.wakeup`), so
+that the env's process sleeps until there is news instead of polling (a poll every 0.2 ms, 5000 wake-ups a
+second, took the loop's p99 from 0.1 to 2 ms on 2 cores).
 """
 
 from __future__ import annotations
 
 import itertools
+import multiprocessing
 import os
 import socket
 import time
@@ -121,6 +125,7 @@ class SharedLink:
     """The shared memory of one backend and its control process."""
 
     def __init__(self) -> None:
+        self.wakeup, self._notifier = multiprocessing.get_context("spawn").Pipe(duplex=False)
         self.command = SeqLockBlock(RawArray("d", COMMAND_SIZE), COMMAND_SLOTS)
         self.report = SeqLockBlock(RawArray("d", REPORT_SIZE), REPORT_SLOTS)
         self.errors = RawArray("d", ERROR_RING)
@@ -128,12 +133,25 @@ class SharedLink:
         self.report.write(state_received=nan, pose_received=nan, round_trip=nan, next_tick=time.monotonic())
 
     def __getstate__(self) -> dict:  # RawArrays travel to the spawned process; the numpy views are made again
-        return dict(command=self.command.raw, report=self.report.raw, errors=self.errors)
+        return dict(command=self.command.raw, report=self.report.raw, errors=self.errors, notifier=self._notifier)
 
     def __setstate__(self, state: dict) -> None:
         self.command = SeqLockBlock(state["command"], COMMAND_SLOTS)
         self.report = SeqLockBlock(state["report"], REPORT_SLOTS)
-        self.errors = state["errors"]
+        self.errors, self._notifier, self.wakeup = state["errors"], state["notifier"], None
+        os.set_blocking(self._notifier.fileno(), False)
+
+    def notify(self) -> None:
+        """Wake the env's process if it waits (loop side); never blocks: a full pipe already says it."""
+        try:
+            os.write(self._notifier.fileno(), b"!")
+        except (BlockingIOError, BrokenPipeError):
+            pass
+
+    def wait(self, timeout_s: float) -> None:
+        """Sleep until the loop has news or ``timeout_s`` has passed (env side)."""
+        if self.wakeup.poll(max(0.0, timeout_s)):
+            os.read(self.wakeup.fileno(), 4096)  # the news is in the report block; the bytes only woke us
 
     def rejected(self, receiver: str, report: dict[str, np.ndarray]) -> Counter:
         """The messages that ``receiver`` (``"state"`` or ``"pose"``) rejected, by reason, in a report."""
@@ -206,6 +224,7 @@ class ControlLoop:
                 sent_number=self.sent_number,
                 awaited=self.awaited,
             )
+            self.link.notify()
         self.socket.close()
 
     def tick(self, command: dict[str, np.ndarray]) -> None:
@@ -261,6 +280,7 @@ class ControlLoop:
                 round_trip=now - sent if sent is not None else float("nan"),
                 states_accepted=self.states.accepted,
             )
+            self.link.notify()
         elif sender == self.config.pose_address:
             message = self.poses.check(data, sender)
             if message is None:
