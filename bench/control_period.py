@@ -38,14 +38,33 @@ def start_emulator() -> tuple[subprocess.Popen, tuple[str, int], tuple[str, int]
     raise RuntimeError("the emulator did not start")
 
 
-def report(name: str, backend, env_steps: int, wall_s: float) -> None:
+def cpu_times() -> np.ndarray | None:
+    """The machine's CPU time counters (``/proc/stat``: user, nice, system, idle, iowait, irq, softirq, steal), or
+    ``None`` off Linux."""
+    try:
+        with open("/proc/stat") as stat:
+            return np.array(stat.readline().split()[1:9], dtype=float)
+    except OSError:
+        return None
+
+
+def stolen_percent(before: np.ndarray | None) -> str:
+    """The share of CPU time a virtual machine's host took since ``before`` (steal): it stalls any loop."""
+    after = cpu_times()
+    if before is None or after is None or after.sum() <= before.sum():
+        return "steal n/a"
+    spent = after - before
+    return f"{100 * spent[7] / spent.sum():.1f} % stolen by the host"
+
+
+def report(name: str, backend, env_steps: int, wall_s: float, cpu_before: np.ndarray | None) -> None:
     timing = backend.timing
     errors = np.abs(np.asarray(timing.period_errors)) * 1000
     print(
         f"{name:>22}: {timing.ticks} ticks, period error p50 {np.percentile(errors, 50):.2f} ms, "
         f"p99 {np.percentile(errors, 99):.2f} ms, max {errors.max():.2f} ms; {timing.deadline_misses} deadline misses "
         f"(> {backend.deadline_miss_s * 1000:.0f} ms); env steps {env_steps / wall_s:.1f}/s; "
-        f"real-time priority {'granted' if backend.realtime else 'not granted'}"
+        f"real-time priority {'granted' if backend.realtime else 'not granted'}; {stolen_percent(cpu_before)}"
     )
 
 
@@ -64,16 +83,16 @@ def main() -> None:
         backend = env.unwrapped.backend
         obs, _ = env.reset(seed=0)
         backend.reset_timing()
-        started = time.perf_counter()
+        started, cpu_before = time.perf_counter(), cpu_times()
         for _ in range(args.steps):
             env.step(np.zeros(8, dtype=np.float32))
-        report("no learning", backend, args.steps, time.perf_counter() - started)
+        report("no learning", backend, args.steps, time.perf_counter() - started, cpu_before)
 
         model = SafeSAC("MlpPolicy", env, gradient_steps=2, learning_starts=100, seed=0)
         backend.reset_timing()
-        started = time.perf_counter()
+        started, cpu_before = time.perf_counter(), cpu_times()
         model.learn(args.steps)
-        report("SafeSAC, 2 grad steps", backend, args.steps, time.perf_counter() - started)
+        report("SafeSAC, 2 grad steps", backend, args.steps, time.perf_counter() - started, cpu_before)
         env.close()
     finally:
         emulator.terminate()
