@@ -54,11 +54,6 @@ class ScriptedWalker:
         return env.step(_STAND)
 
 
-def scripted_step(env: gym.Env, **walker):
-    """One step of a :class:`ScriptedWalker` that changes speed at once (keyword arguments as its)."""
-    return ScriptedWalker(**walker).step(env)
-
-
 def run_scripted(env: gym.Env, steps: int, seed: int = 0, **walker) -> tuple[np.ndarray, list[str]]:
     """Drive ``env`` with a :class:`ScriptedWalker` (``walker`` its keyword arguments) for ``steps`` control
     steps, resetting after each episode. The walker keeps its momentum across resets, as a robot does.

@@ -35,9 +35,9 @@ class Workspace:
     :param center: centre (m)
     :param margin: the band inside the boundary where moving outward ends an episode early (m)
     :param stopping_time_s: the band widens by the distance the robot covers outward in this time (s, default 0:
-        the paper's fixed band). A gait at 1 m/s needs about 0.3 s and 0.15-0.25 m to turn round, more than a
-        0.2 m band leaves it (bench.walking: forward at 0.96 m/s towards a long side took 14 steps to slow to
-        0.25 m/s, and crossed the side).
+        the paper's fixed band). A fast gait needs more room to turn round than a 0.2 m band leaves it
+        (``bench.manual_resets`` of the first default runs: a robot moving out at 0.96 m/s still moved out at
+        0.35 m/s 13 steps after its task was reversed, and crossed the long side).
     """
 
     length: float
@@ -83,8 +83,9 @@ class Workspace:
         There it is straight back in across that edge (the centre's coordinate across the edge, the robot's own
         along it; the centre itself in a corner). In a long workspace the centre alone misleads: from next to a
         long side, the centre lies mostly along the length, and a robot that walks at a steep angle to the long
-        axis was sent on towards the side it had just been stopped at (bench.walking: 7 of 10 manual resets
-        examined, all through a long side). With ``margin=0`` it is the paper's rule everywhere.
+        axis was sent on towards the side it had just been stopped at (``bench.manual_resets`` of the first
+        default runs: before 13 of their 17 manual resets, all through a long side). With ``margin=0`` it is the
+        paper's rule everywhere.
         """
         near_edge, _ = self._near_edges(xy, velocity)
         center = np.asarray(self.center, dtype=float)
