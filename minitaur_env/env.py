@@ -211,7 +211,7 @@ class MinitaurRealEnv(gym.Env):
         self._started = False
         self._history: deque[np.ndarray] = deque(maxlen=history_length)
         self._steps = 0
-        self._velocity = np.zeros(2)
+        self._velocity = np.zeros(2)  # the torso's horizontal velocity over the last control step (m/s, world)
 
     # --- Properties a researcher reads --------------------------------------------------------------------------
 
@@ -267,7 +267,6 @@ class MinitaurRealEnv(gym.Env):
         self._history.clear()
         self._history.extend([self._frame(state)] * self._history_length)
         self._steps = 0
-        self._velocity = np.zeros(2)  # the torso's horizontal velocity over the last control step (m/s, world)
         self._task_name = task_name(self._task)
         info = {
             **reset_info,
