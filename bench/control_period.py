@@ -4,7 +4,9 @@ Starts ``python -m minitaur_env.emulator`` as its own process (the robot), drive
 ``MinitaurReal-v0(backend="hardware")`` and measures how late each control tick starts against its
 schedule: first for ``--steps`` control steps of a policy with no learning, then for ``--steps`` steps of
 ``SafeSAC.learn`` with 2 gradient steps per control step (256-256 networks, batch 256), in the same run.
-The goal: p99 at most 2 ms with learning on.
+The goal: p99 at most 2 ms with learning on. On a virtual machine the host's steal stalls every loop
+inside it, so each phase's ticks are also split by the share of CPU time the host took in the same 0.25 s
+window.
 
 Usage::
 
@@ -17,6 +19,7 @@ import argparse
 import re
 import subprocess
 import sys
+import threading
 import time
 
 import gymnasium as gym
@@ -57,7 +60,36 @@ def stolen_percent(before: np.ndarray | None) -> str:
     return f"{100 * spent[7] / spent.sum():.1f} % stolen by the host"
 
 
-def report(name: str, backend, env_steps: int, wall_s: float, cpu_before: np.ndarray | None) -> None:
+class StealSampler(threading.Thread):
+    """Samples the host's steal counter every ``interval_s`` (monotonic clock, as the control loop's), so each
+    tick's error can be set beside what the host took in the same window."""
+
+    def __init__(self, interval_s: float = 0.25) -> None:
+        super().__init__(daemon=True)
+        self.interval_s, self.samples, self._done = interval_s, [], threading.Event()
+        self.started = time.monotonic()
+
+    def run(self) -> None:
+        while not self._done.is_set():
+            times = cpu_times()
+            if times is not None:
+                self.samples.append((time.monotonic(), times[7], times.sum()))
+            self._done.wait(self.interval_s)
+
+    def stop(self) -> None:
+        self._done.set()
+        self.join()
+
+    def steal_share(self, at: np.ndarray) -> np.ndarray | None:
+        """The host's share of CPU time in the sampling window around each of the times ``at``."""
+        if len(self.samples) < 2:
+            return None
+        t, steal, total = np.array(self.samples).T
+        share = np.diff(steal) / np.maximum(np.diff(total), 1e-9)
+        return share[np.clip(np.searchsorted(t, at) - 1, 0, share.size - 1)]
+
+
+def report(name: str, backend, env_steps: int, wall_s: float, cpu_before: np.ndarray | None, steal: StealSampler) -> None:
     timing = backend.timing
     errors = np.abs(np.asarray(timing.period_errors)) * 1000
     print(
@@ -66,6 +98,17 @@ def report(name: str, backend, env_steps: int, wall_s: float, cpu_before: np.nda
         f"(> {backend.deadline_miss_s * 1000:.0f} ms); env steps {env_steps / wall_s:.1f}/s; "
         f"real-time priority {'granted' if backend.realtime else 'not granted'}; {stolen_percent(cpu_before)}"
     )
+    # Each tick at its schedule (ticks since the phase began, one period apart) plus its lateness.
+    ticks_at = steal.started + backend.control_period_s * np.arange(errors.size) + errors / 1000
+    share = steal.steal_share(ticks_at)
+    if share is None:
+        return
+    for label, chosen in (("host took < 1 %", share < 0.01), ("host took >= 1 %", share >= 0.01)):
+        if chosen.any():
+            print(
+                f"{'':>22}  in {steal.interval_s} s windows where the {label}: {chosen.sum()} ticks, "
+                f"p99 {np.percentile(errors[chosen], 99):.2f} ms, max {errors[chosen].max():.2f} ms"
+            )
 
 
 def main() -> None:
@@ -82,17 +125,18 @@ def main() -> None:
         env = gym.make("MinitaurReal-v0", backend="hardware", backend_options=options, episode_duration_s=3600.0)
         backend = env.unwrapped.backend
         obs, _ = env.reset(seed=0)
-        backend.reset_timing()
-        started, cpu_before = time.perf_counter(), cpu_times()
-        for _ in range(args.steps):
-            env.step(np.zeros(8, dtype=np.float32))
-        report("no learning", backend, args.steps, time.perf_counter() - started, cpu_before)
-
         model = SafeSAC("MlpPolicy", env, gradient_steps=2, learning_starts=100, seed=0)
-        backend.reset_timing()
-        started, cpu_before = time.perf_counter(), cpu_times()
-        model.learn(args.steps)
-        report("SafeSAC, 2 grad steps", backend, args.steps, time.perf_counter() - started, cpu_before)
+        phases = {
+            "no learning": lambda: [env.step(np.zeros(8, dtype=np.float32)) for _ in range(args.steps)],
+            "SafeSAC, 2 grad steps": lambda: model.learn(args.steps),
+        }
+        for name, run_phase in phases.items():
+            backend.reset_timing()
+            steal, started, cpu_before = StealSampler(), time.perf_counter(), cpu_times()
+            steal.start()
+            run_phase()
+            steal.stop()
+            report(name, backend, args.steps, time.perf_counter() - started, cpu_before, steal)
         env.close()
     finally:
         emulator.terminate()
