@@ -81,6 +81,16 @@ def test_the_band_widens_with_the_outward_speed():
         Workspace(5.0, 2.0, stopping_time_s=-0.1)
 
 
+def test_room_along_a_direction_is_the_distance_to_the_boundary():
+    ws = Workspace(5.0, 2.0, center=(1.0, 0.0))
+    assert ws.room((1.0, 0.0), (1.0, 0.0)) == pytest.approx(2.5) and ws.room((1.0, 0.0), (0.0, -1.0)) == pytest.approx(1.0)
+    # the corner trap of bench.corner_starts: at -50 degrees from (-1.25, -0.71) both ways meet a side within 0.4 m
+    heading = np.array([np.cos(np.radians(-50)), np.sin(np.radians(-50))])
+    assert ws.room((-1.25, -0.71), heading) == pytest.approx(0.29 / np.sin(np.radians(50)))
+    assert ws.room((-1.25, -0.71), -heading) == pytest.approx(0.25 / np.cos(np.radians(50)))
+    assert ws.room((4.0, 0.0), (-1.0, 0.0)) == 0.0  # outside
+
+
 def test_scheduling_goal_is_straight_back_in_from_the_margin():
     ws = Workspace(5.0, 2.0, margin=0.2)
     np.testing.assert_allclose(ws.scheduling_goal((1.6, 0.5)), (0.0, 0.0))  # away from the edges: the centre

@@ -1,0 +1,101 @@
+"""A trained two-task run's policies started in the workspace's corners: how often they leave, and why.
+
+Loads the final models of a ``train.train`` run (its checkpoint while it still trains) and its env
+configuration, puts the simulated robot down at ``--starts`` seeded random poses within 0.5 m of two sides
+(a manual reset, so at rest), and runs the policies (stochastic, as in training; no learning) for
+``--steps`` control steps from each. Per start it prints the manual resets, the episodes, the short
+boundary episodes (``--short-steps`` steps or fewer: ended as soon as the grace period let them) and, at the
+end of those, the room along the robot's heading line (:meth:`~minitaur_env.workspace.Workspace.room`),
+ahead and behind. Two tasks move the robot only along that line: where both ways meet a side within a few
+tenths of a metre, neither forward nor backward gets it out of the band, and it dithers until its gait
+turns it or it leaves.
+
+Usage::
+
+    python -m bench.corner_starts RUN_FOLDER [--starts 12] [--steps 750] [--short-steps 11] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+from minitaur_env.backends.sim import PyBulletBackend
+from sb3_safe import MultiTaskSafeSAC
+from train.train import ALGOS, TrainConfig, make_env
+
+
+def corner_poses(half_extent: np.ndarray, count: int, seed: int) -> list[tuple[float, float, float]]:
+    """``count`` poses (x, y, yaw) in random corners, 0.2-0.5 m from the short side and from the long side."""
+    rng = np.random.default_rng(seed)
+    poses = []
+    for _ in range(count):
+        sx, sy = rng.choice([-1.0, 1.0], 2)
+        x, y = half_extent - rng.uniform(0.2, 0.5, 2)
+        poses.append((sx * x, sy * y, rng.uniform(-np.pi, np.pi)))
+    return poses
+
+
+def run_from(env: gym.Env, model: MultiTaskSafeSAC, pose: tuple[float, float, float], steps: int, short_steps: int):
+    """Walk ``steps`` control steps from ``pose``: the manual resets, episodes, and the room ahead and behind at
+    the end of every short boundary episode."""
+    backend, effort = env.unwrapped.backend, env.unwrapped.human_effort
+    workspace = env.unwrapped.workspace
+    env.step(np.zeros(env.action_space.shape, dtype=np.float32))  # at rest: the next reset's velocity is zero
+    backend.manual_reset(pose[:2], pose[2])
+    obs, info = env.reset()
+    before, episodes, length, rooms = effort.manual_resets, 0, 0, []
+    for _ in range(steps):
+        action, _ = model.predict(obs, task=info["task"], deterministic=False)
+        obs, _, terminated, truncated, step_info = env.step(action)
+        length += 1
+        if terminated or truncated:
+            if step_info.get("truncation_reason") == "boundary" and length <= short_steps:
+                heading = np.array([np.cos(step_info["yaw"]), np.sin(step_info["yaw"])])
+                xy = np.array([step_info["x"], step_info["y"]])
+                rooms.append((workspace.room(xy, heading), workspace.room(xy, -heading)))
+            episodes, length = episodes + 1, 0
+            obs, info = env.reset()
+    return effort.manual_resets - before, episodes, np.array(rooms).reshape(-1, 2)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("run", type=Path, help="a train.train run folder of a two- or four-task off-policy run")
+    parser.add_argument("--starts", type=int, default=12)
+    parser.add_argument("--steps", type=int, default=750, help="control steps from each start")
+    parser.add_argument("--short-steps", type=int, default=11)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    config = TrainConfig.load(args.run / "config.json")
+    if config.backend != "sim" or config.tasks == 1 or config.algo == "ppo":
+        parser.error("corner starts need a simulated multi-task off-policy run")
+    folder = next((args.run / name for name in ("final", "checkpoint") if (args.run / name / "multitask.json").exists()), None)
+    if folder is None:
+        parser.error(f"no saved models in {args.run}/final or {args.run}/checkpoint")
+
+    env = make_env(config)
+    if not isinstance(env.unwrapped.backend, PyBulletBackend):
+        parser.error("corner starts place the robot by hand: simulation only")
+    model = MultiTaskSafeSAC.load(folder, env=env, learner_class=ALGOS[config.algo])
+    half_extent = env.unwrapped.workspace.half_extent
+    total_resets = total_short = 0
+    for i, pose in enumerate(corner_poses(half_extent, args.starts, args.seed)):
+        env.reset(seed=args.seed + i)
+        resets, episodes, rooms = run_from(env, model, pose, args.steps, args.short_steps)
+        total_resets, total_short = total_resets + resets, total_short + len(rooms)
+        ahead, behind = np.median(rooms, axis=0) if len(rooms) else (np.nan, np.nan)
+        room = f"; room ahead / behind at their ends (median) {ahead:.2f} / {behind:.2f} m" if len(rooms) else ""
+        print(
+            f"start {i:2d} at ({pose[0]:+.2f}, {pose[1]:+.2f}) heading {np.degrees(pose[2]):+4.0f} deg: "
+            f"{resets} manual resets, {episodes} episodes, {len(rooms)} short boundary episodes{room}",
+            flush=True,
+        )
+    print(f"{total_resets} manual resets and {total_short} short boundary episodes in {args.starts} x {args.steps} steps")
+
+
+if __name__ == "__main__":
+    main()
