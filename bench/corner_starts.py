@@ -13,11 +13,16 @@ turns it or it leaves.
 Usage::
 
     python -m bench.corner_starts RUN_FOLDER [--starts 12] [--steps 750] [--short-steps 11] [--seed 0]
+        [--env KEY=VALUE ...]
+
+``--env`` overrides the run's env keyword arguments (values as JSON, else strings), to try a boundary or
+scheduling variant on the same policies: ``--env boundary_grace_s=0.4``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 from pathlib import Path
 
 import gymnasium as gym
@@ -26,6 +31,17 @@ import numpy as np
 from minitaur_env.backends.sim import PyBulletBackend
 from sb3_safe import MultiTaskSafeSAC
 from train.train import ALGOS, TrainConfig, make_env
+
+
+def env_override(text: str) -> tuple[str, object]:
+    """``KEY=VALUE`` as a keyword argument; the value is JSON where it parses, else the string."""
+    key, sep, value = text.partition("=")
+    if not (sep and key.isidentifier()):
+        raise argparse.ArgumentTypeError(f"--env takes KEY=VALUE, got {text!r}")
+    try:
+        return key, json.loads(value)
+    except json.JSONDecodeError:
+        return key, value
 
 
 def corner_poses(half_extent: np.ndarray, count: int, seed: int) -> list[tuple[float, float, float]]:
@@ -69,6 +85,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=750, help="control steps from each start")
     parser.add_argument("--short-steps", type=int, default=11)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--env", type=env_override, nargs="*", default=[], help="env keyword overrides, KEY=VALUE")
     args = parser.parse_args()
     config = TrainConfig.load(args.run / "config.json")
     if config.backend != "sim" or config.tasks == 1 or config.algo == "ppo":
@@ -77,7 +94,7 @@ def main() -> None:
     if folder is None:
         parser.error(f"no saved models in {args.run}/final or {args.run}/checkpoint")
 
-    env = make_env(config)
+    env = make_env(config, **dict(args.env))
     if not isinstance(env.unwrapped.backend, PyBulletBackend):
         parser.error("corner starts place the robot by hand: simulation only")
     model = MultiTaskSafeSAC.load(folder, env=env, learner_class=ALGOS[config.algo])
