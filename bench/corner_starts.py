@@ -55,12 +55,14 @@ def corner_poses(half_extent: np.ndarray, count: int, seed: int) -> list[tuple[f
     return poses
 
 
-def run_from(env: gym.Env, model: MultiTaskSafeSAC, pose: tuple[float, float, float], steps: int, short_steps: int):
+def run_from(
+    env: gym.Env, model: MultiTaskSafeSAC, pose: tuple[float, float, float], steps: int, short_steps: int
+) -> tuple[int, int, np.ndarray]:
     """Walk ``steps`` control steps from ``pose``: the manual resets, episodes, and the room ahead and behind at
     the end of every short boundary episode."""
     backend, effort = env.unwrapped.backend, env.unwrapped.human_effort
     workspace = env.unwrapped.workspace
-    env.step(np.zeros(env.action_space.shape, dtype=np.float32))  # at rest: the next reset's velocity is zero
+    env.step(np.zeros(env.action_space.shape, dtype=np.float32))  # standing: the next reset sees no velocity
     backend.manual_reset(pose[:2], pose[2])
     obs, info = env.reset()
     before, episodes, length, rooms = effort.manual_resets, 0, 0, []
@@ -88,8 +90,8 @@ def main() -> None:
     parser.add_argument("--env", type=env_override, nargs="*", default=[], help="env keyword overrides, KEY=VALUE")
     args = parser.parse_args()
     config = TrainConfig.load(args.run / "config.json")
-    if config.backend != "sim" or config.tasks == 1 or config.algo == "ppo":
-        parser.error("corner starts need a simulated multi-task off-policy run")
+    if config.tasks == 1 or config.algo == "ppo":
+        parser.error("corner starts need a multi-task off-policy run")
     folder = next((args.run / name for name in ("final", "checkpoint") if (args.run / name / "multitask.json").exists()), None)
     if folder is None:
         parser.error(f"no saved models in {args.run}/final or {args.run}/checkpoint")
