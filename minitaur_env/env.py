@@ -111,7 +111,7 @@ class MinitaurRealEnv(gym.Env):
       (:meth:`~minitaur_env.workspace.Workspace.scheduling_goal`).
     - ``reward_scale``, ``smoothness_weight`` (0.001), ``history_length`` (6).
     - ``drift_weight`` (0): an optional cost, not in the paper, on displacement across the task's walking direction
-      (``info["reward_drift"]``), against gaits that drift sideways out of the workspace.
+      (``info["reward_drift"]``), against gaits that drift sideways out of the workspace; none for the turns.
     - ``swing_range``, ``extension_range``: the leg model's reach (rad), 0.5 each.
     - ``filter_cutoff_hz``: the action filter's cutoff, 5 Hz.
     - ``fall_tilt`` (rad, pi/4), ``fall_height`` (m, 0.08).

@@ -68,14 +68,15 @@ def task_reward_terms(
     :param desired_acceleration: second difference of the desired motor angles (rad per step^2)
     :param smoothness_weight: weight of the action-smoothness cost
     :param drift_weight: weight of an optional drift cost, not in the paper: the displacement (m) across the
-        task's walking direction [w1, w2], or all of it for a turn task, which should stay in place
+        task's walking direction [w1, w2]; none for a turn task, whose reward is the paper's (a turning gait
+        sways its torso, and charging that kept a left turn from learning to turn: -0.02 rad/s after 10k
+        steps with the charge, +0.17 rad/s without)
     :return: ``reward_displacement``, ``reward_turn``, ``reward_smoothness`` and ``reward_drift`` (costs, <= 0)
     """
     walk = task[:2]
+    across = 0.0
     if np.any(walk):
         across = abs(float(displacement[0] * walk[1] - displacement[1] * walk[0])) / float(np.hypot(*walk))
-    else:
-        across = float(np.hypot(*displacement))
     return {
         "reward_displacement": float(walk @ displacement),
         "reward_turn": float(task[2] * yaw_change),

@@ -103,7 +103,7 @@ def test_drift_cost_counts_only_the_sideways_part_and_is_off_by_default(task):
     assert terms["reward_drift"] == pytest.approx(-2.0 * 0.03)  # only the part across the walking direction
     assert task_reward_terms(w, np.array([0.0, 0.05]), 0.0, np.zeros(8))["reward_drift"] == 0.0  # off by default
     turn = task_reward_terms(np.array([0.0, 0.0, 0.5]), np.array([0.03, 0.04]), 0.0, np.zeros(8), drift_weight=1.0)
-    assert turn["reward_drift"] == pytest.approx(-0.05)  # a turn should stay in place
+    assert turn["reward_drift"] == 0.0  # a turn's displacement is not drift: the paper's turn reward
 
 
 def test_smoothness_cost_is_negative_for_jerky_actions_and_zero_for_constant_ones(make_env):
