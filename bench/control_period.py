@@ -51,15 +51,6 @@ def cpu_times() -> np.ndarray | None:
         return None
 
 
-def stolen_percent(before: np.ndarray | None) -> str:
-    """The share of CPU time a virtual machine's host took since ``before`` (steal): it stalls any loop."""
-    after = cpu_times()
-    if before is None or after is None or after.sum() <= before.sum():
-        return "steal n/a"
-    spent = after - before
-    return f"{100 * spent[7] / spent.sum():.1f} % stolen by the host"
-
-
 class StealSampler(threading.Thread):
     """Samples the host's steal counter every ``interval_s`` (monotonic clock, as the control loop's), so each
     tick's error can be set beside what the host took in the same window."""
@@ -69,16 +60,27 @@ class StealSampler(threading.Thread):
         self.interval_s, self.samples, self._done = interval_s, [], threading.Event()
         self.started = time.monotonic()
 
+    def sample(self) -> None:
+        times = cpu_times()
+        if times is not None:
+            self.samples.append((time.monotonic(), times[7], times.sum()))
+
     def run(self) -> None:
         while not self._done.is_set():
-            times = cpu_times()
-            if times is not None:
-                self.samples.append((time.monotonic(), times[7], times.sum()))
+            self.sample()
             self._done.wait(self.interval_s)
 
     def stop(self) -> None:
         self._done.set()
         self.join()
+        self.sample()  # the phase's end
+
+    def stolen_percent(self) -> str:
+        """The share of CPU time a virtual machine's host took over the whole phase (steal): it stalls any loop."""
+        if len(self.samples) < 2 or self.samples[-1][2] <= self.samples[0][2]:
+            return "steal n/a"
+        (_, steal_before, total_before), (_, steal_after, total_after) = self.samples[0], self.samples[-1]
+        return f"{100 * (steal_after - steal_before) / (total_after - total_before):.1f} % stolen by the host"
 
     def steal_share(self, at: np.ndarray) -> np.ndarray | None:
         """The host's share of CPU time in the sampling window around each of the times ``at``."""
@@ -89,14 +91,14 @@ class StealSampler(threading.Thread):
         return share[np.clip(np.searchsorted(t, at) - 1, 0, share.size - 1)]
 
 
-def report(name: str, backend, env_steps: int, wall_s: float, cpu_before: np.ndarray | None, steal: StealSampler) -> None:
+def report(name: str, backend, env_steps: int, wall_s: float, steal: StealSampler) -> None:
     timing = backend.timing
     errors = np.abs(np.asarray(timing.period_errors)) * 1000
     print(
         f"{name:>22}: {timing.ticks} ticks, period error p50 {np.percentile(errors, 50):.2f} ms, "
         f"p99 {np.percentile(errors, 99):.2f} ms, max {errors.max():.2f} ms; {timing.deadline_misses} deadline misses "
         f"(> {backend.deadline_miss_s * 1000:.0f} ms); env steps {env_steps / wall_s:.1f}/s; "
-        f"real-time priority {'granted' if backend.realtime else 'not granted'}; {stolen_percent(cpu_before)}"
+        f"real-time priority {'granted' if backend.realtime else 'not granted'}; {steal.stolen_percent()}"
     )
     # Each tick at its schedule (ticks since the phase began, one period apart) plus its lateness.
     ticks_at = steal.started + backend.control_period_s * np.arange(errors.size) + errors / 1000
@@ -132,11 +134,11 @@ def main() -> None:
         }
         for name, run_phase in phases.items():
             backend.reset_timing()
-            steal, started, cpu_before = StealSampler(), time.perf_counter(), cpu_times()
+            steal, started = StealSampler(), time.perf_counter()
             steal.start()
             run_phase()
             steal.stop()
-            report(name, backend, args.steps, time.perf_counter() - started, cpu_before, steal)
+            report(name, backend, args.steps, time.perf_counter() - started, steal)
         env.close()
     finally:
         emulator.terminate()
