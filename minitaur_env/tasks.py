@@ -69,8 +69,7 @@ def task_reward_terms(
     :param smoothness_weight: weight of the action-smoothness cost
     :param drift_weight: weight of an optional drift cost, not in the paper: the displacement (m) across the
         task's walking direction [w1, w2]; none for a turn task, whose reward is the paper's (a turning gait
-        sways its torso, and charging that kept a left turn from learning to turn: -0.02 rad/s after 10k
-        steps with the charge, +0.17 rad/s without)
+        sways its torso, and charging that kept a left turn from learning to turn: ``bench.turn_learning``)
     :return: ``reward_displacement``, ``reward_turn``, ``reward_smoothness`` and ``reward_drift`` (costs, <= 0)
     """
     walk = task[:2]
