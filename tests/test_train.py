@@ -155,8 +155,12 @@ def test_the_waypoint_mode_runs_with_saved_policies_and_reports_each_point(four_
     result = subprocess.run([*command, "--max-s", "1"], cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert "reached 0 of 2 waypoints" in result.stdout  # an untrained robot does not walk 0.5 m in 1 s
-    closest = [float(line.split()[4]) for line in result.stdout.splitlines() if line.strip()[:1] in ("0", "1")]
-    assert len(closest) == 2 and all(0.3 < c <= 0.71 for c in closest)
+    header, *rows = (line.split() for line in result.stdout.splitlines() if line.strip()[:1] in ("w", "0", "1"))
+    table = [dict(zip(header, row)) for row in rows]
+    assert len(table) == 2 and all(0.3 < float(row["closest_m"]) <= 0.71 for row in table)
+    for row in table:  # every step ran one of the four gaits
+        gait_seconds = sum(float(row[f"{gait}_s"]) for gait in ("forward", "backward", "left", "right"))
+        assert gait_seconds == pytest.approx(float(row["time_s"]))
 
 
 def test_the_interactive_mode_switches_gaits_on_keys(four_task_run):

@@ -8,7 +8,7 @@ policy sees the same observation, so a switch needs no reset.
     Headless: walk through the given points (m, in the world frame; the robot starts at the origin facing
     +x). Towards each point the controller turns until the point lies ahead (or behind: it walks backward)
     within ``--heading-tolerance``, then walks; a point is reached within ``--tolerance``. It prints, per
-    point, whether it was reached, the closest approach and the time taken.
+    point, whether it was reached, the closest approach, the time taken, the falls and the seconds each gait ran.
 ``--interactive``
     In a terminal, in real time: ``w`` forward, ``s`` backward, ``a`` turn left, ``d`` turn right, space
     stands, ``q`` quits. The robot's position, heading and gait are printed as it goes.
@@ -101,12 +101,14 @@ def follow_waypoints(
     max_s_per_waypoint: float = 30.0,
     seed: int = 0,
 ) -> pd.DataFrame:
-    """Walk through ``waypoints``; one row per point: reached, closest approach (m), time (s), falls."""
+    """Walk through ``waypoints``; one row per point: reached, closest approach (m), time (s), falls, and the
+    seconds each gait ran (``forward_s``, ...)."""
     obs, info = env.reset(seed=seed)
     rows = []
     for number, point in enumerate(waypoints):
         target = np.asarray(point, dtype=float)
         closest, steps, falls, reached = np.inf, 0, 0, False
+        gait_steps = dict.fromkeys(GAITS, 0)
         while steps * CONTROL_PERIOD_S < max_s_per_waypoint:
             distance = float(np.hypot(*(target - (info["x"], info["y"]))))
             closest = min(closest, distance)
@@ -116,6 +118,7 @@ def follow_waypoints(
             gait = choose_gait(info["x"], info["y"], info["yaw"], target, heading_tolerance)
             obs, _, terminated, truncated, info = env.step(controller.action(obs, gait))
             steps += 1
+            gait_steps[gait] += 1
             if terminated or truncated:
                 falls += int(terminated)
                 obs, info = env.reset()  # after a fall: the stand-up, where the robot lies
@@ -128,6 +131,7 @@ def follow_waypoints(
                 closest_m=closest,
                 time_s=steps * CONTROL_PERIOD_S,
                 falls=falls,
+                **{f"{gait}_s": count * CONTROL_PERIOD_S for gait, count in gait_steps.items()},
             )
         )
     return pd.DataFrame(rows)
