@@ -150,9 +150,11 @@ def test_the_directional_controller_turns_towards_the_waypoint_then_walks(yaw, t
     assert choose_gait(0.0, 0.0, yaw, np.array(target), heading_tolerance=0.35) == gait
 
 
-def test_the_waypoint_mode_runs_with_saved_policies_and_reports_each_point(four_task_run):
+def test_the_waypoint_mode_runs_with_saved_policies_and_reports_each_point(four_task_run, tmp_path):
+    plot = tmp_path / "navigation.png"
     command = [sys.executable, "-m", "train.navigate", "--run", str(four_task_run), "--waypoints", "0.5,0", "0,0.5"]
-    result = subprocess.run([*command, "--max-s", "1"], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    command += ["--max-s", "1", "--plot", str(plot)]
+    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     assert "reached 0 of 2 waypoints" in result.stdout  # an untrained robot does not walk 0.5 m in 1 s
     header, *rows = (line.split() for line in result.stdout.splitlines() if line.strip()[:1] in ("w", "0", "1"))
@@ -161,6 +163,7 @@ def test_the_waypoint_mode_runs_with_saved_policies_and_reports_each_point(four_
     for row in table:  # every step ran one of the four gaits
         gait_seconds = sum(float(row[f"{gait}_s"]) for gait in ("forward", "backward", "left", "right"))
         assert gait_seconds == pytest.approx(float(row["time_s"]))
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_the_interactive_mode_switches_gaits_on_keys(four_task_run):

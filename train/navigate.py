@@ -8,14 +8,15 @@ policy sees the same observation, so a switch needs no reset.
     Headless: walk through the given points (m, in the world frame; the robot starts at the origin facing
     +x). Towards each point the controller turns until the point lies ahead (or behind: it walks backward)
     within ``--heading-tolerance``, then walks; a point is reached within ``--tolerance``. It prints, per
-    point, whether it was reached, the closest approach, the time taken, the falls and the seconds each gait ran.
+    point, whether it was reached, the closest approach, the time taken, the falls and the seconds each gait ran;
+    ``--plot FILE.png`` also draws the path, coloured by gait, with the waypoints and the falls.
 ``--interactive``
     In a terminal, in real time: ``w`` forward, ``s`` backward, ``a`` turn left, ``d`` turn right, space
     stands, ``q`` quits. The robot's position, heading and gait are printed as it goes.
 
 Usage::
 
-    python -m train.navigate --run runs/safe_sac-4task-flat-large-seed0 --waypoints 1,0 1,1 0,1
+    python -m train.navigate --run runs/safe_sac-4task-flat-large-seed0 --waypoints 1,0 1,1 0,1 [--plot nav.png]
     python -m train.navigate --run runs/safe_sac-4task-flat-large-seed0 --interactive
 """
 
@@ -40,6 +41,7 @@ import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
 from minitaur_env.robot import CONTROL_PERIOD_S, NUM_MOTORS
 from minitaur_env.tasks import wrap_angle
 from sb3_safe import MultiTaskSafeSAC
+from train.plots import plot_navigation
 from train.train import ALGOS
 
 GAITS = ("forward", "backward", "left", "right")
@@ -100,11 +102,15 @@ def follow_waypoints(
     heading_tolerance: float = 0.35,
     max_s_per_waypoint: float = 30.0,
     seed: int = 0,
-) -> pd.DataFrame:
-    """Walk through ``waypoints``; one row per point: reached, closest approach (m), time (s), falls, and the
-    seconds each gait ran (``forward_s``, ...)."""
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Walk through ``waypoints``.
+
+    :return: the report, one row per point: reached, closest approach (m), time (s), falls, and the seconds each
+        gait ran (``forward_s``, ...); and the path, one row per control step: ``waypoint``, ``x``, ``y``,
+        ``gait`` and ``fell``
+    """
     obs, info = env.reset(seed=seed)
-    rows = []
+    rows, path = [], []
     for number, point in enumerate(waypoints):
         target = np.asarray(point, dtype=float)
         closest, steps, falls, reached = np.inf, 0, 0, False
@@ -119,6 +125,7 @@ def follow_waypoints(
             obs, _, terminated, truncated, info = env.step(controller.action(obs, gait))
             steps += 1
             gait_steps[gait] += 1
+            path.append(dict(waypoint=number, x=info["x"], y=info["y"], gait=gait, fell=terminated))
             if terminated or truncated:
                 falls += int(terminated)
                 obs, info = env.reset()  # after a fall: the stand-up, where the robot lies
@@ -134,7 +141,7 @@ def follow_waypoints(
                 **{f"{gait}_s": count * CONTROL_PERIOD_S for gait, count in gait_steps.items()},
             )
         )
-    return pd.DataFrame(rows)
+    return pd.DataFrame(rows), pd.DataFrame(path, columns=["waypoint", "x", "y", "gait", "fell"])
 
 
 @contextmanager
@@ -205,6 +212,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--heading-tolerance", type=float, default=0.35, help="rad: walk when the point lies this close ahead")
     parser.add_argument("--max-s", type=float, default=30.0, help="s per waypoint before giving up on it")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--plot", type=Path, help="waypoint mode: a PNG of the path, coloured by gait")
     args = parser.parse_args(argv)
     for name in ("tolerance", "heading_tolerance", "max_s"):
         if not getattr(args, name) > 0:
@@ -215,10 +223,12 @@ def main(argv: list[str] | None = None) -> None:
     if args.interactive:
         print(interactive(controller, env, seed=args.seed))
     else:
-        report = follow_waypoints(
+        report, path = follow_waypoints(
             controller, env, args.waypoints, args.tolerance, args.heading_tolerance, args.max_s, args.seed
         )
         print(report.to_string(index=False))
+        if args.plot:
+            print(f"path plotted in {plot_navigation(path, report, args.plot)}")
         reached, closest = int(report["reached"].sum()), report["closest_m"].mean()
         print(f"reached {reached} of {len(report)} waypoints; mean closest approach {closest:.2f} m")
     env.close()

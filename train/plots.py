@@ -1,4 +1,5 @@
-"""Plots of a training run: learning curves per task, human effort over training, the path in the workspace.
+"""Plots of a training run: learning curves per task, human effort over training, the path in the workspace;
+and the path of a navigation walk.
 
 Usage (re-plot a run folder at any time, also while it trains)::
 
@@ -124,6 +125,29 @@ def plot_path(
         aspect="equal",
     )
     ax.legend(loc="upper right", fontsize=8)
+    return _save(fig, path)
+
+
+def plot_navigation(path_table: pd.DataFrame, report: pd.DataFrame, path: Path) -> Path:
+    """Top-down map of a ``train.navigate`` waypoint walk: the torso's path coloured by gait, the waypoints
+    (filled where reached) and the falls."""
+    fig, ax = plt.subplots(figsize=(7, 7))
+    switches = np.flatnonzero(path_table["gait"].to_numpy()[1:] != path_table["gait"].to_numpy()[:-1]) + 1
+    starts = [0, *switches] if len(path_table) else []  # no steps at all where the first point is the start
+    for start, end in zip(starts, [*switches, len(path_table)]):
+        rows = path_table.iloc[max(start - 1, 0) : end]  # from the last point of the gait before: no gaps
+        ax.plot(rows["x"], rows["y"], color=TASK_COLOURS[path_table["gait"].iloc[start]], lw=1.5)
+    for gait, colour in TASK_COLOURS.items():
+        ax.plot([], [], color=colour, label=gait)
+    for _, point in report.iterrows():
+        ax.scatter(point["x"], point["y"], s=120, marker="*", color="gold" if point["reached"] else "none", edgecolor="k")
+        ax.annotate(str(point["waypoint"]), (point["x"], point["y"]), textcoords="offset points", xytext=(8, 8))
+    falls = path_table[path_table["fell"]]
+    ax.scatter(falls["x"], falls["y"], marker="x", color="k", s=40, label=f"falls ({len(falls)})", zorder=3)
+    ax.scatter([0.0], [0.0], marker="o", color="k", s=30, label="start (facing +x)")
+    reached = int(report["reached"].sum())
+    ax.set(xlabel="x (m)", ylabel="y (m)", title=f"Waypoints reached: {reached} of {len(report)}", aspect="equal")
+    ax.legend(loc="best", fontsize=8)
     return _save(fig, path)
 
 
