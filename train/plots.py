@@ -142,7 +142,7 @@ def plot_navigation(path_table: pd.DataFrame, report: pd.DataFrame, path: Path) 
     for _, point in report.iterrows():
         ax.scatter(point["x"], point["y"], s=120, marker="*", color="gold" if point["reached"] else "none", edgecolor="k")
         ax.annotate(str(point["waypoint"]), (point["x"], point["y"]), textcoords="offset points", xytext=(8, 8))
-    falls = path_table[path_table["fell"]]
+    falls = path_table[path_table["fell"].astype(bool)]  # an empty column is not boolean
     ax.scatter(falls["x"], falls["y"], marker="x", color="k", s=40, label=f"falls ({len(falls)})", zorder=3)
     ax.scatter([0.0], [0.0], marker="o", color="k", s=30, label="start (facing +x)")
     reached = int(report["reached"].sum())
