@@ -131,7 +131,7 @@ def plot_path(
 def plot_navigation(path_table: pd.DataFrame, report: pd.DataFrame, path: Path) -> Path:
     """Top-down map of a ``train.navigate`` waypoint walk: the torso's path coloured by gait, the waypoints
     (filled where reached) and the falls."""
-    fig, ax = plt.subplots(figsize=(7, 7))
+    fig, ax = plt.subplots(figsize=(8.5, 7))
     switches = np.flatnonzero(path_table["gait"].to_numpy()[1:] != path_table["gait"].to_numpy()[:-1]) + 1
     starts = [0, *switches] if len(path_table) else []  # no steps at all where the first point is the start
     for start, end in zip(starts, [*switches, len(path_table)]):
@@ -145,9 +145,18 @@ def plot_navigation(path_table: pd.DataFrame, report: pd.DataFrame, path: Path) 
     falls = path_table[path_table["fell"].astype(bool)]  # an empty column is not boolean
     ax.scatter(falls["x"], falls["y"], marker="x", color="k", s=40, label=f"falls ({len(falls)})", zorder=3)
     ax.scatter([0.0], [0.0], marker="o", color="k", s=30, label="start (facing +x)")
+    points = np.vstack([path_table[["x", "y"]].to_numpy(float), report[["x", "y"]].to_numpy(float), [[0.0, 0.0]]])
+    middle, half = (points.max(0) + points.min(0)) / 2, (points.max(0) - points.min(0)).max() / 2 + 0.3
     reached = int(report["reached"].sum())
-    ax.set(xlabel="x (m)", ylabel="y (m)", title=f"Waypoints reached: {reached} of {len(report)}", aspect="equal")
-    ax.legend(loc="best", fontsize=8)
+    ax.set(
+        xlim=(middle[0] - half, middle[0] + half),  # square, so that a turn looks like one
+        ylim=(middle[1] - half, middle[1] + half),
+        xlabel="x (m)",
+        ylabel="y (m)",
+        title=f"Waypoints reached: {reached} of {len(report)}",
+        aspect="equal",
+    )
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
     return _save(fig, path)
 
 
