@@ -2,8 +2,8 @@
 
 The env charges its drift cost (``drift_weight``) only across a walking direction, nothing for a turn task.
 It used to charge a turn for all of its torso's displacement. This benchmark shows why that changed. It trains one
-SafeSAC (2 gradient steps per control step, 256-256 networks, the training script's reward scale 20 and
-``drift_weight`` 1) on the single task ``left`` in an open floor for ``--steps`` control steps. It does this once per
+SafeSAC (2 gradient steps per control step, 256-256 networks, the training script's ``reward_scale`` and
+``drift_weight``) on the single task ``left`` in an open floor for ``--steps`` control steps. It does this once per
 ``--displacement-cost`` (0: the env's reward; 1: the old charge, added back by a wrapper), then walks the
 deterministic policy for one 5 s episode. It prints the yaw rate (rad/s, positive to the left), how far the
 torso moved, whether it fell, and the falls in training. ``--jobs 2`` runs the settings side by side.
@@ -27,8 +27,9 @@ import torch as th
 import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
 from minitaur_env.robot import CONTROL_PERIOD_S
 from sb3_safe import SafeSAC
+from train.train import TrainConfig
 
-REWARD_SCALE, DRIFT_WEIGHT = 20.0, 1.0
+TRAINING = TrainConfig()  # the training script's defaults: reward scale and drift weight
 
 
 class DisplacementCost(gym.Wrapper):
@@ -40,13 +41,19 @@ class DisplacementCost(gym.Wrapper):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         obs, reward, terminated, truncated, info = self.env.step(action)
-        moved = np.hypot(info["forward_velocity"], info["lateral_velocity"]) * CONTROL_PERIOD_S
-        return obs, reward - REWARD_SCALE * self.weight * moved, terminated, truncated, info
+        moved = np.hypot(info["forward_velocity"], info["lateral_velocity"]) * CONTROL_PERIOD_S  # the step's displacement
+        return obs, reward - TRAINING.reward_scale * self.weight * moved, terminated, truncated, info
 
 
 def make_turn_env() -> gym.Env:
     open_floor = (100.0, 100.0)
-    return gym.make("MinitaurReal-v0", task="left", reward_scale=REWARD_SCALE, drift_weight=DRIFT_WEIGHT, workspace=open_floor)
+    return gym.make(
+        "MinitaurReal-v0",
+        task="left",
+        reward_scale=TRAINING.reward_scale,
+        drift_weight=TRAINING.drift_weight,
+        workspace=open_floor,
+    )
 
 
 def train_and_walk(cost: float, steps: int, seed: int) -> str:
