@@ -32,6 +32,14 @@ def run_folder(out: Path, algo: str, weight: float, seed: int) -> Path:
     return out / TrainConfig(algo=algo, safety_weight=weight, seed=seed).run_name
 
 
+def first_reached(task_evals: pd.DataFrame, progress: pd.Series, target: float) -> pd.Series | None:
+    """The first of a task's evaluations (``eval.csv`` rows) whose ``progress`` reached ``target`` in it and in the
+    next one (two in a row: not a fluke), or ``None``."""
+    fast = progress >= target
+    reached = task_evals[fast & fast.shift(-1, fill_value=False)]
+    return reached.iloc[0] if len(reached) else None
+
+
 def summarise(folder: Path, target: float, at_steps: int | None = None) -> list[dict[str, object]]:
     """One row per task of a finished (or running) run folder, counting up to ``at_steps`` control steps in all
     (``None``: all of it), so that runs of different lengths compare at the same budget."""
@@ -40,15 +48,14 @@ def summarise(folder: Path, target: float, at_steps: int | None = None) -> list[
         episodes, evals = episodes[episodes["timestep"] <= at_steps], evals[evals["timestep"] <= at_steps]
     rows = []
     for task, task_evals in evals.groupby("task"):
-        fast = task_evals["speed_m_s"] >= target
-        reached = task_evals[fast & fast.shift(-1, fill_value=False)]  # two evaluations in a row: not a fluke
+        reached = first_reached(task_evals, task_evals["speed_m_s"], target)
         last = task_evals.iloc[-1]
-        reached_at = int(reached["timestep"].iloc[0]) if len(reached) else None
+        reached_at = int(reached["timestep"]) if reached is not None else None
         rows.append(
             dict(
                 run=folder.name,
                 task=task,
-                steps_to_target=int(reached["task_timesteps"].iloc[0]) if len(reached) else None,
+                steps_to_target=int(reached["task_timesteps"]) if reached is not None else None,
                 manual_resets_before=int(episodes[episodes["timestep"] <= reached_at]["manual_resets"].sum())
                 if reached_at is not None
                 else None,
