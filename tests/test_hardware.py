@@ -132,6 +132,7 @@ def test_replayed_and_reordered_messages_are_rejected():
     assert checker.rejected == {"stale_sequence": 2} and checker.accepted == 3
 
 
+@pytest.mark.realtime
 def test_the_emulated_robot_never_acts_on_a_bad_command(emulator):
     emu = emulator()
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -156,6 +157,8 @@ def test_the_emulated_robot_never_acts_on_a_bad_command(emulator):
 # --- Backend against the emulator -----------------------------------------------------------------------------------
 
 
+@pytest.mark.realtime
+@pytest.mark.subprocess
 def test_episodes_through_the_hardware_backend_match_the_sim(emulator_process):
     """The same commands through the network and in the simulator directly: the readings agree."""
     swing = [np.r_[np.full(4, 0.3 * np.sin(2 * np.pi * t / 50)), np.zeros(4)].astype(np.float32) for t in range(100)]
@@ -187,6 +190,7 @@ def test_episodes_through_the_hardware_backend_match_the_sim(emulator_process):
     assert np.percentile(error[:, 8:10], 95) < 0.05
 
 
+@pytest.mark.realtime
 def test_safe_sac_trains_through_the_hardware_backend(emulator):
     from sb3_safe import SafeSAC
 
@@ -199,6 +203,7 @@ def test_safe_sac_trains_through_the_hardware_backend(emulator):
     env.close()
 
 
+@pytest.mark.realtime
 def test_moderate_latency_jitter_and_loss_are_tolerated(emulator):
     emu = emulator(faults=NetworkFaults(latency_s=0.01, jitter_s=0.01, loss=0.05))
     env = hardware_env(emu, episode_duration_s=1.0)
@@ -218,6 +223,7 @@ def test_moderate_latency_jitter_and_loss_are_tolerated(emulator):
         (NetworkFaults(disconnect_after_s=1.0), ("stale_state", "stale_pose")),
     ],
 )
+@pytest.mark.realtime
 def test_beyond_the_tolerated_link_the_episode_ends_safely_with_the_reason(emulator, faults, reasons):
     emu = emulator(faults=faults)
     env = hardware_env(emu, episode_duration_s=10.0)  # timeouts 0.2 s
@@ -232,6 +238,8 @@ def test_beyond_the_tolerated_link_the_episode_ends_safely_with_the_reason(emula
     env.close()
 
 
+@pytest.mark.realtime
+@pytest.mark.subprocess
 def test_the_control_loop_keeps_its_period_while_the_env_process_holds_the_interpreter(emulator_process):
     robot, pose = emulator_process
     backend = HardwareBackend(robot_address=robot, pose_address=pose)
@@ -247,6 +255,8 @@ def test_the_control_loop_keeps_its_period_while_the_env_process_holds_the_inter
     assert timing.ticks >= 0.7 * held / backend.control_period_s - 2  # a control thread would have stood still
 
 
+@pytest.mark.realtime
+@pytest.mark.subprocess
 def test_the_control_process_stops_when_the_env_process_dies(emulator_process):
     robot, pose = emulator_process
     script = (
@@ -272,6 +282,7 @@ def process_running(pid: int) -> bool:
         return False
 
 
+@pytest.mark.realtime
 def test_the_watchdog_relaxes_the_robot_when_commands_stop(emulator):
     emu = emulator(watchdog_s=0.1)
     backend = HardwareBackend(emu.robot_address, emu.pose_address)
@@ -284,6 +295,7 @@ def test_the_watchdog_relaxes_the_robot_when_commands_stop(emulator):
     assert emu.status & Status.WATCHDOG and emu.robot.motor_model.kp == 0.0
 
 
+@pytest.mark.realtime
 def test_the_emergency_stop_relaxes_the_robot_and_refuses_commands(emulator):
     emu = emulator()
     env = hardware_env(emu)
@@ -297,6 +309,7 @@ def test_the_emergency_stop_relaxes_the_robot_and_refuses_commands(emulator):
     env.close()
 
 
+@pytest.mark.realtime
 def test_a_manual_reset_asks_the_operator_and_counts_their_time(emulator):
     emu = emulator()
     requests = []
@@ -318,6 +331,7 @@ def test_a_manual_reset_asks_the_operator_and_counts_their_time(emulator):
     without.close()
 
 
+@pytest.mark.realtime
 def test_the_stand_up_controller_runs_through_the_hardware_backend(emulator):
     emu = emulator()
     env = hardware_env(emu, episode_duration_s=3.0)
@@ -337,6 +351,8 @@ def test_the_stand_up_controller_runs_through_the_hardware_backend(emulator):
     env.close()
 
 
+@pytest.mark.realtime
+@pytest.mark.subprocess
 def test_the_training_script_drives_the_hardware_backend_and_logs_the_loop_timing(emulator, tmp_path):
     import pandas as pd
 

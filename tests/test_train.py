@@ -26,6 +26,7 @@ def train_command(out: Path, *args: str) -> list[str]:
     return [sys.executable, "-m", "train.train", "--out", str(out), *TINY, *args]
 
 
+@pytest.mark.subprocess
 def test_the_script_writes_its_configuration_logs_models_and_plots(tmp_path):
     command = train_command(tmp_path, "--steps", "400", "--checkpoint-every", "200", "--eval-every", "200")
     result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
@@ -52,6 +53,7 @@ def test_the_script_writes_its_configuration_logs_models_and_plots(tmp_path):
     assert len(pd.read_csv(run / "episodes.csv")) == len(episodes)
 
 
+@pytest.mark.subprocess
 def test_a_killed_run_resumes_from_its_checkpoint_with_its_counters(tmp_path):
     command = train_command(tmp_path, "--steps", "5000", "--checkpoint-every", "300")
     process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -150,6 +152,7 @@ def test_the_directional_controller_turns_towards_the_waypoint_then_walks(yaw, t
     assert choose_gait(0.0, 0.0, yaw, np.array(target), heading_tolerance=0.35) == gait
 
 
+@pytest.mark.subprocess
 def test_the_waypoint_mode_runs_with_saved_policies_and_reports_each_point(four_task_run, tmp_path):
     plot = tmp_path / "navigation.png"
     command = [sys.executable, "-m", "train.navigate", "--run", str(four_task_run), "--waypoints", "0.5,0", "0,0.5"]
@@ -166,6 +169,7 @@ def test_the_waypoint_mode_runs_with_saved_policies_and_reports_each_point(four_
     assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.subprocess
 def test_the_interactive_mode_switches_gaits_on_keys(four_task_run):
     command = [sys.executable, "-m", "train.navigate", "--run", str(four_task_run), "--interactive"]
     result = subprocess.run(command, cwd=ROOT, input="www" + "aa" + "  " + "q", capture_output=True, text=True, timeout=300)
@@ -190,6 +194,7 @@ def test_navigation_needs_the_four_tasks(tmp_path):
         ("algorithms", ["algorithms.png", "algorithms.csv"], ["variant", "seed", "falls", "final_task_return"]),
     ],
 )
+@pytest.mark.subprocess
 def test_the_analysis_scripts_run_in_a_tiny_configuration(tmp_path, experiment, files, columns):
     command = [sys.executable, "-m", "train.analysis", experiment, "--small", "--steps", "260", "--seeds", "0"]
     result = subprocess.run([*command, "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
