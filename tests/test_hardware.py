@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import os
 import re
 import socket
 import struct
 import subprocess
 import sys
 import time
+from pathlib import Path
+from typing import NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -30,6 +33,16 @@ from minitaur_env.hardware.protocol import (
 STAND = np.full(8, np.pi / 2)
 
 
+def hardware_backend(emu, **kwargs) -> HardwareBackend:
+    """A backend talking to ``emu`` (an emulator, or the addresses of one in its own process)."""
+    return HardwareBackend(robot_address=emu.robot_address, pose_address=emu.pose_address, **kwargs)
+
+
+class EmulatorAddresses(NamedTuple):
+    robot_address: tuple[str, int]
+    pose_address: tuple[str, int]
+
+
 @pytest.fixture
 def emulator_process():
     """``python -m minitaur_env.emulator`` in its own process, as a robot would be: its robot and pose addresses."""
@@ -43,9 +56,10 @@ def emulator_process():
         found = re.findall(r"udp://([\d.]+):(\d+)", line)
         if len(found) == 2:
             break
-    yield [(host, int(port)) for host, port in found]
+    yield EmulatorAddresses(*[(host, int(port)) for host, port in found])
     process.terminate()
     process.wait(timeout=10)
+    process.stdout.close()
 
 
 @pytest.fixture
@@ -162,8 +176,7 @@ def test_the_emulated_robot_never_acts_on_a_bad_command(emulator):
 def test_episodes_through_the_hardware_backend_match_the_sim(emulator_process):
     """The same commands through the network and in the simulator directly: the readings agree."""
     swing = [np.r_[np.full(4, 0.3 * np.sin(2 * np.pi * t / 50)), np.zeros(4)].astype(np.float32) for t in range(100)]
-    robot, pose = emulator_process
-    options = dict(robot_address=robot, pose_address=pose)
+    options = emulator_process._asdict()
     envs = {
         "sim": gym.make("MinitaurReal-v0", episode_duration_s=2.0),
         "hardware": gym.make("MinitaurReal-v0", backend="hardware", backend_options=options, episode_duration_s=2.0),
@@ -241,8 +254,7 @@ def test_beyond_the_tolerated_link_the_episode_ends_safely_with_the_reason(emula
 @pytest.mark.realtime
 @pytest.mark.subprocess
 def test_the_control_loop_keeps_its_period_while_the_env_process_holds_the_interpreter(emulator_process):
-    robot, pose = emulator_process
-    backend = HardwareBackend(robot_address=robot, pose_address=pose)
+    backend = hardware_backend(emulator_process)
     backend.apply_motor_targets(STAND)
     backend.advance()
     backend.reset_timing()
@@ -268,6 +280,7 @@ def test_the_control_process_stops_when_the_env_process_dies(emulator_process):
     crashed = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
     pid = int(crashed.stdout.readline())
     crashed.wait(timeout=60)
+    crashed.stdout.close()
     deadline = time.monotonic() + 5.0
     while time.monotonic() < deadline and process_running(pid):
         time.sleep(0.05)
@@ -282,10 +295,75 @@ def process_running(pid: int) -> bool:
         return False
 
 
+def open_descriptors() -> int:
+    return len(os.listdir("/proc/self/fd"))
+
+
+@pytest.mark.realtime
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="counts descriptors in /proc (Linux)")
+def test_making_and_closing_the_backend_leaves_no_descriptor_process_or_shared_memory_behind(emulator):
+    emu = emulator()
+    before, shared_before = open_descriptors(), set(os.listdir("/dev/shm"))
+    for _ in range(20):
+        backend = hardware_backend(emu)
+        pid = backend._process.pid
+        backend.close()
+        backend.close()  # a second close does nothing
+        assert not os.path.exists(f"/proc/{pid}")  # stopped and reaped, not left a zombie
+    assert open_descriptors() == before
+    assert set(os.listdir("/dev/shm")) == shared_before
+    with pytest.raises(RuntimeError, match="closed"):
+        backend.read_state()
+
+
+#: A user's script as the README shows it: no ``if __name__ == "__main__":`` guard, and no close() either.
+SCRIPT_WITHOUT_MAIN_GUARD = """\
+import gymnasium as gym
+import numpy as np
+
+import minitaur_env
+
+options = dict(robot_address={robot!r}, pose_address={pose!r})
+env = gym.make("MinitaurReal-v0", backend="hardware", backend_options=options)
+env.reset()
+for _ in range(5):
+    env.step(np.zeros(8, dtype=np.float32))
+print(env.unwrapped.backend._process.pid, env.unwrapped.backend.timing.ticks)
+"""
+
+
+@pytest.mark.realtime
+@pytest.mark.subprocess
+@pytest.mark.parametrize("fed", ["file", "stdin"])
+def test_a_script_with_no_main_guard_drives_the_hardware_backend(emulator, tmp_path, fed):
+    emu = emulator()
+    script = SCRIPT_WITHOUT_MAIN_GUARD.format(robot=emu.robot_address, pose=emu.pose_address)
+    path = tmp_path / "walk.py"
+    path.write_text(script)
+    command = [sys.executable, str(path)] if fed == "file" else [sys.executable, "-"]
+    # This checkout's package, wherever the script lives and whatever the installed one is.
+    environment = dict(os.environ, PYTHONPATH=str(Path(minitaur_env.__file__).resolve().parents[1]))
+    done = subprocess.run(
+        command,
+        input=script if fed == "stdin" else None,
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        env=environment,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "bootstrapping" not in done.stderr and "Traceback" not in done.stderr, done.stderr
+    pid, ticks = (int(word) for word in done.stdout.split()[-2:])
+    assert ticks >= 5  # it stepped the env: each step waits for a tick
+    wait_for(lambda: not process_running(pid))
+    assert not process_running(pid)  # the script's exit stopped the control process
+
+
 @pytest.mark.realtime
 def test_the_watchdog_relaxes_the_robot_when_commands_stop(emulator):
     emu = emulator(watchdog_s=0.1)
-    backend = HardwareBackend(emu.robot_address, emu.pose_address)
+    backend = hardware_backend(emu)
     for _ in range(10):
         backend.apply_motor_targets(STAND)
         backend.advance()
@@ -319,13 +397,13 @@ def test_a_manual_reset_asks_the_operator_and_counts_their_time(emulator):
         time.sleep(0.2)
         emu.place((0.5, -0.25), 0.0)
 
-    backend = HardwareBackend(emu.robot_address, emu.pose_address, operator=operator)
+    backend = hardware_backend(emu, operator=operator)
     spent = backend.manual_reset((0.5, -0.25), 0.0)
     time.sleep(0.1)
     assert requests == ["put the robot upright at x=0.50 m, y=-0.25 m, facing 0 deg"] and spent >= 0.2
     np.testing.assert_allclose(backend.read_state().position[:2], (0.5, -0.25), atol=0.02)
     backend.close()
-    without = HardwareBackend(emu.robot_address, emu.pose_address)
+    without = hardware_backend(emu)
     with pytest.raises(RuntimeError, match="operator"):
         without.manual_reset((0.0, 0.0), 0.0)
     without.close()

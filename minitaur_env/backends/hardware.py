@@ -6,17 +6,18 @@ monotonic clock it sends the latest targets (``COMMAND``), whether or not the en
 and takes in the robot's ``STATE`` and the motion capture's ``POSE`` (:mod:`minitaur_env.hardware.protocol`).
 A learner that takes longer than a period for its gradient steps delays only its own next action; the robot
 keeps being commanded, and each period's lateness is measured (:attr:`HardwareBackend.timing`). Being a
-process, not a thread, the loop never waits for the learner's hold on the Python interpreter.
+process, not a thread, the loop never waits for the learner's hold on the Python interpreter; it is a fresh
+interpreter that imports only this package, so a script needs no ``if __name__ == "__main__":`` guard.
 :meth:`advance` waits for the next period and returns the freshest reading; a reading older than its
 timeout raises :class:`LinkLost`, which the env turns into a safe end of the episode with the reason.
 """
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import socket
 import time
+import weakref
 from collections import Counter, deque
 from dataclasses import dataclass
 from typing import Callable
@@ -24,11 +25,11 @@ from typing import Callable
 import numpy as np
 
 from minitaur_env.backends.base import MotorLimits, RobotBackend, RobotState
-from minitaur_env.hardware.link import ERROR_RING, LoopConfig, SharedLink, run_control_loop
+from minitaur_env.hardware.link import ERROR_RING, ControlProcess, LoopConfig
 from minitaur_env.hardware.protocol import MAX_KD, MAX_KP, Status
 from minitaur_env.robot import CONTROL_PERIOD_S, NUM_MOTORS, STANDING_MOTOR_ANGLE
 
-#: How long the control process may take to start (s): a spawned interpreter imports numpy and this package.
+#: How long the control process may take to start (s): a fresh interpreter imports numpy and this package.
 START_TIMEOUT_S = 60.0
 
 #: ``operator(request)`` is called when a person must act (a manual reset); it returns once they have.
@@ -132,7 +133,6 @@ class HardwareBackend(RobotBackend):
         self._number = 0  # of the latest command written for the control process
         self._targets_held = False  # whether the control process sends targets (not while a person holds the robot)
         self._timing_base = (0, 0, 0)  # ticks, deadline misses, errors written at the last reset_timing()
-        self._link = SharedLink()
         config = LoopConfig(
             self._robot_address,
             self._pose_address,
@@ -143,20 +143,21 @@ class HardwareBackend(RobotBackend):
             bool(realtime),
             os.getpid(),
         )
-        # spawn, not fork: a fork of a process that runs torch's threads may inherit a held lock
-        context = multiprocessing.get_context("spawn")
-        self._process = context.Process(target=run_control_loop, args=(self._link, config), name="minitaur-control")
-        self._process.daemon = True
-        self._process.start()
+        # A fresh interpreter, not a fork (a fork of a process that runs torch's threads may inherit a held lock),
+        # and not multiprocessing's spawn either (it re-imports the user's main module).
+        self._process = ControlProcess(config)
+        self._link = self._process.link
+        # Closes it if the backend is dropped unclosed, or at the interpreter's exit; close() calls it at most once.
+        self._finalizer = weakref.finalize(self, self._process.close)
         self._wait_for_link(connect_timeout_s)
 
     def _wait_for_link(self, timeout_s: float) -> None:
         # No command goes out before the env's first: until then the robot's watchdog keeps its motors relaxed.
         started = time.monotonic()
         while not self._link.report.snapshot()["ready"][0]:
-            if not self._process.is_alive() or time.monotonic() - started > START_TIMEOUT_S:
+            if not self._process.alive or time.monotonic() - started > START_TIMEOUT_S:
                 self.close()
-                raise ConnectionError(f"the control process did not start (exit code {self._process.exitcode})")
+                raise ConnectionError(f"the control process did not start (exit code {self._process.exit_code})")
             time.sleep(0.01)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
@@ -205,7 +206,7 @@ class HardwareBackend(RobotBackend):
         report = self._link.report.snapshot()
         ticks, misses, written = (int(report[name][0]) for name in ("ticks", "deadline_misses", "errors_written"))
         base_ticks, base_misses, base_written = self._timing_base
-        ring = np.frombuffer(self._link.errors, dtype=np.float64)
+        ring = self._link.errors
         count = min(written - base_written, ERROR_RING)
         order = np.arange(written - count, written) % ERROR_RING
         return LoopTiming(deque(ring[order].tolist(), maxlen=ERROR_RING), misses - base_misses, ticks - base_ticks)
@@ -231,8 +232,8 @@ class HardwareBackend(RobotBackend):
         give_up = time.monotonic() + self.control_period_s + self.state_timeout_s
         report = self._link.report.snapshot()
         while self._targets_held and report["sent_number"][0] < self._number:
-            if time.monotonic() > give_up or not self._process.is_alive():
-                exit_code = self._process.exitcode
+            if time.monotonic() > give_up or not self._process.alive:
+                exit_code = self._process.exit_code
                 raise LinkLost("control_loop_stalled", f"the control process (exit code {exit_code}) did not send the command")
             self._link.wait(give_up - time.monotonic())
             report = self._link.report.snapshot()
@@ -294,9 +295,6 @@ class HardwareBackend(RobotBackend):
         self._link.command.write(estop=1)
 
     def close(self) -> None:
-        self._link.command.write(stop=1)
-        if self._process.is_alive():
-            self._process.join(timeout=1.0)
-        if self._process.is_alive():
-            self._process.terminate()
-            self._process.join(timeout=1.0)
+        """Stop the control process and reap it, and release the shared memory and the pipe; the robot's watchdog
+        then relaxes it. A second call does nothing; reading the backend after it raises ``RuntimeError``."""
+        self._finalizer()

@@ -16,18 +16,30 @@ waits for the other. The period error of every tick goes into a ring buffer besi
 and each robot state, the loop drops a byte into a pipe without blocking (:attr:`SharedLink.wakeup`), so
 that the env's process sleeps until there is news instead of polling (a poll every 0.2 ms, 5000 wake-ups a
 second, took the loop's p99 from 0.1 to 2 ms on 2 cores).
+
+:class:`ControlProcess` starts the loop as a fresh interpreter of its own (``python -c``, importing this module
+only), never through :mod:`multiprocessing`'s spawn method, which re-imports the user's main module: a script
+with no ``if __name__ == "__main__":`` guard, or code fed through standard input, then fails. The child gets
+the parent's ``sys.path`` and the pickled :class:`LoopConfig` over its standard input, and inherits exactly two
+descriptors: the shared memory (an anonymous file, so a crash leaves no name behind) and the pipe's write end.
 """
 
 from __future__ import annotations
 
 import itertools
-import multiprocessing
+import math
+import mmap
 import os
+import pickle
+import select
+import signal
 import socket
+import subprocess
+import sys
+import tempfile
 import time
 from collections import Counter
 from dataclasses import dataclass
-from multiprocessing.sharedctypes import RawArray
 
 import numpy as np
 
@@ -83,33 +95,49 @@ REPORT_SLOTS, REPORT_SIZE = _layout(
 
 
 class SeqLockBlock:
-    """One writer's block of float64 slots in shared memory (slot 0 is the version of the sequence lock)."""
+    """One writer's block of float64 slots in shared memory (slot 0 is the version of the sequence lock).
 
-    def __init__(self, raw, slots: dict[str, slice]) -> None:
-        self.raw, self.slots = raw, slots
-        self._values = np.frombuffer(raw, dtype=np.float64)
+    :param values: the block's slots, a float64 view of the shared memory
+    :param slots: name -> slice of ``values``
+    """
+
+    def __init__(self, values: np.ndarray, slots: dict[str, slice]) -> None:
+        self.slots = slots
+        self._values: np.ndarray | None = values
+
+    def _live(self) -> np.ndarray:
+        if self._values is None:
+            raise RuntimeError("the link to the control process is closed (the backend was closed)")
+        return self._values
 
     def write(self, **values) -> None:
         """Set slots (writer side only)."""
-        self._values[0] += 1  # odd: a write is under way
+        block = self._live()
+        block[0] += 1  # odd: a write is under way
         for name, value in values.items():
-            self._values[self.slots[name]] = value
-        self._values[0] += 1
+            block[self.slots[name]] = value
+        block[0] += 1
 
     def snapshot(self) -> dict[str, np.ndarray]:
         """A consistent copy of every slot (any side)."""
+        block = self._live()
         while True:
-            version = self._values[0]
+            version = block[0]
             if version % 2 == 0:
-                copy = self._values.copy()
-                if self._values[0] == version:
+                copy = block.copy()
+                if block[0] == version:
                     return {name: copy[where] for name, where in self.slots.items()}
             time.sleep(0)  # the writer is mid-write: let it finish
+
+    def release(self) -> None:
+        """Drop the view of the shared memory, so that its mapping can close; the block is unusable after."""
+        self._values = None
 
 
 @dataclass(frozen=True)
 class LoopConfig:
-    """What the control process needs to know; picklable, as the process is spawned."""
+    """What the control process needs to know; it travels pickled over the process's standard input (never on
+    its command line, which any user of the machine can read), so any picklable field may join."""
 
     robot_address: tuple[str, int]
     pose_address: tuple[str, int]
@@ -121,42 +149,128 @@ class LoopConfig:
     parent_pid: int
 
 
+#: Bytes of shared memory: the command block, the report block, the ring of period errors (float64 each).
+SHARED_BYTES = 8 * (COMMAND_SIZE + REPORT_SIZE + ERROR_RING)
+
+
+def anonymous_file(size: int) -> int:
+    """A descriptor of a new, zero-filled file of ``size`` bytes that has no name: the kernel frees it when its
+    last descriptor and mapping go, so neither a crash nor a missed clean-up leaves it behind (a named block,
+    as ``multiprocessing.shared_memory`` makes, lives on until someone unlinks it)."""
+    if hasattr(os, "memfd_create"):  # Linux
+        fd = os.memfd_create("minitaur-link", os.MFD_CLOEXEC)
+    else:  # other POSIX systems: a temporary file, unlinked at once
+        fd, path = tempfile.mkstemp(prefix="minitaur-link-", dir="/dev/shm" if os.path.isdir("/dev/shm") else None)
+        os.unlink(path)
+    try:
+        os.ftruncate(fd, size)
+    except BaseException:
+        os.close(fd)
+        raise
+    return fd
+
+
 class SharedLink:
-    """The shared memory of one backend and its control process."""
+    """The shared memory of one backend and its control process, and the pipe by which the loop wakes the env.
 
-    def __init__(self) -> None:
-        self.wakeup, self._notifier = multiprocessing.get_context("spawn").Pipe(duplex=False)
-        self.command = SeqLockBlock(RawArray("d", COMMAND_SIZE), COMMAND_SLOTS)
-        self.report = SeqLockBlock(RawArray("d", REPORT_SIZE), REPORT_SLOTS)
-        self.errors = RawArray("d", ERROR_RING)
+    Made with :meth:`create` on the env's side (which owns both ends of the pipe until the control process has
+    inherited the write end) and with :meth:`attach` on the loop's side. :meth:`close` releases the mapping and
+    the descriptors; it may be called more than once.
+
+    :param memory_fd: a descriptor of the shared memory (``SHARED_BYTES``); the mapping keeps its own, so the
+        caller closes this one when it no longer needs it
+    :param wakeup_fd: the pipe's read end (env side), or ``None``
+    :param notifier_fd: the pipe's write end (loop side, and env side until the loop has it), or ``None``
+    """
+
+    def __init__(self, memory_fd: int, wakeup_fd: int | None, notifier_fd: int | None) -> None:
+        self._memory: mmap.mmap | None = mmap.mmap(memory_fd, SHARED_BYTES)  # shared, read and write
+        values = np.frombuffer(self._memory, dtype=np.float64)
+        self.command = SeqLockBlock(values[:COMMAND_SIZE], COMMAND_SLOTS)
+        self.report = SeqLockBlock(values[COMMAND_SIZE : COMMAND_SIZE + REPORT_SIZE], REPORT_SLOTS)
+        self.errors: np.ndarray | None = values[COMMAND_SIZE + REPORT_SIZE :]
+        self.wakeup, self.notifier = wakeup_fd, notifier_fd
+        self.memory_fd: int | None = None  # the env's side keeps it until the control process has inherited it
+        self._poller = None
+        if wakeup_fd is not None:
+            self._poller = select.poll()  # poll, not select: no limit on the descriptor's number
+            self._poller.register(wakeup_fd, select.POLLIN)
+
+    @classmethod
+    def create(cls) -> SharedLink:
+        """The env's side: new shared memory (its descriptor kept in ``memory_fd`` until :meth:`hand_over`) and a
+        new pipe. The report starts with no state, pose or round trip, and the first tick due now."""
+        fds = [anonymous_file(SHARED_BYTES)]
+        try:
+            fds += os.pipe()
+            os.set_blocking(fds[1], False)
+            link = cls(*fds)
+        except BaseException:
+            for fd in fds:
+                os.close(fd)
+            raise
+        link.memory_fd = fds[0]
         nan = float("nan")
-        self.report.write(state_received=nan, pose_received=nan, round_trip=nan, next_tick=time.monotonic())
+        link.report.write(state_received=nan, pose_received=nan, round_trip=nan, next_tick=time.monotonic())
+        return link
 
-    def __getstate__(self) -> dict:  # RawArrays travel to the spawned process; the numpy views are made again
-        return dict(command=self.command.raw, report=self.report.raw, errors=self.errors, notifier=self._notifier)
+    @classmethod
+    def attach(cls, memory_fd: int, notifier_fd: int) -> SharedLink:
+        """The loop's side, from the descriptors it inherited (it keeps the pipe's write end, closes the other)."""
+        try:
+            link = cls(memory_fd, None, notifier_fd)
+        finally:
+            os.close(memory_fd)
+        os.set_blocking(notifier_fd, False)  # a full pipe must never hold up a tick
+        return link
 
-    def __setstate__(self, state: dict) -> None:
-        self.command = SeqLockBlock(state["command"], COMMAND_SLOTS)
-        self.report = SeqLockBlock(state["report"], REPORT_SLOTS)
-        self.errors, self._notifier, self.wakeup = state["errors"], state["notifier"], None
-        os.set_blocking(self._notifier.fileno(), False)
+    def hand_over(self) -> None:
+        """The env's side, once the control process has inherited the shared memory and the pipe's write end:
+        close this process's copies (the mapping stays), so that the pipe reads end-of-file once the loop is gone."""
+        for name in ("memory_fd", "notifier"):
+            fd = getattr(self, name)
+            if fd is not None:
+                setattr(self, name, None)
+                os.close(fd)
 
     def notify(self) -> None:
         """Wake the env's process if it waits (loop side); never blocks: a full pipe already says it."""
         try:
-            os.write(self._notifier.fileno(), b"!")
+            os.write(self.notifier, b"!")
         except (BlockingIOError, BrokenPipeError):
             pass
 
     def wait(self, timeout_s: float) -> None:
         """Sleep until the loop has news or ``timeout_s`` has passed (env side)."""
-        if self.wakeup.poll(max(0.0, timeout_s)):
-            os.read(self.wakeup.fileno(), 4096)  # the news is in the report block; the bytes only woke us
+        timeout_s = max(0.0, timeout_s)
+        if not self._poller.poll(math.ceil(timeout_s * 1000)):  # in ms, rounded up: never back early
+            return
+        try:
+            news = os.read(self.wakeup, 4096)  # the news is in the report block; the bytes only woke us
+        except BlockingIOError:
+            return
+        if not news:  # end of file: the loop is gone, nothing will wake us (the caller checks why)
+            time.sleep(timeout_s)
 
     def rejected(self, receiver: str, report: dict[str, np.ndarray]) -> Counter:
         """The messages that ``receiver`` (``"state"`` or ``"pose"``) rejected, by reason, in a report."""
         counts = {reason: int(report[f"{receiver}_{reason}"][0]) for reason in REJECT_REASONS}
         return Counter({reason: count for reason, count in counts.items() if count})
+
+    def close(self) -> None:
+        """Release the mapping and close every descriptor of this side; a second call does nothing."""
+        self.hand_over()
+        if self.wakeup is not None:
+            self._poller.unregister(self.wakeup)
+            os.close(self.wakeup)
+            self.wakeup = None
+        if self._memory is not None:
+            # Every numpy view of the mapping must go first: mmap refuses to close while a buffer is exported.
+            self.command.release()
+            self.report.release()
+            self.errors = None
+            self._memory.close()
+            self._memory = None
 
 
 def try_realtime_priority() -> bool:
@@ -181,7 +295,7 @@ class ControlLoop:
         self.poses = MessageChecker(accept=(MessageType.POSE,))
         self.sequence = itertools.count(1)
         self.sent: dict[int, float] = {}  # command sequence -> send time, for the round trip
-        self.errors = np.frombuffer(link.errors, dtype=np.float64)
+        self.errors = link.errors
         self.ticks = self.deadline_misses = self.errors_written = 0
         self.sent_number, self.awaited = 0, 0
         self.estop_sent = False
@@ -297,6 +411,101 @@ class ControlLoop:
         self.link.report.write(**counts)
 
 
-def run_control_loop(link: SharedLink, config: LoopConfig) -> None:
-    """The control process's entry point."""
-    ControlLoop(link, config).run()
+#: What the control process runs (``python -c``): it reads its start from standard input, takes the env's
+#: ``sys.path`` (so that it imports the same code, wherever the env's script lives), and imports this module, never
+#: the user's main module.
+BOOTSTRAP = (
+    "import pickle, sys\n"
+    "start = pickle.load(sys.stdin.buffer)\n"
+    "sys.path[:] = start['sys_path']\n"
+    "from minitaur_env.hardware.link import serve_control_loop\n"
+    "serve_control_loop(start)\n"
+)
+
+
+def serve_control_loop(start: dict) -> None:
+    """The control process's entry point (see :class:`ControlProcess`).
+
+    :param start: what :data:`BOOTSTRAP` read from standard input: the pickled :class:`LoopConfig` and the numbers
+        of the inherited shared-memory and pipe descriptors
+    """
+    # A Ctrl-C in the terminal reaches the whole process group: the env's process decides (it closes the backend,
+    # or dies, and the loop stops then), not this one.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    config = pickle.loads(start["config"])
+    link = SharedLink.attach(start["memory_fd"], start["notifier_fd"])
+    ControlLoop(link, config).run()  # the process's exit then releases the mapping and the pipe
+
+
+class ControlProcess:
+    """The control process of one backend and the :class:`SharedLink` to it.
+
+    Starts ``python -c BOOTSTRAP`` with the env's interpreter; it inherits the shared memory and the pipe's write
+    end and nothing else (``subprocess``'s ``pass_fds``), and reads its start, the config among it, from its
+    standard input. :meth:`close` stops it and reaps it, and closes every descriptor and the mapping.
+
+    :param config: what the loop needs to know
+    """
+
+    def __init__(self, config: LoopConfig) -> None:
+        if not sys.executable:
+            raise RuntimeError("the control process needs a Python interpreter to run, and sys.executable is empty")
+        self.link = SharedLink.create()
+        self._closed = False
+        self._owner = os.getpid()
+        start = dict(
+            sys_path=list(sys.path),
+            config=pickle.dumps(config),
+            memory_fd=self.link.memory_fd,
+            notifier_fd=self.link.notifier,
+        )
+        try:
+            self._popen = subprocess.Popen(
+                [sys.executable, "-c", BOOTSTRAP], stdin=subprocess.PIPE, pass_fds=(self.link.memory_fd, self.link.notifier)
+            )
+        except BaseException:
+            self.link.close()
+            raise
+        self.link.hand_over()
+        try:
+            with self._popen.stdin:  # a few hundred bytes: the pipe's buffer takes them without waiting for the child
+                self._popen.stdin.write(pickle.dumps(start))
+        except BrokenPipeError:
+            pass  # it died at once: alive and exit_code say so
+
+    @property
+    def pid(self) -> int:
+        return self._popen.pid
+
+    @property
+    def alive(self) -> bool:
+        return self._popen.poll() is None
+
+    @property
+    def exit_code(self) -> int | None:
+        """The process's exit code (negative: the signal that ended it), ``None`` while it runs."""
+        return self._popen.poll()
+
+    def close(self, timeout_s: float = 1.0) -> None:
+        """Stop the loop (its ``stop`` flag; after ``timeout_s``, SIGTERM, then SIGKILL), reap it, and release the
+        link; a second call does nothing. In a process forked from the owner, only the link is released: the loop
+        is the owner's."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            if os.getpid() != self._owner:
+                return
+            if self._popen.poll() is None:
+                self.link.command.write(stop=1)  # seen at the next tick
+            try:
+                self._popen.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self._popen.terminate()
+                try:
+                    self._popen.wait(timeout_s)
+                except subprocess.TimeoutExpired:
+                    self._popen.kill()
+                    self._popen.wait()
+        finally:
+            self.link.close()
