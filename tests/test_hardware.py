@@ -8,6 +8,7 @@ import socket
 import struct
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -158,7 +159,8 @@ def test_the_emulated_robot_never_acts_on_a_bad_command(emulator):
         good,  # a replay of sequence 1
     ]
     sender.sendto(good, emu.robot_address)
-    time.sleep(0.1)
+    wait_for(lambda: emu.commands.accepted == 1)  # so that the last of the bad ones is a replay of an accepted one
+    assert emu.commands.accepted == 1
     for datagram in bad:
         sender.sendto(datagram, emu.robot_address)
     wait_for(lambda: emu.commands.rejected.total() == len(bad))  # the emulator's thread takes them in at its pace
@@ -251,6 +253,41 @@ def test_beyond_the_tolerated_link_the_episode_ends_safely_with_the_reason(emula
     env.close()
 
 
+def hold_the_interpreter(duration_s: float) -> float:
+    """Run Python code for ``duration_s`` without letting another thread of this process run, as a learner's long
+    call does; the longest the interpreter was held, as a thread that wanted to run all along saw it (s)."""
+    seen = [time.monotonic()]
+    gaps = []
+    stop = threading.Event()
+
+    def watch() -> None:
+        while not stop.is_set():
+            now = time.monotonic()
+            gaps.append(now - seen[-1])
+            seen.append(now)
+            time.sleep(0.001)
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    while len(seen) < 3:  # the watcher runs: it asks for the interpreter every millisecond
+        time.sleep(0.001)
+    switch_interval = sys.getswitchinterval()
+    # A thread asking for the interpreter gets it after the switch interval (5 ms): longer than the hold, never.
+    sys.setswitchinterval(10 * duration_s)
+    try:
+        time.sleep(0.005)  # a request made under the old interval is served now, not during the hold
+        deadline = time.monotonic() + duration_s
+        while time.monotonic() < deadline:  # time.monotonic keeps the interpreter
+            pass
+    finally:
+        sys.setswitchinterval(switch_interval)
+    while seen[-1] < deadline:  # until the watcher has run again, and seen the gap
+        time.sleep(0.001)
+    stop.set()
+    watcher.join()
+    return max(gaps)
+
+
 @pytest.mark.realtime
 @pytest.mark.subprocess
 def test_the_control_loop_keeps_its_period_while_the_env_process_holds_the_interpreter(emulator_process):
@@ -258,12 +295,10 @@ def test_the_control_loop_keeps_its_period_while_the_env_process_holds_the_inter
     backend.apply_motor_targets(STAND)
     backend.advance()
     backend.reset_timing()
-    started = time.monotonic()
-    re.match(r"(a+)+$", "a" * 21 + "b")  # holds the interpreter throughout, as a long C call of a learner can
-    held = time.monotonic() - started
+    held = hold_the_interpreter(0.5)
     timing = backend.timing
     backend.close()
-    assert held > 0.1
+    assert held >= 0.5  # the precondition: no other thread of this process ran for that long
     assert timing.ticks >= 0.7 * held / backend.control_period_s - 2  # a control thread would have stood still
 
 
@@ -364,12 +399,12 @@ def test_a_script_with_no_main_guard_drives_the_hardware_backend(emulator, tmp_p
 def test_the_watchdog_relaxes_the_robot_when_commands_stop(emulator):
     emu = emulator(watchdog_s=0.1)
     backend = hardware_backend(emu)
-    for _ in range(10):
-        backend.apply_motor_targets(STAND)
-        backend.advance()
+    backend.apply_motor_targets(STAND)
+    backend.advance()  # from now on the control process sends these targets every tick
+    wait_for(lambda: emu.robot.motor_model.kp == 0.5 and not emu.status & Status.WATCHDOG)
     assert not emu.status & Status.WATCHDOG and emu.robot.motor_model.kp == 0.5
     backend.close()  # the workstation goes away
-    time.sleep(0.3)
+    wait_for(lambda: emu.status & Status.WATCHDOG and emu.robot.motor_model.kp == 0.0)
     assert emu.status & Status.WATCHDOG and emu.robot.motor_model.kp == 0.0
 
 
@@ -399,8 +434,9 @@ def test_a_manual_reset_asks_the_operator_and_counts_their_time(emulator):
 
     backend = hardware_backend(emu, operator=operator)
     spent = backend.manual_reset((0.5, -0.25), 0.0)
-    time.sleep(0.1)
     assert requests == ["put the robot upright at x=0.50 m, y=-0.25 m, facing 0 deg"] and spent >= 0.2
+    # The pose streams in at the emulator's pace: wait for one taken after the placing.
+    wait_for(lambda: np.allclose(backend.read_state().position[:2], (0.5, -0.25), atol=0.02))
     np.testing.assert_allclose(backend.read_state().position[:2], (0.5, -0.25), atol=0.02)
     backend.close()
     without = hardware_backend(emu)
