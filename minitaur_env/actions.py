@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import signal
 
+from minitaur_env._validation import integer, positive, real
 from minitaur_env.robot import NUM_LEGS, NUM_MOTORS
 
 #: Extension (mean of a leg's two motor angles, rad) of the standing pose.
@@ -41,11 +42,9 @@ class LegModel:
     """
 
     def __init__(self, swing_range: float = 0.5, extension_range: float = 0.5) -> None:
-        for name, value in dict(swing_range=swing_range, extension_range=extension_range).items():
-            if not 0 < value <= 0.75:
-                raise ValueError(f"{name} must be in (0, 0.75] rad to keep the legs off their singular poses, got {value}")
-        self.swing_range = float(swing_range)
-        self.extension_range = float(extension_range)
+        why = " rad, to keep the legs off their singular poses"
+        self.swing_range = real("swing_range", swing_range, low=0.0, high=0.75, low_open=True, why=why)
+        self.extension_range = real("extension_range", extension_range, low=0.0, high=0.75, low_open=True, why=why)
 
     @property
     def motor_range(self) -> tuple[np.ndarray, np.ndarray]:
@@ -82,12 +81,11 @@ class ButterworthFilter:
     """
 
     def __init__(self, cutoff_hz: float = 5.0, sample_rate_hz: float = 50.0, order: int = 1, num_channels: int = NUM_MOTORS):
-        if not sample_rate_hz > 0:
-            raise ValueError(f"sample_rate_hz must be positive, got {sample_rate_hz}")
-        if not 0 < cutoff_hz < sample_rate_hz / 2:
-            raise ValueError(f"cutoff_hz must be in (0, {sample_rate_hz / 2}) (the Nyquist rate), got {cutoff_hz}")
-        if not (isinstance(order, int) and order >= 1):
-            raise ValueError(f"order must be a positive integer, got {order!r}")
+        sample_rate_hz = positive("sample_rate_hz", sample_rate_hz)
+        nyquist = sample_rate_hz / 2
+        cutoff_hz = real("cutoff_hz", cutoff_hz, low=0.0, high=nyquist, low_open=True, high_open=True, why=" Hz (Nyquist)")
+        order = integer("order", order)
+        num_channels = integer("num_channels", num_channels)
         self.b, self.a = signal.butter(order, cutoff_hz, btype="low", fs=sample_rate_hz)
         self._zi_unit = signal.lfilter_zi(self.b, self.a)
         self._state = np.zeros((len(self._zi_unit), num_channels))

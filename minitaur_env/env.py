@@ -10,11 +10,13 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from minitaur_env import _validation
 from minitaur_env.actions import ButterworthFilter, LegModel
 from minitaur_env.backends.base import RobotBackend, RobotState
 from minitaur_env.backends.hardware import HardwareBackend, LinkLost
 from minitaur_env.backends.sim import MotorModel, PyBulletBackend
 from minitaur_env.effort import HumanEffort
+from minitaur_env.hardware.protocol import MAX_KD, MAX_KP
 from minitaur_env.robot import CONTROL_FREQUENCY_HZ, CONTROL_PERIOD_S, GYRO_RANGE_RAD_S, NUM_MOTORS, safety_signal, torso_tilt
 from minitaur_env.scheduler import centre_bearing, schedule_task, task_set
 from minitaur_env.standup import StandUpController
@@ -23,6 +25,14 @@ from minitaur_env.terrain import get_terrain
 from minitaur_env.workspace import Workspace, workspace_size
 
 BACKENDS = ("sim", "hardware")
+#: Keyword arguments of the hardware backend that the env sets itself, and why they are not ``backend_options``.
+_RESERVED_BACKEND_OPTIONS = {
+    "kp": "the PD gains are the env's knobs kp and kd",
+    "kd": "the PD gains are the env's knobs kp and kd",
+    "control_period_s": f"the env's control period is fixed at {CONTROL_PERIOD_S} s",
+}
+#: The keys ``reset(options=...)`` knows.
+RESET_OPTIONS = ("task",)
 # Per control step: 8 motor angles, IMU roll, pitch, roll rate, pitch rate, the 8 numbers of the previous action.
 FRAME_SIZE = NUM_MOTORS + 4 + NUM_MOTORS
 _FRAME_HIGH = np.concatenate(
@@ -47,8 +57,9 @@ class MinitaurRealEnv(gym.Env):
 
     ``Box(-1, 1, (8,))``: the leg model's swing of each leg (front-left, back-left, front-right,
     back-right; +-``swing_range`` rad, positive forward) and its extension (+-``extension_range`` rad,
-    positive longer) around the standing pose; zero stands. Finite values outside [-1, 1] are clipped;
-    a non-finite or wrong-shaped action raises ``ValueError`` and nothing reaches the motors.
+    positive longer) around the standing pose; zero stands. Finite values outside [-1, 1] are clipped.
+    Anything but 8 finite real numbers (integer or floating dtype) raises ``ValueError`` and nothing reaches the
+    motors: NaN, inf, a wrong shape, and strings, objects, complex numbers or bools, refused before any conversion.
 
     ## Observation Space
 
@@ -76,7 +87,8 @@ class MinitaurRealEnv(gym.Env):
     standing at the workspace centre facing +x. Every other reset keeps the robot where it is and
     re-anchors the task frame (x0, R0); a fallen robot first runs the stand-up controller; a robot
     outside the workspace, or one that failed to stand up, gets a manual reset to the centre.
-    ``reset(options={"task": ...})`` changes the task for the coming episode. The reset ``info``
+    ``reset(options={"task": ...})`` changes the task for the coming episode (``options`` is ``None`` or a dict;
+    another key raises ``ValueError``). The reset ``info``
     says what happened (``reset_kind``, ``reset_time_s``) and carries the ``human_effort`` counters.
 
     ## Episode End
@@ -115,7 +127,8 @@ class MinitaurRealEnv(gym.Env):
     - ``swing_range``, ``extension_range``: the leg model's reach (rad), 0.5 each.
     - ``filter_cutoff_hz``: the action filter's cutoff, 5 Hz.
     - ``fall_tilt`` (rad, pi/4), ``fall_height`` (m, 0.08).
-    - ``kp``, ``kd``: PD gains in duty cycle per rad and per rad/s, the paper's 0.5 and 0.005.
+    - ``kp``, ``kd``: PD gains in duty cycle per rad and per rad/s, the paper's 0.5 and 0.005; within what a command
+      to the robot can carry, (0, 5] and [0, 0.5], in sim too.
     - ``substeps``: physics steps per control step (sim), 5.
     - ``max_stand_up_attempts`` (3), ``manual_reset_time_s``: time charged per manual reset in sim (30 s).
     - ``render_mode``: ``None`` or ``"rgb_array"`` (a camera that follows the robot); ``render_width``, ``render_height``.
@@ -154,35 +167,51 @@ class MinitaurRealEnv(gym.Env):
         render_width: int = 320,
         render_height: int = 240,
     ) -> None:
-        if backend not in BACKENDS:
-            raise ValueError(f"unknown backend {backend!r}; choose one of {BACKENDS}")
+        # Every knob is checked before a simulation is built or a control process started, whichever backend runs
+        # (a sim-only knob is checked with the hardware backend too): here, or by the part it configures just below
+        # (task, tasks, the leg model's ranges, the filter's cutoff).
+        _validation.one_of("backend", backend, BACKENDS)
         if backend_options is not None and backend != "hardware":
             raise ValueError(f"backend_options are for backend='hardware', got backend={backend!r}")
-        if not (np.isfinite(episode_duration_s) and episode_duration_s >= CONTROL_PERIOD_S):
-            raise ValueError(
-                f"episode_duration_s must be at least one control period ({CONTROL_PERIOD_S} s), got {episode_duration_s!r}"
-            )
-        for name, value in dict(reward_scale=reward_scale, fall_height=fall_height).items():
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be positive, got {value!r}")
-        for name, value in dict(smoothness_weight=smoothness_weight, drift_weight=drift_weight).items():
-            if not (np.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be non-negative, got {value!r}")
-        if not (np.isfinite(boundary_grace_s) and 0 <= boundary_grace_s < episode_duration_s):
-            raise ValueError(f"boundary_grace_s must be in [0, episode_duration_s), got {boundary_grace_s!r}")
-        if not (isinstance(history_length, int) and history_length >= 1):
-            raise ValueError(f"history_length must be a positive integer, got {history_length!r}")
-        if not np.pi / 6 < fall_tilt < np.pi:
-            raise ValueError(f"fall_tilt must lie between the safety limit pi/6 and pi, got {fall_tilt!r}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}; choose one of {self.metadata['render_modes']} or None")
-        if not (isinstance(render_width, int) and isinstance(render_height, int) and render_width > 0 and render_height > 0):
-            raise ValueError(f"render size must be positive integers, got {render_width!r} x {render_height!r}")
-
-        self._terrain = get_terrain(terrain)
-        self._workspace = Workspace(
-            *workspace_size(workspace), tuple(map(float, workspace_center)), boundary_margin, boundary_stopping_s
+        backend_options = _validation.options(
+            "backend_options", backend_options, _validation.keyword_names(HardwareBackend), _RESERVED_BACKEND_OPTIONS
         )
+        for key in ("robot_address", "pose_address"):
+            if key in backend_options:
+                _validation.address(f"backend_options[{key!r}]", backend_options[key])
+        self._terrain = get_terrain(terrain)
+        size = workspace_size(workspace)
+        center = _validation.pair("workspace_center", workspace_center, what="(x, y) in metres")
+        boundary_margin = _validation.non_negative("boundary_margin", boundary_margin)
+        boundary_stopping_s = _validation.non_negative("boundary_stopping_s", boundary_stopping_s)
+        episode_duration_s = _validation.real(
+            "episode_duration_s", episode_duration_s, low=CONTROL_PERIOD_S, why=" (one control period or more, in s)"
+        )
+        boundary_grace_s = _validation.real(
+            "boundary_grace_s", boundary_grace_s, low=0.0, high=episode_duration_s, high_open=True, why=" (s)"
+        )
+        reward_scale = _validation.positive("reward_scale", reward_scale)
+        smoothness_weight = _validation.non_negative("smoothness_weight", smoothness_weight)
+        drift_weight = _validation.non_negative("drift_weight", drift_weight)
+        history_length = _validation.integer("history_length", history_length)
+        fall_tilt = _validation.real(  # beyond the safety limit pi/6: a safety violation is not yet a fall
+            "fall_tilt", fall_tilt, low=np.pi / 6, high=np.pi, low_open=True, high_open=True
+        )
+        filter_cutoff_hz = _validation.positive("filter_cutoff_hz", filter_cutoff_hz)  # below Nyquist: the filter's check
+        fall_height = _validation.positive("fall_height", fall_height)
+        # The gains a command can carry to the robot (the wire protocol's limits), in sim too: a sim setting runs on
+        # the robot, and no gain of this range overflows the motor model.
+        kp = _validation.real("kp", kp, low=0.0, high=MAX_KP, low_open=True)
+        kd = _validation.real("kd", kd, low=0.0, high=MAX_KD)
+        substeps = _validation.integer("substeps", substeps)
+        max_stand_up_attempts = _validation.integer("max_stand_up_attempts", max_stand_up_attempts)
+        manual_reset_time_s = _validation.non_negative("manual_reset_time_s", manual_reset_time_s)
+        if render_mode is not None:
+            _validation.one_of("render_mode", render_mode, self.metadata["render_modes"])
+        render_width = _validation.integer("render_width", render_width)
+        render_height = _validation.integer("render_height", render_height)
+
+        self._workspace = Workspace(*size, center, boundary_margin, boundary_stopping_s)
         self._episode_steps = int(round(episode_duration_s / CONTROL_PERIOD_S))
         self._grace_steps = int(round(boundary_grace_s / CONTROL_PERIOD_S))
         self._task = task_vector(task)
@@ -196,12 +225,12 @@ class MinitaurRealEnv(gym.Env):
         self._fall_tilt = float(fall_tilt)
         self._fall_height = float(fall_height)
         self._kp, self._kd, self._substeps = kp, kd, substeps
-        self._backend_kind, self._backend_options = backend, dict(backend_options or {})
+        self._backend_kind, self._backend_options = backend, backend_options
         self._manual_reset_time_s = manual_reset_time_s
         self._stand_up = StandUpController(max_attempts=max_stand_up_attempts, ground_height=self._terrain.surface_height)
         self.render_mode = render_mode
         self._render_size = (render_width, render_height)
-        self._make_backend()  # validates the physics knobs now rather than at the first reset
+        self._make_backend()  # now, not at the first reset: a hardware backend connects here
 
         self.action_space = spaces.Box(-1.0, 1.0, (NUM_MOTORS,), dtype=np.float32)
         high = np.tile(_FRAME_HIGH, history_length)
@@ -237,10 +266,10 @@ class MinitaurRealEnv(gym.Env):
     # --- gymnasium API -----------------------------------------------------------------------------------------------
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+        options = _validation.options("reset options", options, RESET_OPTIONS)  # refused before anything happens
+        task = task_vector(options["task"]) if "task" in options else self._task
         super().reset(seed=seed)
-        options = options or {}
-        if "task" in options:
-            self._task = task_vector(options["task"])
+        self._task = task
         if seed is not None and self._started and self._backend_kind == "sim":  # the real world cannot be rebuilt
             self._backend.close()
             self._make_backend()
@@ -283,11 +312,8 @@ class MinitaurRealEnv(gym.Env):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != self.action_space.shape:
-            raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
-        if not np.all(np.isfinite(action)):
-            raise ValueError(f"action must be finite, got {action}; nothing was sent to the motors")
+        # The dtype before any conversion: a float cast would take "1" for 1.0, True for 1 and drop imaginary parts.
+        action = _validation.real_array("action", action, self.action_space.shape, note="; nothing was sent to the motors")
         action = np.clip(action, -1.0, 1.0)
         desired = self._leg_model.motor_targets(action)
         try:

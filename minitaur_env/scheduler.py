@@ -9,10 +9,12 @@ schedule driven by where the robot is keeps it inside.
 
 from __future__ import annotations
 
+import numbers
 from collections.abc import Sequence
 
 import numpy as np
 
+from minitaur_env._validation import show
 from minitaur_env.tasks import to_frame
 
 TWO_TASKS = ("forward", "backward")
@@ -23,17 +25,19 @@ TASK_SETS: dict[int, tuple[str, ...]] = {2: TWO_TASKS, 4: FOUR_TASKS}
 def task_set(tasks: int | Sequence[str]) -> tuple[str, ...]:
     """The task set for ``2``, ``4`` or a sequence of task names (a set the scheduler has sectors for).
 
-    :raises ValueError: for any other set
+    :raises ValueError: for any other set, and for ``True``, ``2.0``, a string or anything else that is neither
     """
-    if isinstance(tasks, int) and not isinstance(tasks, bool):
+    if isinstance(tasks, numbers.Integral) and not isinstance(tasks, bool):  # True would be 1 task
         if tasks not in TASK_SETS:
-            raise ValueError(f"tasks must be 2 or 4 (or their names), got {tasks!r}")
-        return TASK_SETS[tasks]
-    names = tuple(tasks)
-    for known in TASK_SETS.values():
-        if sorted(names) == sorted(known):
-            return known
-    raise ValueError(f"the scheduler has sectors for {TWO_TASKS} and {FOUR_TASKS}, got tasks={tasks!r}")
+            raise ValueError(f"tasks must be 2 or 4 (or their names), got {show(tasks)}")
+        return TASK_SETS[int(tasks)]
+    if isinstance(tasks, (Sequence, np.ndarray)) and not isinstance(tasks, (str, bytes)):
+        names = tuple(np.ravel(tasks)) if isinstance(tasks, np.ndarray) else tuple(tasks)
+        if all(isinstance(name, str) for name in names):
+            for known in TASK_SETS.values():
+                if sorted(names) == sorted(known):
+                    return known
+    raise ValueError(f"tasks must be 2, 4 or the names of {TWO_TASKS} or {FOUR_TASKS}, got tasks={show(tasks)}")
 
 
 def centre_bearing(position: Sequence[float], yaw: float, centre: Sequence[float]) -> float:

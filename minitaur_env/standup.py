@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from minitaur_env._validation import integer
 from minitaur_env.actions import STANDING_EXTENSION, leg_pose_targets
 from minitaur_env.backends.base import RobotBackend, RobotState, StandUpResult
 from minitaur_env.robot import MAX_SAFE_PITCH, MAX_SAFE_ROLL, torso_tilt
@@ -53,8 +54,7 @@ class StandUpController:
         min_height: float = 0.12,
         ground_height: float = 0.0,
     ) -> None:
-        if not (isinstance(max_attempts, int) and max_attempts >= 1):
-            raise ValueError(f"max_attempts must be a positive integer, got {max_attempts!r}")
+        max_attempts = integer("max_attempts", max_attempts)  # not True, which Python counts as 1
         if not 0 < tuck_extension < STANDING_EXTENSION < kick_extension < np.pi:
             raise ValueError(
                 f"need 0 < tuck_extension ({tuck_extension}) < {STANDING_EXTENSION:.3f} "

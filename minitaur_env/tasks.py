@@ -6,6 +6,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from minitaur_env._validation import real_array, show
+
 #: The paper's task vectors w = [w1, w2, w3]: forward, backward, turn left, turn right.
 TASKS: dict[str, np.ndarray] = {
     "forward": np.array([1.0, 0.0, 0.0]),
@@ -18,15 +20,16 @@ TASKS: dict[str, np.ndarray] = {
 def task_vector(task: str | Sequence[float] | np.ndarray) -> np.ndarray:
     """The task vector for a task name or a 3-vector.
 
-    :raises ValueError: for an unknown name, a wrong shape, a non-finite or an all-zero vector
+    :raises ValueError: for an unknown name, a vector that is not 3 finite real numbers (bools, strings and complex
+        numbers included), or an all-zero one
     """
     if isinstance(task, str):
         if task not in TASKS:
             raise ValueError(f"unknown task {task!r}; choose one of {sorted(TASKS)} or give a task vector [w1, w2, w3]")
         return TASKS[task].copy()
-    vector = np.asarray(task, dtype=np.float64)
-    if vector.shape != (3,) or not np.all(np.isfinite(vector)) or not np.any(vector):
-        raise ValueError(f"a task vector must be 3 finite numbers, not all zero, got {task!r}")
+    vector = real_array("task vector", task, (3,), note=f" (or a task name: {sorted(TASKS)})")
+    if not np.any(vector):
+        raise ValueError(f"a task vector must not be all zero, got {show(task)}")
     return vector
 
 

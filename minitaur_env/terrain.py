@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet_data
 
+from minitaur_env._validation import one_of
+
 
 @dataclass(frozen=True)
 class Terrain:
@@ -59,9 +61,7 @@ def get_terrain(name: str) -> Terrain:
 
     :raises ValueError: for an unknown name
     """
-    if name not in TERRAINS:
-        raise ValueError(f"unknown terrain {name!r}; choose one of {sorted(TERRAINS)}")
-    return TERRAINS[name]
+    return TERRAINS[one_of("terrain", name, TERRAINS)]
 
 
 def doormat_heights(terrain: Terrain, rows: int, columns: int) -> np.ndarray:

@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from minitaur_env._validation import non_negative, pair, positive, real
+
 #: The paper's workspace sizes (length x width, m): like the mattress, the doormat and the flat-ground areas.
 WORKSPACE_PRESETS: dict[str, tuple[float, float]] = {"small": (1.2, 0.8), "medium": (2.0, 1.4), "large": (5.0, 2.0)}
 
@@ -13,7 +15,7 @@ WORKSPACE_PRESETS: dict[str, tuple[float, float]] = {"small": (1.2, 0.8), "mediu
 def workspace_size(workspace: str | tuple[float, float]) -> tuple[float, float]:
     """(length, width) in m for a preset name or a pair.
 
-    :raises ValueError: for an unknown preset or not a pair
+    :raises ValueError: for an unknown preset or anything but two positive numbers
     """
     if isinstance(workspace, str):
         if workspace not in WORKSPACE_PRESETS:
@@ -21,9 +23,8 @@ def workspace_size(workspace: str | tuple[float, float]) -> tuple[float, float]:
                 f"unknown workspace preset {workspace!r}; choose one of {sorted(WORKSPACE_PRESETS)} or give (length, width)"
             )
         return WORKSPACE_PRESETS[workspace]
-    if len(workspace) != 2:
-        raise ValueError(f"workspace must be (length, width) in metres or a preset name, got {workspace!r}")
-    return float(workspace[0]), float(workspace[1])
+    presets = sorted(WORKSPACE_PRESETS)
+    return pair("workspace", workspace, positive=True, what=f"(length, width) in metres, or one of {presets}")
 
 
 @dataclass(frozen=True)
@@ -48,18 +49,12 @@ class Workspace:
 
     def __post_init__(self) -> None:
         for name in ("length", "width"):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"workspace {name} must be a positive number of metres, got {value!r}")
-        if not (len(self.center) == 2 and np.all(np.isfinite(self.center))):
-            raise ValueError(f"workspace center must be two finite numbers, got {self.center!r}")
-        if not 0 <= self.margin < min(self.length, self.width) / 2:
-            raise ValueError(
-                f"boundary margin must be in [0, {min(self.length, self.width) / 2}) for a "
-                f"{self.length} x {self.width} m workspace, got {self.margin!r}"
-            )
-        if not (np.isfinite(self.stopping_time_s) and self.stopping_time_s >= 0):
-            raise ValueError(f"stopping_time_s must be a non-negative number of seconds, got {self.stopping_time_s!r}")
+            positive(f"workspace {name}", getattr(self, name))
+        pair("workspace center", self.center)
+        half = min(self.length, self.width) / 2
+        room = f" for a {self.length} x {self.width} m workspace"
+        real("boundary margin", self.margin, low=0.0, high=half, high_open=True, why=room)
+        non_negative("stopping_time_s", self.stopping_time_s)
 
     @property
     def half_extent(self) -> np.ndarray:

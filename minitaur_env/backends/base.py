@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from minitaur_env._validation import positive, show
 from minitaur_env.robot import NUM_MOTORS
 
 
@@ -96,9 +97,9 @@ class RobotBackend(abc.ABC):
     """
 
     def __init__(self, control_period_s: float, motor_limits: MotorLimits) -> None:
-        if not control_period_s > 0:
-            raise ValueError(f"control_period_s must be positive, got {control_period_s}")
-        self.control_period_s = float(control_period_s)
+        self.control_period_s = positive("control_period_s", control_period_s)
+        if not isinstance(motor_limits, MotorLimits):
+            raise ValueError(f"motor_limits must be a MotorLimits, got {show(motor_limits)}")
         self.motor_limits = motor_limits
         self._motor_targets: np.ndarray | None = None
 

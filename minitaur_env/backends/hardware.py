@@ -23,6 +23,7 @@ from typing import Callable
 
 import numpy as np
 
+from minitaur_env._validation import address, flag, positive, real, show
 from minitaur_env.backends.base import MotorLimits, RobotBackend, RobotState
 from minitaur_env.hardware.link import ERROR_RING, LoopConfig, SharedLink, run_control_loop
 from minitaur_env.hardware.protocol import MAX_KD, MAX_KP, Status
@@ -110,8 +111,13 @@ class HardwareBackend(RobotBackend):
         control_period_s: float = CONTROL_PERIOD_S,
     ) -> None:
         super().__init__(control_period_s, motor_limits or MotorLimits())
-        if not (0 < kp <= MAX_KP and 0 <= kd <= MAX_KD):
-            raise ValueError(f"gains must lie in (0, {MAX_KP}] and [0, {MAX_KD}], got kp={kp!r}, kd={kd!r}")
+        # Every argument is checked before a name is resolved or the control process started.
+        kp = real("kp", kp, low=0.0, high=MAX_KP, low_open=True)  # what a command can carry
+        kd = real("kd", kd, low=0.0, high=MAX_KD)
+        robot_address, pose_address = address("robot_address", robot_address), address("pose_address", pose_address)
+        if operator is not None and not callable(operator):
+            raise ValueError(f"operator must be a callable operator(request) or None, got {show(operator)}")
+        flag("realtime", realtime)
         for name, value in dict(
             state_timeout_s=state_timeout_s,
             pose_timeout_s=pose_timeout_s,
@@ -119,8 +125,7 @@ class HardwareBackend(RobotBackend):
             decision_time_s=decision_time_s,
             connect_timeout_s=connect_timeout_s,
         ).items():
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
+            positive(name, value)  # seconds
         self.kp, self.kd = float(kp), float(kd)
         self.operator = operator
         self.state_timeout_s, self.pose_timeout_s = float(state_timeout_s), float(pose_timeout_s)

@@ -11,6 +11,7 @@ import pybullet
 import pybullet_data
 from pybullet_utils import bullet_client
 
+from minitaur_env._validation import integer, non_negative, positive
 from minitaur_env.backends.base import MotorLimits, RobotBackend, RobotState
 from minitaur_env.robot import CONTROL_PERIOD_S, LEG_NAMES, MOTOR_DIRECTIONS, MOTOR_NAMES, NUM_MOTORS, STANDING_MOTOR_ANGLE
 from minitaur_env.terrain import Terrain, build_terrain
@@ -51,18 +52,12 @@ class MotorModel:
         torque_constant: float = 0.0954,
         max_torque: float = 3.5,
     ) -> None:
-        for name, value in dict(kp=kp, voltage=voltage, resistance=resistance, torque_constant=torque_constant).items():
-            if not value > 0:
-                raise ValueError(f"{name} must be positive, got {value}")
-        if kd < 0:
-            raise ValueError(f"kd must be non-negative, got {kd}")
-        if not max_torque > 0:
-            raise ValueError(f"max_torque must be positive, got {max_torque}")
-        self.kp, self.kd = float(kp), float(kd)
-        self._volts_per_duty = voltage
-        self._resistance = resistance
-        self._torque_constant = torque_constant
-        self._torque_table = np.minimum(self.TORQUE_TABLE, max_torque)
+        # Finite: an infinite gain times a zero error is NaN, and NaN torques make NaN physics and rewards.
+        self.kp, self.kd = positive("kp", kp), non_negative("kd", kd)
+        self._volts_per_duty = positive("voltage", voltage)
+        self._resistance = positive("resistance", resistance)
+        self._torque_constant = positive("torque_constant", torque_constant)
+        self._torque_table = np.minimum(self.TORQUE_TABLE, positive("max_torque", max_torque))
 
     def torque(self, targets: np.ndarray, angles: np.ndarray, velocities: np.ndarray) -> np.ndarray:
         """Motor torques (N m) for the targets, angles and velocities, all in motor-angle convention."""
@@ -98,14 +93,10 @@ class PyBulletBackend(RobotBackend):
         control_period_s: float = CONTROL_PERIOD_S,
     ) -> None:
         super().__init__(control_period_s, motor_limits or MotorLimits())
-        if not (isinstance(substeps, int) and substeps >= 1):
-            raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
-        if manual_reset_time_s < 0:
-            raise ValueError(f"manual_reset_time_s must be non-negative, got {manual_reset_time_s}")
+        self.substeps = integer("substeps", substeps)  # not True, which Python counts as 1
+        self.manual_reset_time_s = non_negative("manual_reset_time_s", manual_reset_time_s)
         self.terrain = terrain
-        self.substeps = substeps
         self.motor_model = motor_model or MotorModel()
-        self.manual_reset_time_s = float(manual_reset_time_s)
         self._time = 0.0
         self._external_force: np.ndarray | None = None
 
