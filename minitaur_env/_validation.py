@@ -179,7 +179,7 @@ def real_array(name: str, value: Any, shape: tuple[int, ...], *, note: str = "")
     with np.errstate(over="ignore"):  # a long double beyond float64 becomes inf, refused just below
         array = array.astype(np.float64)
     if not np.all(np.isfinite(array)):
-        raise ValueError(f"{name} must be finite, got {show(array)}{note}")
+        raise ValueError(f"{name} must be finite, got {show(value)}{note}")
     return array
 
 

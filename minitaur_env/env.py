@@ -182,7 +182,7 @@ class MinitaurRealEnv(gym.Env):
         self._terrain = get_terrain(terrain)
         size = workspace_size(workspace)
         center = _validation.pair("workspace_center", workspace_center, what="(x, y) in metres")
-        boundary_margin = _validation.non_negative("boundary_margin", boundary_margin)
+        _validation.non_negative("boundary_margin", boundary_margin)  # the workspace checks it against its size
         boundary_stopping_s = _validation.non_negative("boundary_stopping_s", boundary_stopping_s)
         episode_duration_s = _validation.real(
             "episode_duration_s", episode_duration_s, low=CONTROL_PERIOD_S, why=" (one control period or more, in s)"
@@ -197,7 +197,7 @@ class MinitaurRealEnv(gym.Env):
         fall_tilt = _validation.real(  # beyond the safety limit pi/6: a safety violation is not yet a fall
             "fall_tilt", fall_tilt, low=np.pi / 6, high=np.pi, low_open=True, high_open=True
         )
-        filter_cutoff_hz = _validation.positive("filter_cutoff_hz", filter_cutoff_hz)  # below Nyquist: the filter's check
+        _validation.positive("filter_cutoff_hz", filter_cutoff_hz)  # the filter checks it against the Nyquist rate
         fall_height = _validation.positive("fall_height", fall_height)
         # The gains a command can carry to the robot (the wire protocol's limits), in sim too: a sim setting runs on
         # the robot, and no gain of this range overflows the motor model.
