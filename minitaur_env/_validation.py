@@ -28,7 +28,7 @@ _repr.maxlist = _repr.maxtuple = _repr.maxdict = _repr.maxset = 10
 def show(value: Any) -> str:
     """``repr(value)``, shortened for long containers and strings, for an error message."""
     if isinstance(value, np.ndarray):
-        text = np.array2string(value, max_line_width=10_000, threshold=20, edgeitems=3, separator=", ")
+        text = np.array2string(value, max_line_width=10_000, threshold=20, edgeitems=3, separator=", ").replace("\n", "")
         return f"{text} (dtype {value.dtype})"
     return _repr.repr(value)
 
@@ -175,7 +175,7 @@ def real_array(name: str, value: Any, shape: tuple[int, ...], *, note: str = "")
         got = show(value) if isinstance(value, np.ndarray) else f"{show(value)} (dtype {array.dtype})"
         raise ValueError(f"{name} must hold real numbers (an integer or floating dtype), got {got}{note}")
     if array.shape != tuple(shape):
-        raise ValueError(f"{name} must have shape {tuple(shape)}, got {array.shape}{note}")
+        raise ValueError(f"{name} must have shape {tuple(shape)}, got shape {array.shape}: {show(value)}{note}")
     with np.errstate(over="ignore"):  # a long double beyond float64 becomes inf, refused just below
         array = array.astype(np.float64)
     if not np.all(np.isfinite(array)):
