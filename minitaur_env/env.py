@@ -103,7 +103,8 @@ class MinitaurRealEnv(gym.Env):
     - ``backend``: ``"sim"`` (PyBullet, default) or ``"hardware"`` (the real robot over the network:
       :class:`~minitaur_env.backends.hardware.HardwareBackend`, configured by ``backend_options``).
     - ``backend_options``: keyword arguments of the hardware backend (``robot_address``, ``pose_address``,
-      ``operator``, timeouts); only with ``backend="hardware"``. A lost link (stale state or pose, emergency
+      ``operator``, timeouts; the names of its signature, less ``kp``, ``kd`` and ``control_period_s``, which the env
+      sets); only with ``backend="hardware"``. A lost link (stale state or pose, emergency
       stop) ends the episode as ``truncated`` with ``info["truncation_reason"]`` naming it.
     - ``terrain``: ``"flat"``, ``"mattress"`` (soft gel foam, 4 cm) or ``"doormat"`` (rubber, 1.5 cm crevices).
     - ``workspace``: (length along x, width along y) in m, or a preset of the paper: ``"small"`` (1.2 x 0.8),
