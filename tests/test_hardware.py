@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import hashlib
+import hmac
+import os
 import re
+import secrets
 import socket
-import struct
 import subprocess
 import sys
 import time
@@ -17,10 +20,15 @@ import minitaur_env  # noqa: F401
 from minitaur_env.backends.hardware import HardwareBackend
 from minitaur_env.hardware.emulator import NetworkFaults, RobotEmulator
 from minitaur_env.hardware.protocol import (
+    KEY_ENV,
+    KEY_FILE_ENV,
+    TAG_SIZE,
     Command,
-    MessageChecker,
     MessageType,
     Pose,
+    ProtocolError,
+    SessionClient,
+    SessionServer,
     State,
     Status,
     decode,
@@ -28,13 +36,29 @@ from minitaur_env.hardware.protocol import (
 )
 
 STAND = np.full(8, np.pi / 2)
+#: The key of the tests that need no emulator (each emulator test gets its own: the ``link_key`` fixture).
+KEY = secrets.token_bytes(32)
+
+
+@pytest.fixture(autouse=True)
+def link_key(tmp_path, monkeypatch) -> bytes:
+    """A fresh random key for each test, in a file (mode 600) named by ``$MINITAUR_LINK_KEY_FILE``: every emulator
+    (thread or process) and backend the test makes holds it, and nothing else does."""
+    key = secrets.token_bytes(32)
+    path = tmp_path / "link.key"
+    path.write_text(key.hex())
+    path.chmod(0o600)
+    monkeypatch.setenv(KEY_FILE_ENV, str(path))
+    monkeypatch.delenv(KEY_ENV, raising=False)
+    return key
 
 
 @pytest.fixture
 def emulator_process():
-    """``python -m minitaur_env.emulator`` in its own process, as a robot would be: its robot and pose addresses."""
+    """``python -m minitaur_env.emulator`` in its own process, as a robot would be: its robot and pose addresses
+    (the key: the test's, through ``$MINITAUR_LINK_KEY_FILE``)."""
     process = subprocess.Popen(
-        [sys.executable, "-m", "minitaur_env.emulator", "--robot-port", "0", "--pose-port", "0"],
+        [sys.executable, "-m", "minitaur_env.emulator", "--key-file", os.environ[KEY_FILE_ENV], "--robot-port", "0", "--pose-port", "0"],
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         text=True,
@@ -49,11 +73,12 @@ def emulator_process():
 
 
 @pytest.fixture
-def emulator():
-    """An emulated robot, factory style: ``emulator(faults=..., watchdog_s=...)``."""
+def emulator(link_key):
+    """An emulated robot holding the test's key, factory style: ``emulator(faults=..., watchdog_s=...)``."""
     made = []
 
     def _make(**kwargs):
+        kwargs.setdefault("key", link_key)
         made.append(RobotEmulator(**kwargs).start())
         return made[-1]
 
@@ -71,86 +96,140 @@ def wait_for(condition, timeout_s: float = 5.0) -> None:
 
 
 def hardware_env(emu, **kwargs):
+    """``MinitaurReal-v0`` on ``emu`` (the key: the test's, through ``$MINITAUR_LINK_KEY_FILE``); ``operator`` and
+    ``connect_timeout_s`` go to the backend."""
     options = dict(robot_address=emu.robot_address, pose_address=emu.pose_address, operator=kwargs.pop("operator", None))
+    if "connect_timeout_s" in kwargs:
+        options["connect_timeout_s"] = kwargs.pop("connect_timeout_s")
     return gym.make("MinitaurReal-v0", backend="hardware", backend_options=options, **kwargs)
+
+
+class Peer:
+    """A workstation of the test's own on loopback: a socket and a :class:`SessionClient` for one port of the
+    robot. With the right key it is a second controller; with another, an outsider."""
+
+    def __init__(self, key: bytes, address: tuple[str, int]) -> None:
+        self.address, self.client = address, SessionClient(key, accept=(MessageType.STATE, MessageType.POSE))
+        self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.socket.bind(("127.0.0.1", 0))
+        self.socket.settimeout(0.01)
+
+    def send(self, kind: MessageType, body=None) -> None:
+        now = time.monotonic()
+        data = self.client.hello(now) if kind == MessageType.HELLO else self.client.encode(kind, body, now)
+        assert data is not None, "no session: connect() first"
+        self.socket.sendto(data, self.address)
+
+    def raw(self, data: bytes) -> None:
+        self.socket.sendto(data, self.address)
+
+    def receive(self, timeout_s: float = 0.2) -> int:
+        """Take in what comes for ``timeout_s``; the number of messages accepted."""
+        before, deadline = self.client.accepted, time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                data, _ = self.socket.recvfrom(2048)
+            except socket.timeout:
+                continue
+            self.client.check(data, time.monotonic())
+        return self.client.accepted - before
+
+    def connect(self, timeout_s: float = 5.0) -> None:
+        """HELLO until a WELCOME opens a session."""
+        deadline = time.monotonic() + timeout_s
+        while self.client.session is None and time.monotonic() < deadline:
+            self.send(MessageType.HELLO)
+            self.receive(0.1)
+        assert self.client.session is not None, "no WELCOME"
+
+    def close(self) -> None:
+        self.socket.close()
+
+
+def _retagged(data: bytes, key: bytes = KEY) -> bytes:
+    """``data`` with its tag made valid again under ``key`` (an insider's malformed message)."""
+    return data[:-TAG_SIZE] + hmac.new(key, data[:-TAG_SIZE], hashlib.sha256).digest()
 
 
 # --- Protocol ---------------------------------------------------------------------------------------------------------
 
 
 def test_every_message_type_survives_the_wire():
-    state = State(np.arange(8.0), -np.arange(8.0), 0.1, -0.2, 1.5, -2.5, Status.WATCHDOG, 41)
+    state = State(np.arange(8.0), -np.arange(8.0), 0.1, -0.2, 1.5, -2.5, Status.WATCHDOG, 2**40 + 1)
     for kind, body in [
         (MessageType.COMMAND, Command(STAND, 0.5, 0.005)),
         (MessageType.STATE, state),
         (MessageType.POSE, Pose(1.0, -2.0, 0.15, 3.0)),
         (MessageType.ESTOP, None),
+        (MessageType.HELLO, 2**63 + 5),
+        (MessageType.CLEAR_ESTOP, None),
     ]:
-        message = decode(encode(kind, 7, 12.5, body))
-        assert (message.type, message.sequence, message.timestamp) == (kind, 7, 12.5)
-        if body is not None:
+        message = decode(KEY, encode(KEY, kind, 2**64 - 1, 2**64 - 2, 12.5, body))
+        assert (message.type, message.session, message.sequence, message.timestamp) == (kind, 2**64 - 1, 2**64 - 2, 12.5)
+        if isinstance(body, int):
+            assert message.body == body
+        elif body is not None:
             for field, value in vars(body).items():
                 np.testing.assert_allclose(getattr(message.body, field), value, rtol=1e-6)
 
 
-def _with_fixed_checksum(data: bytes) -> bytes:
-    import zlib
-
-    return data[:-4] + struct.pack("<I", zlib.crc32(data[:-4]))
+def _command(targets=STAND, kp=0.5, timestamp=0.0) -> bytes:
+    return encode(KEY, MessageType.COMMAND, 7, 1, timestamp, Command(np.asarray(targets, dtype=float), kp, 0.0))
 
 
 @pytest.mark.parametrize(
     ("reason", "datagram"),
     [
-        ("truncated", encode(MessageType.COMMAND, 1, 0.0, Command(STAND, 0.5, 0.0))[:10]),
-        ("bad_length", encode(MessageType.COMMAND, 1, 0.0, Command(STAND, 0.5, 0.0))[:-5]),
-        ("bad_magic", _with_fixed_checksum(b"XXXX" + encode(MessageType.ESTOP, 1, 0.0)[4:])),
-        (
-            "bad_version",
-            _with_fixed_checksum(encode(MessageType.ESTOP, 1, 0.0)[:4] + b"\x09" + encode(MessageType.ESTOP, 1, 0.0)[5:]),
-        ),
-        ("bad_checksum", encode(MessageType.COMMAND, 1, 0.0, Command(STAND, 0.5, 0.0))[:-1] + b"\x00"),
-        ("non_finite", encode(MessageType.COMMAND, 1, 0.0, Command(np.r_[STAND[:7], np.nan], 0.5, 0.0))),
-        ("non_finite", encode(MessageType.COMMAND, 1, float("inf"), Command(STAND, 0.5, 0.0))),
-        ("out_of_range", encode(MessageType.COMMAND, 1, 0.0, Command(np.r_[STAND[:7], 9.0], 0.5, 0.0))),
-        ("out_of_range", encode(MessageType.COMMAND, 1, 0.0, Command(STAND, 50.0, 0.0))),
-        ("unexpected_type", encode(MessageType.POSE, 1, 0.0, Pose(0.0, 0.0, 0.1, 0.0))),
+        ("truncated", _command()[:10]),
+        ("bad_length", _command()[:-5]),
+        ("bad_length", _command() + b"\x00" * 100),
+        ("bad_magic", _retagged(b"XXXX" + _command()[4:])),
+        ("bad_version", _retagged(_command()[:4] + b"\x01" + _command()[5:])),
+        ("unknown_type", _retagged(_command()[:5] + b"\x63" + _command()[6:])),
+        ("bad_tag", _command()[:-1] + bytes([_command()[-1] ^ 1])),
+        ("bad_tag", encode(secrets.token_bytes(32), MessageType.COMMAND, 7, 1, 0.0, Command(STAND, 0.5, 0.0))),
+        ("non_finite", _command(np.r_[STAND[:7], np.nan])),
+        ("non_finite", _command(timestamp=float("inf"))),
+        ("out_of_range", _command(np.r_[STAND[:7], 9.0])),
+        ("out_of_range", _command(kp=50.0)),
     ],
 )
-def test_malformed_messages_are_rejected_and_counted_by_reason(reason, datagram):
-    checker = MessageChecker(accept=(MessageType.COMMAND, MessageType.ESTOP))
-    assert checker.check(datagram, "robot") is None
-    assert checker.rejected == {reason: 1} and checker.accepted == 0
+def test_malformed_messages_are_rejected_by_reason(reason, datagram):
+    with pytest.raises(ProtocolError) as rejected:
+        decode(KEY, datagram)
+    assert rejected.value.reason == reason
 
 
-def test_replayed_and_reordered_messages_are_rejected():
-    checker = MessageChecker(accept=(MessageType.COMMAND,))
-    first, second = (encode(MessageType.COMMAND, n, 0.0, Command(STAND, 0.5, 0.0)) for n in (5, 6))
-    assert checker.check(first, "a") is not None and checker.check(second, "a") is not None
-    assert checker.check(second, "a") is None and checker.check(first, "a") is None  # replayed, then reordered
-    assert checker.check(first, "b") is not None  # another sender has its own sequence
-    assert checker.rejected == {"stale_sequence": 2} and checker.accepted == 3
+def test_a_receiver_counts_what_it_does_not_act_on():
+    server = SessionServer(KEY, accept=(MessageType.COMMAND,), idle_s=1.0)
+    pose = encode(KEY, MessageType.POSE, 0, 1, 0.0, Pose(0.0, 0.0, 0.1, 0.0))
+    assert server.check(pose, ("127.0.0.1", 1), 0.0) is None and server.check(_command()[:-1], ("127.0.0.1", 1), 0.0) is None
+    assert server.rejected == {"unexpected_type": 1, "bad_length": 1} and server.accepted == 0
 
 
 @pytest.mark.realtime
-def test_the_emulated_robot_never_acts_on_a_bad_command(emulator):
+def test_the_emulated_robot_never_acts_on_a_bad_command(emulator, link_key):
     emu = emulator()
-    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    good = encode(MessageType.COMMAND, 1, 0.0, Command(STAND, 0.5, 0.005))
+    controller = Peer(link_key, emu.robot_address)
+    controller.connect()
+    controller.send(MessageType.COMMAND, Command(STAND, 0.5, 0.005))
+    wait_for(lambda: emu.commands.session is not None)  # the command bound the session
+    good = controller.client.encode(MessageType.COMMAND, Command(STAND, 0.5, 0.005), 0.0)
     bad = [
-        encode(MessageType.COMMAND, 2, 0.0, Command(np.full(8, np.nan), 0.5, 0.005)),
-        encode(MessageType.COMMAND, 3, 0.0, Command(np.full(8, 7.0), 0.5, 0.005)),
-        good[:-3],
-        good,  # a replay of sequence 1
+        controller.client.encode(MessageType.COMMAND, Command(np.full(8, np.nan), 0.5, 0.005), 0.0),
+        controller.client.encode(MessageType.COMMAND, Command(np.full(8, 7.0), 0.5, 0.005), 0.0),
+        controller.client.encode(MessageType.COMMAND, Command(np.zeros(8), 5.0, 0.005), 0.0)[:-3],
+        encode(secrets.token_bytes(32), MessageType.COMMAND, controller.client.session, 10**6, 0.0, Command(np.zeros(8), 5.0, 0.0)),
     ]
-    sender.sendto(good, emu.robot_address)
-    time.sleep(0.1)
-    for datagram in bad:
-        sender.sendto(datagram, emu.robot_address)
-    wait_for(lambda: emu.commands.rejected.total() == len(bad))  # the emulator's thread takes them in at its pace
-    sender.close()
-    assert emu.commands.accepted == 1
-    assert emu.commands.rejected == {"non_finite": 1, "out_of_range": 1, "bad_length": 1, "stale_sequence": 1}
+    accepted = emu.commands.accepted
+    controller.raw(good)
+    wait_for(lambda: emu.commands.accepted == accepted + 1)
+    for datagram in [*bad, good]:  # good again: a replay
+        controller.raw(datagram)
+    wait_for(lambda: emu.commands.rejected.total() == len(bad) + 1)  # the emulator's thread takes them in at its pace
+    controller.close()
+    assert emu.commands.accepted == accepted + 1
+    assert emu.commands.rejected == {"non_finite": 1, "out_of_range": 1, "bad_length": 1, "bad_tag": 1, "stale_sequence": 1}
     np.testing.assert_allclose(emu.robot.motor_targets, STAND, rtol=1e-6)  # the good command, sent as f32
 
 

@@ -8,7 +8,11 @@ A learner that takes longer than a period for its gradient steps delays only its
 keeps being commanded, and each period's lateness is measured (:attr:`HardwareBackend.timing`). Being a
 process, not a thread, the loop never waits for the learner's hold on the Python interpreter.
 :meth:`advance` waits for the next period and returns the freshest reading; a reading older than its
-timeout raises :class:`LinkLost`, which the env turns into a safe end of the episode with the reason.
+timeout raises :class:`LinkLost`, which the env turns into a safe end of the episode with the reason (and,
+between episodes, into a request to the operator: :meth:`HardwareBackend.restore_link`).
+
+Every datagram is authenticated with the shared key (:func:`~minitaur_env.hardware.protocol.load_key`: the
+``key_file`` option, or ``$MINITAUR_LINK_KEY_FILE``, or ``$MINITAUR_LINK_KEY``); there is no default key.
 """
 
 from __future__ import annotations
@@ -25,14 +29,29 @@ import numpy as np
 
 from minitaur_env.backends.base import MotorLimits, RobotBackend, RobotState
 from minitaur_env.hardware.link import ERROR_RING, LoopConfig, SharedLink, run_control_loop
-from minitaur_env.hardware.protocol import MAX_KD, MAX_KP, Status
+from minitaur_env.hardware.protocol import MAX_KD, MAX_KP, Status, load_key
 from minitaur_env.robot import CONTROL_PERIOD_S, NUM_MOTORS, STANDING_MOTOR_ANGLE
 
 #: How long the control process may take to start (s): a spawned interpreter imports numpy and this package.
 START_TIMEOUT_S = 60.0
 
-#: ``operator(request)`` is called when a person must act (a manual reset); it returns once they have.
+#: ``operator(request)`` is called when a person must act (a manual reset, a lost link, an emergency stop to
+#: clear); it returns once they have.
 Operator = Callable[[str], None]
+
+#: How long :meth:`HardwareBackend.clear_emergency_stop` waits for the robot to confirm (s).
+CLEAR_TIMEOUT_S = 1.5
+
+
+def local_address_toward(address: tuple[str, int]) -> str:
+    """The address of the local interface that routes to ``address`` (the OS picks it for a connected UDP
+    socket; nothing is sent)."""
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.connect(address)
+        return probe.getsockname()[0]
+    finally:
+        probe.close()
 
 
 class LinkLost(RuntimeError):
@@ -91,6 +110,11 @@ class HardwareBackend(RobotBackend):
         or ``CAP_SYS_NICE`` only (:attr:`realtime` says whether it was)
     :param motor_limits: accepted range of motor targets
     :param control_period_s: the loop's period (s)
+    :param key_file: the file holding the link's shared key (hex; mode 600); ``None``: ``$MINITAUR_LINK_KEY_FILE``,
+        else ``$MINITAUR_LINK_KEY`` (:func:`~minitaur_env.hardware.protocol.load_key`)
+    :param bind_address: the local address the control process listens on; ``None``: the interface that routes
+        to the robot
+    :raises LinkKeyError: no usable key
     """
 
     def __init__(
@@ -108,8 +132,11 @@ class HardwareBackend(RobotBackend):
         realtime: bool = True,
         motor_limits: MotorLimits | None = None,
         control_period_s: float = CONTROL_PERIOD_S,
+        key_file: str | os.PathLike | None = None,
+        bind_address: str | None = None,
     ) -> None:
         super().__init__(control_period_s, motor_limits or MotorLimits())
+        key = load_key(key_file)  # first: without a key nothing else is worth starting
         if not (0 < kp <= MAX_KP and 0 <= kd <= MAX_KD):
             raise ValueError(f"gains must lie in (0, {MAX_KP}] and [0, {MAX_KD}], got kp={kp!r}, kd={kd!r}")
         for name, value in dict(
@@ -125,23 +152,28 @@ class HardwareBackend(RobotBackend):
         self.operator = operator
         self.state_timeout_s, self.pose_timeout_s = float(state_timeout_s), float(pose_timeout_s)
         self.deadline_miss_s, self.decision_time_s = float(deadline_miss_s), float(decision_time_s)
+        self.connect_timeout_s = float(connect_timeout_s)
         # Resolved once: datagrams are told apart by the sender address recvfrom reports.
         self._robot_address = (socket.gethostbyname(robot_address[0]), int(robot_address[1]))
         self._pose_address = (socket.gethostbyname(pose_address[0]), int(pose_address[1]))
+        self.bind_address = local_address_toward(self._robot_address) if bind_address is None else str(bind_address)
         self.estopped = False
+        self._clears = 0  # clearances of the emergency stop asked for
         self._number = 0  # of the latest command written for the control process
         self._targets_held = False  # whether the control process sends targets (not while a person holds the robot)
         self._timing_base = (0, 0, 0)  # ticks, deadline misses, errors written at the last reset_timing()
         self._link = SharedLink()
         config = LoopConfig(
-            self._robot_address,
-            self._pose_address,
-            self.kp,
-            self.kd,
-            self.control_period_s,
-            self.deadline_miss_s,
-            bool(realtime),
-            os.getpid(),
+            robot_address=self._robot_address,
+            pose_address=self._pose_address,
+            kp=self.kp,
+            kd=self.kd,
+            control_period_s=self.control_period_s,
+            deadline_miss_s=self.deadline_miss_s,
+            realtime=bool(realtime),
+            parent_pid=os.getpid(),
+            key=key,
+            bind_address=self.bind_address,
         )
         # spawn, not fork: a fork of a process that runs torch's threads may inherit a held lock
         context = multiprocessing.get_context("spawn")
@@ -169,7 +201,8 @@ class HardwareBackend(RobotBackend):
         names = {"state": "robot state", "pose": "pose"}
         raise ConnectionError(
             f"no {' and no '.join(names[name] for name in missing)} within {timeout_s} s from robot "
-            f"{self._robot_address}, motion capture {self._pose_address}"
+            f"{self._robot_address}, motion capture {self._pose_address} (listening on {self.bind_address}; "
+            "a robot that holds another key stays silent)"
         )
 
     # --- What the control process reports --------------------------------------------------------------------------
@@ -219,7 +252,7 @@ class HardwareBackend(RobotBackend):
 
     def _send_motor_targets(self, targets: np.ndarray) -> None:
         if self.estopped:
-            raise LinkLost("estop", "emergency-stopped: the robot takes no commands until the backend is made again")
+            raise LinkLost("estop", "emergency-stopped: no commands until an operator clears it (clear_emergency_stop)")
         self._number += 1  # the control process sends it at its next tick
         self._targets_held = True
         self._link.command.write(targets=targets, number=self._number, relax=0)
@@ -287,11 +320,68 @@ class HardwareBackend(RobotBackend):
         return time.monotonic() - started
 
     def emergency_stop(self) -> None:
-        """Stop commanding and tell the robot to relax its motors (the control process sends ``ESTOP`` within
-        2 ms, three times, then at every tick); irreversible for this backend."""
+        """Stop commanding and tell the robot to relax its motors (the control process sends an authenticated
+        ``ESTOP`` within 2 ms, three times, then at every tick). The robot latches it: it refuses commands until
+        :meth:`clear_emergency_stop`, which only an operator's decision should call."""
         self.estopped = True
         self._targets_held = False
         self._link.command.write(estop=1)
+
+    def clear_emergency_stop(self, timeout_s: float = CLEAR_TIMEOUT_S) -> None:
+        """Release the emergency stop, the robot's latched one included: the deliberate act of an operator who
+        has made the robot safe (:meth:`restore_link` calls it once the operator hook returns). The robot's
+        motors stay relaxed (watchdog) until the next command.
+
+        :raises LinkLost: ``"estop"`` if the robot does not confirm within ``timeout_s``
+        """
+        self._clears += 1
+        self._link.command.write(estop=0, clear=self._clears)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            report = self._link.report.snapshot()
+            if report["cleared"][0] >= self._clears:
+                self.estopped = False
+                return
+            if report["clear_failed"][0] >= self._clears or time.monotonic() > deadline:
+                self.estopped = True
+                self._link.command.write(estop=1)  # still stopped: keep saying so
+                raise LinkLost("estop", f"the robot did not confirm the clearance of its emergency stop in {timeout_s} s")
+            self._link.wait(min(self.control_period_s, deadline - time.monotonic()))
+
+    def restore_link(self, lost: LinkLost) -> float:
+        """Between episodes: ask the operator to restore a lost link (``lost.reason``: ``stale_state``,
+        ``stale_pose``, ``control_loop_stalled``) or to make an emergency-stopped robot safe (``estop``, then
+        cleared with :meth:`clear_emergency_stop`), then wait up to ``connect_timeout_s`` for a fresh reading;
+        the time it took.
+
+        :raises RuntimeError: without an operator hook, or when the control process has exited
+        """
+        if self.operator is None:
+            raise RuntimeError(
+                f"the link to the robot is lost between episodes ({lost}); restoring it needs a person: "
+                "make the backend with an operator hook"
+            )
+        if not self._process.is_alive():
+            raise RuntimeError(f"the control process has exited (code {self._process.exitcode}): make the env again")
+        started = time.monotonic()
+        if lost.reason == "estop":
+            self.operator(
+                f"the robot is emergency-stopped ({lost}): make it safe, then confirm to clear the emergency stop"
+            )
+            self.clear_emergency_stop()
+        else:
+            self.operator(
+                f"the link to the robot is lost ({lost}): check the robot, the network and the motion capture, "
+                "then confirm"
+            )
+        deadline = time.monotonic() + self.connect_timeout_s
+        while time.monotonic() < deadline:  # the control process re-opens the sessions by itself
+            try:
+                self.read_state()
+                break
+            except LinkLost:
+                self._link.wait(self.control_period_s)
+        return time.monotonic() - started
 
     def close(self) -> None:
         self._link.command.write(stop=1)

@@ -1,17 +1,24 @@
 """An emulated Minitaur and motion-capture source: the robot side of the protocol, served from PyBullet in real time.
 
-It plays the robot's part of :mod:`minitaur_env.hardware.protocol`: every control period it applies the
-latest accepted ``COMMAND`` (targets and gains) to the simulated motors, advances the simulation by one
-period, and answers with a ``STATE`` to the command's sender; on its pose port it streams ``POSE`` messages
-(the simulator's ground truth, as motion capture) to whoever sent a ``SUBSCRIBE``. It enforces the
-watchdog (no command for ``watchdog_s``: motors relaxed, kp = 0, and :attr:`Status.WATCHDOG` set) and the
-emergency stop, and it can make the network worse on purpose: latency, jitter, packet loss (each
-direction) and a disconnect after some time.
+It plays the robot's part of :mod:`minitaur_env.hardware.protocol`, all of it: it authenticates every
+datagram with the shared key, answers ``HELLO`` with a fresh session, binds one controller (another is refused
+as ``not_controller`` until the bound one has been silent for the watchdog plus ``session_grace_s``), and
+refuses replays, old sessions and stale sequences, counting each refusal (:attr:`RobotEmulator.commands`,
+:attr:`RobotEmulator.subscriptions`). Every control period it applies the latest accepted ``COMMAND``
+(targets and gains) to the simulated motors, advances the simulation by one period, and answers with a
+``STATE`` to the bound controller; on its pose port it streams ``POSE`` messages (the simulator's ground
+truth, as motion capture) to the bound subscriber. It enforces the watchdog (no command for ``watchdog_s``:
+motors relaxed, kp = 0, and :attr:`Status.WATCHDOG` set) and the emergency stop (latched until a
+``CLEAR_ESTOP`` of the bound controller; the commands it refuses meanwhile are counted in
+:attr:`RobotEmulator.ignored`), and it can make the network worse on purpose: latency, jitter, packet loss
+(each direction) and a disconnect after some time.
 
-Usage::
+Usage (the key: ``--key-file``, else ``$MINITAUR_LINK_KEY_FILE``, else ``$MINITAUR_LINK_KEY``)::
 
-    python -m minitaur_env.emulator [--robot-port 9870] [--pose-port 9871] [--terrain flat]
-                                    [--latency-ms 0] [--jitter-ms 0] [--loss 0] [--disconnect-after-s inf]
+    python -m minitaur_env.emulator [--key-file link.key] [--host 127.0.0.1] [--robot-port 9870]
+                                    [--pose-port 9871] [--terrain flat] [--latency-ms 0] [--jitter-ms 0]
+                                    [--loss 0] [--disconnect-after-s inf] [--watchdog-ms 100]
+                                    [--session-grace-ms 1000]
 """
 
 from __future__ import annotations
@@ -22,12 +29,23 @@ import itertools
 import socket
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
 
 from minitaur_env.backends.sim import PyBulletBackend
-from minitaur_env.hardware.protocol import Command, MessageChecker, MessageType, Pose, State, Status, encode
+from minitaur_env.hardware.protocol import (
+    Command,
+    LinkKeyError,
+    MessageType,
+    Pose,
+    SessionServer,
+    State,
+    Status,
+    check_key,
+    load_key,
+)
 from minitaur_env.robot import CONTROL_PERIOD_S
 from minitaur_env.terrain import get_terrain
 
@@ -67,6 +85,8 @@ class RobotEmulator:
     :param watchdog_s: relax the motors when no command came for this long (s)
     :param seed: seed of the network faults
     :param substeps: physics steps per control period
+    :param key: the link's shared key; ``None``: :func:`~minitaur_env.hardware.protocol.load_key` (the environment)
+    :param session_grace_s: a bound controller silent for the watchdog plus this long may be replaced by another
     """
 
     def __init__(
@@ -79,29 +99,37 @@ class RobotEmulator:
         watchdog_s: float = 0.1,
         seed: int = 0,
         substeps: int = 5,
+        key: bytes | None = None,
+        session_grace_s: float = 1.0,
     ) -> None:
         if not watchdog_s > 0:
             raise ValueError(f"watchdog_s must be positive, got {watchdog_s!r}")
+        if not (np.isfinite(session_grace_s) and session_grace_s >= 0):
+            raise ValueError(f"session_grace_s must be finite and non-negative, got {session_grace_s!r}")
+        key = load_key() if key is None else check_key(key)
         self.faults = faults or NetworkFaults()
         self.watchdog_s = float(watchdog_s)
         self.robot = PyBulletBackend(get_terrain(terrain), substeps=substeps)
         self._rng = np.random.default_rng(seed)
         self._robot_socket = self._bind(host, robot_port)
         self._pose_socket = self._bind(host, pose_port)
-        self.commands = MessageChecker(accept=(MessageType.COMMAND, MessageType.ESTOP, MessageType.SUBSCRIBE))
-        self.subscriptions = MessageChecker(accept=(MessageType.SUBSCRIBE,))
+        idle_s = self.watchdog_s + float(session_grace_s)
+        self.commands = SessionServer(
+            key,
+            accept=(MessageType.COMMAND, MessageType.ESTOP, MessageType.CLEAR_ESTOP, MessageType.SUBSCRIBE),
+            idle_s=idle_s,
+            unbound=(MessageType.ESTOP,),  # whoever holds the key may stop the robot
+        )
+        self.subscriptions = SessionServer(key, accept=(MessageType.SUBSCRIBE,), idle_s=idle_s)
+        self.ignored: Counter[str] = Counter()  # authentic commands not acted on ("estopped")
         self.status = Status.OK
         self.periods = 0
-        self._client: tuple[str, int] | None = None
-        self._pose_subscriber: tuple[str, int] | None = None
         self._command: Command | None = None
         self._command_sequence = 0
         self._last_command_time = -np.inf
         self._outbox: list[tuple[float, int, socket.socket, bytes, tuple[str, int]]] = []
         self._inbox: list[tuple[float, int, str, bytes, tuple[str, int]]] = []
         self._order = itertools.count()
-        self._sequence = itertools.count(1)
-        self._pose_sequence = itertools.count(1)
         self._started = time.monotonic()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -131,6 +159,8 @@ class RobotEmulator:
         return self
 
     def stop(self) -> None:
+        if self._stop.is_set():
+            return  # already stopped (a test that restarts the robot, then the fixture)
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
@@ -191,19 +221,23 @@ class RobotEmulator:
         return self.faults.latency_s + self._rng.uniform(0.0, self.faults.jitter_s)
 
     def _receive(self, name: str, data: bytes, sender: tuple[str, int]) -> None:
-        if name == "pose":
-            if self.subscriptions.check(data, sender) is not None:
-                self._pose_subscriber = sender
-            return
-        message = self.commands.check(data, sender)
+        now = time.monotonic()
+        gate, sock = (self.subscriptions, self._pose_socket) if name == "pose" else (self.commands, self._robot_socket)
+        message = gate.check(data, sender, now)
         if message is None:
             return
-        self._client = sender
-        if message.type == MessageType.ESTOP:
+        if message.type == MessageType.HELLO:
+            self._send(sock, gate.welcome(message, sender, now), sender)
+        elif message.type == MessageType.ESTOP:
             self.status |= Status.ESTOP
+        elif message.type == MessageType.CLEAR_ESTOP:  # from the bound controller only (the gate binds first)
+            self.status &= ~Status.ESTOP
         elif message.type == MessageType.COMMAND:
+            if self.status & Status.ESTOP:
+                self.ignored["estopped"] += 1
+                return
             self._command, self._command_sequence = message.body, message.sequence
-            self._last_command_time = time.monotonic()
+            self._last_command_time = now
 
     def _send(self, sock: socket.socket, data: bytes, address: tuple[str, int] | None) -> None:
         if address is None or self._disconnected() or self._rng.random() < self.faults.loss:
@@ -239,15 +273,18 @@ class RobotEmulator:
             self.status,
             self._command_sequence,
         )
-        self._send(self._robot_socket, encode(MessageType.STATE, next(self._sequence), now, state), self._client)
-        x, y, z = reading.position
-        pose = Pose(float(x), float(y), float(z), float(reading.yaw))
-        self._send(self._pose_socket, encode(MessageType.POSE, next(self._pose_sequence), now, pose), self._pose_subscriber)
+        if self.commands.active(now):  # only to the bound controller, while it is there
+            self._send(self._robot_socket, self.commands.encode(MessageType.STATE, state, now), self.commands.client)
+        if self.subscriptions.active(now):
+            x, y, z = reading.position
+            pose = Pose(float(x), float(y), float(z), float(reading.yaw))
+            self._send(self._pose_socket, self.subscriptions.encode(MessageType.POSE, pose, now), self.subscriptions.client)
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--host", default="127.0.0.1")
+    parser.add_argument("--key-file", help="the link's key (hex, mode 600); default: $MINITAUR_LINK_KEY_FILE or $MINITAUR_LINK_KEY")
+    parser.add_argument("--host", default="127.0.0.1", help="the interface to serve on")
     parser.add_argument("--robot-port", type=int, default=9870)
     parser.add_argument("--pose-port", type=int, default=9871)
     parser.add_argument("--terrain", default="flat")
@@ -256,11 +293,24 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--loss", type=float, default=0.0, help="probability of dropping a datagram")
     parser.add_argument("--disconnect-after-s", type=float, default=float("inf"))
     parser.add_argument("--watchdog-ms", type=float, default=100.0)
+    parser.add_argument("--session-grace-ms", type=float, default=1000.0, help="beyond the watchdog, before another controller may bind")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    try:
+        key = load_key(args.key_file)
+    except LinkKeyError as error:
+        parser.error(str(error))
     faults = NetworkFaults(args.latency_ms / 1000, args.jitter_ms / 1000, args.loss, args.disconnect_after_s)
     emulator = RobotEmulator(
-        args.host, args.robot_port, args.pose_port, args.terrain, faults, args.watchdog_ms / 1000, args.seed
+        args.host,
+        args.robot_port,
+        args.pose_port,
+        args.terrain,
+        faults,
+        args.watchdog_ms / 1000,
+        args.seed,
+        key=key,
+        session_grace_s=args.session_grace_ms / 1000,
     )
     robot, pose = emulator.robot_address, emulator.pose_address
     print(f"robot on udp://{robot[0]}:{robot[1]}, motion capture on udp://{pose[0]}:{pose[1]}", flush=True)

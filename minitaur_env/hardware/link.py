@@ -6,9 +6,16 @@ that way); a control *process* does not share an interpreter, so the learner can
 two processes share two blocks of float64 slots:
 
 - the **command block**, written by the env's process: the latest motor targets with a number that grows
-  with each new command, and the ``relax``, ``estop`` and ``stop`` flags;
+  with each new command, the ``relax``, ``estop`` and ``stop`` flags, and the number of emergency-stop
+  clearances an operator has asked for (``clear``);
 - the **report block**, written by the loop: the latest robot state and pose with their receive times, the
-  round trip, which command numbers have gone out, the next tick's time, and the loop's counters.
+  round trip, which command numbers have gone out, the clearances the robot has confirmed, the next tick's
+  time, and the loop's counters (each receiver's rejections by reason).
+
+Every datagram is authenticated under the shared key (:mod:`minitaur_env.hardware.protocol`): the loop opens a
+session with the robot and one with the motion capture (``HELLO``/``WELCOME``), binds them with ``SUBSCRIBE``
+(repeated every :data:`SUBSCRIBE_TICKS` ticks, so that the sessions stay bound while no commands go out), and
+opens new ones when a peer has gone quiet (a restart).
 
 Each block has one writer and is guarded by a sequence lock (the writer makes the version odd while it
 writes, then even again; a reader retries a copy during which the version changed), so neither side ever
@@ -20,18 +27,17 @@ second, took the loop's p99 from 0.1 to 2 ms on 2 cores).
 
 from __future__ import annotations
 
-import itertools
 import multiprocessing
 import os
 import socket
 import time
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing.sharedctypes import RawArray
 
 import numpy as np
 
-from minitaur_env.hardware.protocol import REJECT_REASONS, Command, MessageChecker, MessageType, encode
+from minitaur_env.hardware.protocol import HEADER, REJECT_REASONS, Command, MessageType, SessionClient, Status
 from minitaur_env.robot import NUM_MOTORS
 
 #: SCHED_FIFO priority of the control process, where the OS grants one (1-99; modest on purpose).
@@ -46,6 +52,12 @@ MAX_BLOCK_S = 0.002
 #: Period errors kept in the ring buffer (33 minutes at 50 Hz).
 ERROR_RING = 100_000
 
+#: Ticks between two ``SUBSCRIBE`` to each peer (0.2 s at 50 Hz): well inside the robot's session grace.
+SUBSCRIBE_TICKS = 10
+
+#: Ticks a clearance of the emergency stop is sent for before the loop gives up (the backend then reports it).
+CLEAR_TICKS = 50
+
 
 def _layout(*fields: tuple[str, int]) -> tuple[dict[str, slice], int]:
     """Slots (name -> slice) after slot 0, the block's version, and the block's size."""
@@ -56,7 +68,9 @@ def _layout(*fields: tuple[str, int]) -> tuple[dict[str, slice], int]:
     return slots, start
 
 
-COMMAND_SLOTS, COMMAND_SIZE = _layout(("targets", NUM_MOTORS), ("number", 1), ("relax", 1), ("estop", 1), ("stop", 1))
+COMMAND_SLOTS, COMMAND_SIZE = _layout(
+    ("targets", NUM_MOTORS), ("number", 1), ("relax", 1), ("estop", 1), ("stop", 1), ("clear", 1)
+)
 _REJECTS = [(f"{receiver}_{reason}", 1) for receiver in ("state", "pose") for reason in REJECT_REASONS]
 REPORT_SLOTS, REPORT_SIZE = _layout(
     ("ready", 1),
@@ -72,6 +86,8 @@ REPORT_SLOTS, REPORT_SIZE = _layout(
     ("pose", 4),  # x, y, z, yaw
     ("sent_number", 1),  # the newest command number that a tick has sent
     ("awaited", 1),  # the sequence of the first message that carried it: its answer is the step's result
+    ("cleared", 1),  # the newest clearance (command block's ``clear``) after which the robot reported no ESTOP
+    ("clear_failed", 1),  # the newest clearance the loop gave up on (the robot kept reporting ESTOP)
     ("next_tick", 1),
     ("ticks", 1),
     ("deadline_misses", 1),
@@ -119,6 +135,8 @@ class LoopConfig:
     deadline_miss_s: float
     realtime: bool
     parent_pid: int
+    key: bytes = field(repr=False)  # the link's shared key: it travels through the spawn pipe, never on a command line
+    bind_address: str  # the local interface the loop's socket binds (never every interface by default)
 
 
 class SharedLink:
@@ -171,29 +189,37 @@ def try_realtime_priority() -> bool:
 
 class ControlLoop:
     """The control process's side: every period of a monotonic clock it sends the latest targets
-    (``COMMAND``), whether or not the env has produced new ones, and takes in ``STATE`` and ``POSE``."""
+    (``COMMAND``), whether or not the env has produced new ones, and takes in ``STATE`` and ``POSE``, all of it
+    in authenticated sessions with the robot and the motion capture."""
 
     def __init__(self, link: SharedLink, config: LoopConfig) -> None:
         self.link, self.config = link, config
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.socket.bind(("0.0.0.0", 0))
-        self.states = MessageChecker(accept=(MessageType.STATE,))
-        self.poses = MessageChecker(accept=(MessageType.POSE,))
-        self.sequence = itertools.count(1)
+        self.socket.bind((config.bind_address, 0))
+        self.robot = SessionClient(config.key, accept=(MessageType.STATE,))
+        self.mocap = SessionClient(config.key, accept=(MessageType.POSE,))
         self.sent: dict[int, float] = {}  # command sequence -> send time, for the round trip
         self.errors = np.frombuffer(link.errors, dtype=np.float64)
         self.ticks = self.deadline_misses = self.errors_written = 0
         self.sent_number, self.awaited = 0, 0
         self.estop_sent = False
+        self.clearing, self.clear_ticks, self.cleared, self.clear_failed = 0, 0, 0, 0
 
-    def send(self, kind: MessageType, body=None, address=None) -> int:
-        sequence, now = next(self.sequence), time.monotonic()
+    def send(self, kind: MessageType, body=None, peer: SessionClient | None = None) -> int | None:
+        """Send in ``peer``'s session (the robot's by default); the sequence, or ``None`` without a session."""
+        peer = peer or self.robot
+        now = time.monotonic()
+        data = peer.hello(now) if kind == MessageType.HELLO else peer.encode(kind, body, now)
+        if data is None:
+            return None  # no session yet: the next HELLO's answer opens one
+        sequence = HEADER.unpack_from(data)[5]
         if kind == MessageType.COMMAND:
             self.sent[sequence] = now
             while len(self.sent) > 500:
                 del self.sent[next(iter(self.sent))]
+        address = self.config.robot_address if peer is self.robot else self.config.pose_address
         try:
-            self.socket.sendto(encode(kind, sequence, now, body), address or self.config.robot_address)
+            self.socket.sendto(data, address)
         except OSError:
             pass  # the network is down: the env's staleness checks end the episode
         return sequence
@@ -223,25 +249,47 @@ class ControlLoop:
                 errors_written=self.errors_written,
                 sent_number=self.sent_number,
                 awaited=self.awaited,
+                cleared=self.cleared,
+                clear_failed=self.clear_failed,
             )
             self.link.notify()
         self.socket.close()
 
     def tick(self, command: dict[str, np.ndarray]) -> None:
+        now = time.monotonic()
+        for peer in (self.robot, self.mocap):
+            if peer.needs_hello(now):  # none yet, or the peer went quiet (restarted?): open a new session
+                self.send(MessageType.HELLO, peer=peer)
+        if not command["estop"][0]:
+            self.estop_sent = False
         if command["estop"][0]:
             self.send_estop()
+        elif command["clear"][0] > max(self.cleared, self.clear_failed):
+            self.send_clear(int(command["clear"][0]))
         elif command["number"][0] > 0 and not command["relax"][0]:
             sequence = self.send(MessageType.COMMAND, Command(command["targets"].copy(), self.config.kp, self.config.kd))
-            if command["number"][0] > self.sent_number:
+            if sequence is not None and command["number"][0] > self.sent_number:
                 self.sent_number, self.awaited = command["number"][0], sequence
-        if self.ticks % 50 == 0:  # once a second: the robot and the mocap source may have restarted
+        if self.ticks % SUBSCRIBE_TICKS == 0:  # keeps both sessions bound while no command goes out
             self.send(MessageType.SUBSCRIBE)
-            self.send(MessageType.SUBSCRIBE, address=self.config.pose_address)
+            self.send(MessageType.SUBSCRIBE, peer=self.mocap)
 
     def send_estop(self) -> None:
         for _ in range(1 if self.estop_sent else 3):  # UDP: say it more than once, then at every tick
-            self.send(MessageType.ESTOP)
+            if self.send(MessageType.ESTOP) is None:
+                return  # no session with the robot yet: at the next tick, once the HELLO is answered
         self.estop_sent = True
+
+    def send_clear(self, number: int) -> None:
+        """Ask the robot to release its emergency stop (an operator asked for it), at every tick until a state
+        says it has, for at most ``CLEAR_TICKS`` ticks."""
+        if number != self.clearing:
+            self.clearing, self.clear_ticks = number, 0
+        if self.clear_ticks >= CLEAR_TICKS:
+            self.clear_failed = number
+            return
+        if self.send(MessageType.CLEAR_ESTOP) is not None:
+            self.clear_ticks += 1
 
     def receive_until(self, deadline: float) -> None:
         """Take in datagrams until ``deadline``: blocking (at most ``MAX_BLOCK_S`` at a time, to see an emergency
@@ -263,37 +311,49 @@ class ControlLoop:
 
     def receive(self, data: bytes, sender: tuple[str, int], now: float) -> None:
         if sender == self.config.robot_address:
-            message = self.states.check(data, sender)
+            message = self.robot.check(data, now)
             if message is None:
                 self.report_rejects()
-                return
-            state = message.body
-            sent = self.sent.get(state.command_sequence)
-            self.link.report.write(
-                state_received=now,
-                motor_angles=state.motor_angles,
-                motor_velocities=state.motor_velocities,
-                imu=(state.roll, state.pitch, state.roll_rate, state.pitch_rate),
-                status=state.status,
-                command_sequence=state.command_sequence,
-                # Clocks of two machines do not compare; a round trip on this one does.
-                round_trip=now - sent if sent is not None else float("nan"),
-                states_accepted=self.states.accepted,
-            )
-            self.link.notify()
+            elif message.type == MessageType.WELCOME:
+                self.send(MessageType.SUBSCRIBE)  # binds the new session at once
+            else:
+                self.take_state(message.body, now)
         elif sender == self.config.pose_address:
-            message = self.poses.check(data, sender)
+            message = self.mocap.check(data, now)
             if message is None:
                 self.report_rejects()
-                return
-            pose = message.body
-            self.link.report.write(
-                pose_received=now, pose=(pose.x, pose.y, pose.z, pose.yaw), poses_accepted=self.poses.accepted
-            )
+            elif message.type == MessageType.WELCOME:
+                self.send(MessageType.SUBSCRIBE, peer=self.mocap)
+            else:
+                pose = message.body
+                self.link.report.write(
+                    pose_received=now, pose=(pose.x, pose.y, pose.z, pose.yaw), poses_accepted=self.mocap.accepted
+                )
+        else:  # from neither peer: counted with the robot's rejections, never looked at
+            self.robot.rejected["unknown_sender"] += 1
+            self.report_rejects()
+
+    def take_state(self, state, now: float) -> None:
+        if self.clearing > max(self.cleared, self.clear_failed) and self.clear_ticks and not state.status & Status.ESTOP:
+            self.cleared = self.clearing
+        sent = self.sent.get(state.command_sequence)
+        self.link.report.write(
+            state_received=now,
+            motor_angles=state.motor_angles,
+            motor_velocities=state.motor_velocities,
+            imu=(state.roll, state.pitch, state.roll_rate, state.pitch_rate),
+            status=state.status,
+            command_sequence=state.command_sequence,
+            # Clocks of two machines do not compare; a round trip on this one does.
+            round_trip=now - sent if sent is not None else float("nan"),
+            states_accepted=self.robot.accepted,
+            cleared=self.cleared,
+        )
+        self.link.notify()
 
     def report_rejects(self) -> None:
-        counts = {f"state_{reason}": self.states.rejected[reason] for reason in REJECT_REASONS}
-        counts.update({f"pose_{reason}": self.poses.rejected[reason] for reason in REJECT_REASONS})
+        counts = {f"state_{reason}": self.robot.rejected[reason] for reason in REJECT_REASONS}
+        counts.update({f"pose_{reason}": self.mocap.rejected[reason] for reason in REJECT_REASONS})
         self.link.report.write(**counts)
 
 

@@ -1,10 +1,10 @@
-"""The wire protocol between the workstation, the robot and the motion-capture source (version 1).
+"""The wire protocol between the workstation, the robot and the motion-capture source (version 2, authenticated).
 
 Every message is one UDP datagram, little-endian::
 
-    header   magic b"MNTR" | version u8 | type u8 | payload length u16 | sequence u32 | timestamp f64
+    header   magic b"MNTR" | version u8 (2) | type u8 | payload length u16 | session u64 | sequence u64 | timestamp f64
     payload  (by type, below)
-    trailer  CRC-32 (zlib) of header and payload, u32
+    tag      HMAC-SHA256 of header and payload under the shared key (32 bytes)
 
 ====================  ======  ===========================================================================
 type                  number  payload
@@ -12,31 +12,59 @@ type                  number  payload
 ``COMMAND``           1       8 target motor angles f32 (rad), kp f32, kd f32 (workstation -> robot)
 ``STATE``             2       8 motor angles f32 (rad), 8 motor velocities f32 (rad/s), roll, pitch f32 (rad),
                               roll rate, pitch rate f32 (rad/s), status u32 (:class:`Status` bits), the
-                              sequence of the last command applied u32 (robot -> workstation)
+                              sequence of the last command applied u64 (robot -> workstation)
 ``POSE``              3       x, y, z f64 (m), yaw f64 (rad) of the torso (motion capture -> workstation)
-``ESTOP``             4       none: relax the motors and ignore commands until restarted (workstation -> robot)
-``SUBSCRIBE``         5       none: send your stream to the sender of this message (workstation -> either)
+``ESTOP``             4       none: relax the motors and latch the emergency stop (workstation -> robot)
+``SUBSCRIBE``         5       none: bind this session and stream to it (workstation -> either)
+``HELLO``             6       a fresh random nonce u64; session 0 (workstation -> either)
+``WELCOME``           7       the nonce of the ``HELLO`` it answers u64; session: a fresh one (either -> workstation)
+``CLEAR_ESTOP``       8       none: release a latched emergency stop, sent only on an operator's word (workstation -> robot)
 ====================  ======  ===========================================================================
 
-The sequence numbers of each sender's stream rise by at least one per message; the timestamp is the
-sender's monotonic clock (s). A :class:`MessageChecker` rejects, counts and never returns a message that is
-too short or too long, of another magic or version or type, with a bad checksum, a non-finite value, a
-value out of range, or a sequence number that is not newer than the last one accepted (a replay or a
-reordered datagram).
+**Key.** Both ends hold the same secret key of at least :data:`MIN_KEY_BYTES` bytes (:func:`load_key`: a
+file or an environment variable, never a default). A datagram whose tag does not verify is never acted on;
+the key is the only thing that distinguishes the controller from anyone else on the network.
+
+**Sessions.** A session id is drawn by the robot (or the motion-capture source), never by the workstation:
+the workstation sends ``HELLO`` with a fresh random nonce; the robot answers ``WELCOME`` carrying that nonce
+and a new random 64-bit session id; every later message either way carries that session id and a sequence
+number that grows by at least one per message (64 bits: it never wraps). The robot acts only on the session
+it is bound to (:class:`SessionServer`): the first authenticated message of an offered session binds it, as
+long as the bound session has been idle for longer than the robot's watchdog plus a grace (or comes from the
+same address: the controller itself starting over); anything else is refused as ``not_controller``. A session
+id is never offered twice, so a message recorded before a restart of either end carries a session that is no
+longer known (``wrong_session``), and a restarted robot is reached by the workstation's next ``HELLO`` (it
+sends one after :data:`REHELLO_S` without an accepted message). Per-sender memory is bounded: the robot keeps
+its bound session and the last :data:`MAX_OFFERS` offers, the workstation its session and the last
+:data:`MAX_NONCES` nonces.
+
+A receiver (:class:`SessionServer` on the robot side, :class:`SessionClient` on the workstation's) rejects,
+counts by reason (:data:`REJECT_REASONS`) and never returns a message that is too short or too long, of another
+magic or version or type, with a tag that does not verify, a non-finite value, a value out of range, a session
+that is not its own, or a sequence number that is not newer than the last one accepted in that session (a
+replay or a reordered datagram).
 
 The robot side must: apply each accepted ``COMMAND``'s targets and gains to its motors' PD controllers;
-answer every control period with a ``STATE`` to the sender of the latest command; and, when no command has
-come for ``watchdog_s`` (the *watchdog*), hold the last targets with the motors relaxed (kp = 0, kd kept:
-the robot sinks down slowly), setting :attr:`Status.WATCHDOG` until commands resume.
+answer every control period with a ``STATE`` to the bound controller; when no command has come for
+``watchdog_s`` (the *watchdog*), hold the last targets with the motors relaxed (kp = 0, kd kept: the robot
+sinks down slowly), setting :attr:`Status.WATCHDOG` until commands resume; on ``ESTOP``, relax and refuse
+commands until a ``CLEAR_ESTOP`` from the bound controller, or a restart.
 """
 
 from __future__ import annotations
 
 import enum
+import hashlib
+import hmac
+import itertools
+import math
+import os
+import secrets
+import stat
 import struct
-import zlib
-from collections import Counter
+from collections import Counter, OrderedDict, deque
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -44,15 +72,29 @@ from minitaur_env.backends.base import MotorLimits
 from minitaur_env.robot import GYRO_RANGE_RAD_S, NUM_MOTORS
 
 MAGIC = b"MNTR"
-VERSION = 1
-HEADER = struct.Struct("<4sBBHId")
-TRAILER = struct.Struct("<I")
+VERSION = 2
+HEADER = struct.Struct("<4sBBHQQd")
+TAG_SIZE = hashlib.sha256().digest_size
 #: Gains a command may carry (duty cycle per rad, per rad/s): the paper's are 0.5 and 0.005.
 MAX_KP, MAX_KD = 5.0, 0.5
 #: Motor velocities a state may report (rad/s): beyond the motors' no-load speed.
 MAX_MOTOR_VELOCITY = 200.0
 #: Positions a pose may report (m from the motion-capture origin).
 MAX_POSITION = 100.0
+
+#: The shortest key accepted (bytes): HMAC-SHA256's own block of security.
+MIN_KEY_BYTES = 32
+#: Environment variables :func:`load_key` reads: the path of a key file, or the key itself (hex).
+KEY_FILE_ENV, KEY_ENV = "MINITAUR_LINK_KEY_FILE", "MINITAUR_LINK_KEY"
+#: Offers (sessions sent in a ``WELCOME`` and not yet bound) a :class:`SessionServer` keeps.
+MAX_OFFERS = 8
+#: ``HELLO`` nonces a :class:`SessionClient` waits for an answer to.
+MAX_NONCES = 4
+#: The workstation starts a new session after this long without an accepted message from a peer (s): past the
+#: state timeout (0.2 s), so a stream that is merely late is not interrupted, and soon after a restart.
+REHELLO_S = 0.25
+#: The shortest time between two ``HELLO`` to one peer (s).
+HELLO_INTERVAL_S = 0.1
 
 
 class MessageType(enum.IntEnum):
@@ -61,6 +103,9 @@ class MessageType(enum.IntEnum):
     POSE = 3
     ESTOP = 4
     SUBSCRIBE = 5
+    HELLO = 6
+    WELCOME = 7
+    CLEAR_ESTOP = 8
 
 
 class Status(enum.IntFlag):
@@ -68,39 +113,98 @@ class Status(enum.IntFlag):
 
     OK = 0
     WATCHDOG = 1  # no command within the watchdog timeout: motors relaxed
-    ESTOP = 2  # emergency-stopped: motors relaxed until the robot side is restarted
+    ESTOP = 2  # emergency-stopped: motors relaxed until an authenticated CLEAR_ESTOP or a restart
 
 
 PAYLOADS = {
     MessageType.COMMAND: struct.Struct(f"<{NUM_MOTORS}fff"),
-    MessageType.STATE: struct.Struct(f"<{NUM_MOTORS}f{NUM_MOTORS}fffffII"),
+    MessageType.STATE: struct.Struct(f"<{NUM_MOTORS}f{NUM_MOTORS}fffffIQ"),
     MessageType.POSE: struct.Struct("<dddd"),
     MessageType.ESTOP: struct.Struct("<"),
     MessageType.SUBSCRIBE: struct.Struct("<"),
+    MessageType.HELLO: struct.Struct("<Q"),
+    MessageType.WELCOME: struct.Struct("<Q"),
+    MessageType.CLEAR_ESTOP: struct.Struct("<"),
 }
+_LONGEST = HEADER.size + max(payload.size for payload in PAYLOADS.values()) + TAG_SIZE
 
 
-#: Every reason a :class:`ProtocolError` gives (the counters of :class:`MessageChecker` use them).
+#: Every reason a message is refused (the receivers count them; the control process reports each).
 REJECT_REASONS = (
-    "truncated",
+    "truncated",  # shorter than a header and a tag
     "bad_magic",
     "bad_version",
     "unknown_type",
-    "bad_length",
-    "bad_checksum",
+    "bad_length",  # the length does not match the type
+    "bad_tag",  # not sent under this key, or changed on the way
     "non_finite",
     "out_of_range",
-    "unexpected_type",
-    "stale_sequence",
+    "unexpected_type",  # a type this receiver does not act on
+    "wrong_session",  # no session this receiver knows: from before a restart, or never offered
+    "not_controller",  # authentic, but another controller holds the robot (or another address sent it)
+    "stale_sequence",  # replayed or reordered
+    "unsolicited",  # a WELCOME answering no HELLO of ours
+    "unknown_sender",  # a datagram from neither the robot's nor the motion capture's address (workstation)
+    "estopped",  # a command while the robot is emergency-stopped (robot side)
 )
 
 
 class ProtocolError(ValueError):
-    """A message that must not be acted on; ``reason`` names the check it failed."""
+    """A message that must not be acted on; ``reason`` (one of :data:`REJECT_REASONS`) names the check it failed."""
 
     def __init__(self, reason: str, detail: str = "") -> None:
         super().__init__(f"{reason}: {detail}" if detail else reason)
         self.reason = reason
+
+
+class LinkKeyError(ValueError):
+    """No usable key for the link: none configured, unreadable, too short or readable by others."""
+
+
+def check_key(key: bytes, where: str = "the key") -> bytes:
+    """``key`` if it is bytes of at least :data:`MIN_KEY_BYTES`, else :class:`LinkKeyError` naming ``where``."""
+    if not isinstance(key, bytes):
+        raise LinkKeyError(f"{where} must be bytes, got {type(key).__name__}")
+    if len(key) < MIN_KEY_BYTES:
+        raise LinkKeyError(f"{where} has {len(key)} bytes; the link needs at least {MIN_KEY_BYTES}")
+    return key
+
+
+def load_key(key_file: str | os.PathLike | None = None, environ: dict[str, str] | None = None) -> bytes:
+    """The link's shared key: from ``key_file``, else the file named by ``$MINITAUR_LINK_KEY_FILE``, else
+    ``$MINITAUR_LINK_KEY``. A key file holds the key as hex (whitespace ignored) and must not be readable by
+    group or others (as ssh insists for its keys); ``$MINITAUR_LINK_KEY`` holds it as hex. There is no default.
+
+    Make one with ``python -c "import secrets; print(secrets.token_hex(32))" > link.key; chmod 600 link.key``.
+
+    :raises LinkKeyError: no key in any of those places, or one that is unreadable or shorter than 32 bytes
+    """
+    environ = os.environ if environ is None else environ
+    if key_file is None and environ.get(KEY_FILE_ENV):
+        key_file = environ[KEY_FILE_ENV]
+    if key_file is not None:
+        path = Path(key_file)
+        try:
+            mode = path.stat().st_mode
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as error:
+            raise LinkKeyError(f"cannot read the link key file {str(path)!r}: {error}") from None
+        if mode & (stat.S_IRWXG | stat.S_IRWXO):
+            raise LinkKeyError(f"the link key file {str(path)!r} is readable by others (mode {mode & 0o777:o}): chmod 600 it")
+        return check_key(_from_hex(text, f"the link key file {str(path)!r}"), f"the link key file {str(path)!r}")
+    if environ.get(KEY_ENV):
+        return check_key(_from_hex(environ[KEY_ENV], f"${KEY_ENV}"), f"${KEY_ENV}")
+    raise LinkKeyError(
+        f"no key for the robot link: looked for a key_file argument, ${KEY_FILE_ENV} and ${KEY_ENV} "
+        "(see README: 'The real robot: the hardware backend')"
+    )
+
+
+def _from_hex(text: str, where: str) -> bytes:
+    try:
+        return bytes.fromhex("".join(text.split()))
+    except ValueError:
+        raise LinkKeyError(f"{where} must hold the key as hex digits") from None
 
 
 @dataclass(frozen=True)
@@ -130,17 +234,22 @@ class Pose:
     yaw: float
 
 
+Body = Command | State | Pose | int | None
+
+
 @dataclass(frozen=True)
 class Message:
-    """An accepted message: its type, sequence number, sender timestamp and body (``None`` for ESTOP, SUBSCRIBE)."""
+    """An accepted message: its type, session, sequence number, sender timestamp and body (the nonce for HELLO
+    and WELCOME, ``None`` for ESTOP, SUBSCRIBE and CLEAR_ESTOP)."""
 
     type: MessageType
+    session: int
     sequence: int
     timestamp: float
-    body: Command | State | Pose | None
+    body: Body
 
 
-def _values(body: Command | State | Pose | None) -> tuple:
+def _values(body: Body) -> tuple:
     if isinstance(body, Command):
         return (*body.targets, body.kp, body.kd)
     if isinstance(body, State):
@@ -156,24 +265,34 @@ def _values(body: Command | State | Pose | None) -> tuple:
         )
     if isinstance(body, Pose):
         return (body.x, body.y, body.z, body.yaw)
+    if isinstance(body, int):
+        return (body,)
     return ()
 
 
-def encode(kind: MessageType, sequence: int, timestamp: float, body: Command | State | Pose | None = None) -> bytes:
-    """One datagram. Encoding checks nothing beyond what ``struct`` does: :class:`MessageChecker` is the gate."""
+def _tag(key: bytes, data: bytes) -> bytes:
+    return hmac.new(key, data, hashlib.sha256).digest()
+
+
+def encode(key: bytes, kind: MessageType, session: int, sequence: int, timestamp: float, body: Body = None) -> bytes:
+    """One datagram, tagged under ``key``. Encoding checks nothing beyond what ``struct`` does: the receivers are
+    the gate."""
     payload = PAYLOADS[kind].pack(*_values(body))
-    head = HEADER.pack(MAGIC, VERSION, int(kind), len(payload), sequence & 0xFFFFFFFF, timestamp)
-    return head + payload + TRAILER.pack(zlib.crc32(head + payload))
+    signed = HEADER.pack(MAGIC, VERSION, int(kind), len(payload), session, sequence, timestamp) + payload
+    return signed + _tag(key, signed)
 
 
-def decode(data: bytes) -> Message:
-    """Parse and check one datagram without stream state (see :class:`MessageChecker` for sequences).
+def decode(key: bytes, data: bytes) -> Message:
+    """Parse, authenticate and check one datagram without session state (see :class:`SessionServer`,
+    :class:`SessionClient`).
 
-    :raises ProtocolError: for any message that must not be acted on
+    :raises ProtocolError: for any message that must not be acted on, and for nothing else
     """
-    if len(data) < HEADER.size + TRAILER.size:
+    if len(data) < HEADER.size + TAG_SIZE:
         raise ProtocolError("truncated", f"{len(data)} bytes")
-    magic, version, kind, length, sequence, timestamp = HEADER.unpack_from(data)
+    if len(data) > _LONGEST:
+        raise ProtocolError("bad_length", f"{len(data)} bytes")
+    magic, version, kind, length, session, sequence, timestamp = HEADER.unpack_from(data)
     if magic != MAGIC:
         raise ProtocolError("bad_magic", repr(magic))
     if version != VERSION:
@@ -183,21 +302,22 @@ def decode(data: bytes) -> Message:
     except ValueError:
         raise ProtocolError("unknown_type", str(kind)) from None
     payload = PAYLOADS[kind]
-    if length != payload.size or len(data) != HEADER.size + payload.size + TRAILER.size:
+    if length != payload.size or len(data) != HEADER.size + payload.size + TAG_SIZE:
         raise ProtocolError("bad_length", f"{len(data)} bytes for a {kind.name}")
-    (checksum,) = TRAILER.unpack_from(data, HEADER.size + payload.size)
-    if checksum != zlib.crc32(data[: HEADER.size + payload.size]):
-        raise ProtocolError("bad_checksum")
-    if not np.isfinite(timestamp):
+    signed = data[: HEADER.size + payload.size]
+    if not hmac.compare_digest(data[len(signed) :], _tag(key, signed)):
+        raise ProtocolError("bad_tag")
+    if not math.isfinite(timestamp):
         raise ProtocolError("non_finite", "timestamp")
     values = payload.unpack_from(data, HEADER.size)
-    floats = np.array(values[:-2] if kind == MessageType.STATE else values, dtype=np.float64)
-    if not np.all(np.isfinite(floats)):
-        raise ProtocolError("non_finite", kind.name)
-    return Message(kind, sequence, timestamp, _body(kind, values))
+    if kind in (MessageType.COMMAND, MessageType.STATE, MessageType.POSE):
+        floats = np.array(values[:-2] if kind == MessageType.STATE else values, dtype=np.float64)
+        if not np.all(np.isfinite(floats)):
+            raise ProtocolError("non_finite", kind.name)
+    return Message(kind, session, sequence, timestamp, _body(kind, values))
 
 
-def _body(kind: MessageType, values: tuple) -> Command | State | Pose | None:
+def _body(kind: MessageType, values: tuple) -> Body:
     n = NUM_MOTORS
     if kind == MessageType.COMMAND:
         targets = np.array(values[:n])
@@ -236,33 +356,175 @@ def _body(kind: MessageType, values: tuple) -> Command | State | Pose | None:
         if max(abs(x), abs(y), abs(z)) > MAX_POSITION or abs(yaw) > np.pi + 1e-6:
             raise ProtocolError("out_of_range", f"pose {values}")
         return Pose(float(x), float(y), float(z), float(yaw))
+    if kind in (MessageType.HELLO, MessageType.WELCOME):
+        return int(values[0])
     return None
 
 
-class MessageChecker:
-    """The gate of one receiving socket: decodes, checks sequences per sender, counts what it rejects.
+def _fresh_id(taken) -> int:
+    """A random 64-bit id, never 0 (HELLO's session) and not one in ``taken``."""
+    while True:
+        value = secrets.randbits(64)
+        if value and value not in taken:
+            return value
 
-    :param accept: the message types this receiver acts on; any other is rejected as ``unexpected_type``
-    """
 
-    def __init__(self, accept: tuple[MessageType, ...]) -> None:
-        self.accept = tuple(accept)
+class _Receiver:
+    def __init__(self, key: bytes, accept: tuple[MessageType, ...]) -> None:
+        self.key = check_key(key)
+        self.accept = frozenset(accept)
         self.rejected: Counter[str] = Counter()
         self.accepted = 0
-        self._last_sequence: dict[tuple[object, MessageType], int] = {}
+        self._sequence = itertools.count(1)
 
-    def check(self, data: bytes, sender: object = None) -> Message | None:
-        """The message, or ``None`` (counted in :attr:`rejected` by reason) if it must not be acted on."""
+    def _decode(self, data: bytes) -> Message:
+        message = decode(self.key, data)
+        if message.type not in self.accept:
+            raise ProtocolError("unexpected_type", message.type.name)
+        return message
+
+    def _encode(self, kind: MessageType, session: int, body: Body, now: float) -> bytes:
+        return encode(self.key, kind, session, next(self._sequence), now, body)
+
+
+class SessionServer(_Receiver):
+    """The robot's (or the motion-capture source's) gate: answers ``HELLO``, binds one controller, counts refusals.
+
+    :param key: the shared key
+    :param accept: the message types acted on besides ``HELLO``
+    :param idle_s: a bound session silent for longer than this (the watchdog plus a grace) may be replaced by
+        another controller's
+    :param unbound: types accepted from an offered session without binding it (``ESTOP``: anyone who holds the
+        key may stop the robot, none may take it over while its controller is active)
+    :param max_offers: offers kept (the oldest is forgotten first)
+    """
+
+    def __init__(
+        self,
+        key: bytes,
+        accept: tuple[MessageType, ...],
+        idle_s: float,
+        unbound: tuple[MessageType, ...] = (),
+        max_offers: int = MAX_OFFERS,
+    ) -> None:
+        super().__init__(key, (*accept, MessageType.HELLO))
+        if not idle_s > 0:
+            raise ValueError(f"idle_s must be positive, got {idle_s!r}")
+        self.idle_s, self.unbound, self.max_offers = float(idle_s), frozenset(unbound), int(max_offers)
+        self.session: int | None = None
+        self.client: tuple[str, int] | None = None  # the bound controller's address
+        self.hellos = 0
+        self._last_sequence = 0
+        self._last_heard = -math.inf
+        self._offers: OrderedDict[int, list] = OrderedDict()  # session -> [address, last sequence]
+
+    @property
+    def offers(self) -> int:
+        """Offered sessions not yet bound (at most ``max_offers``)."""
+        return len(self._offers)
+
+    def active(self, now: float) -> bool:
+        """Whether a controller is bound and was heard from within ``idle_s``."""
+        return self.session is not None and now - self._last_heard <= self.idle_s
+
+    def check(self, data: bytes, sender: tuple[str, int], now: float) -> Message | None:
+        """The message, or ``None`` (counted in :attr:`rejected` by reason) if it must not be acted on. An
+        accepted ``HELLO`` is to be answered with :meth:`welcome`."""
         try:
-            message = decode(data)
-            if message.type not in self.accept:
-                raise ProtocolError("unexpected_type", message.type.name)
-            key = (sender, message.type)
-            if key in self._last_sequence and message.sequence <= self._last_sequence[key]:
-                raise ProtocolError("stale_sequence", f"{message.sequence} after {self._last_sequence[key]}")
+            message = self._decode(data)
+            if message.type == MessageType.HELLO:
+                self.hellos += 1
+            elif message.session == self.session and self.session is not None:
+                if sender != self.client:
+                    raise ProtocolError("not_controller", f"session of {self.client}, sent from {sender}")
+                if message.sequence <= self._last_sequence:
+                    raise ProtocolError("stale_sequence", f"{message.sequence} after {self._last_sequence}")
+                self._last_sequence, self._last_heard = message.sequence, now
+            elif message.session in self._offers:
+                address, last = self._offers[message.session]
+                if sender != address:
+                    raise ProtocolError("not_controller", f"offered to {address}, sent from {sender}")
+                if message.sequence <= last:
+                    raise ProtocolError("stale_sequence", f"{message.sequence} after {last}")
+                if message.type in self.unbound:
+                    self._offers[message.session][1] = message.sequence
+                elif self.active(now) and sender != self.client:
+                    raise ProtocolError("not_controller", f"{self.client} holds the session")
+                else:  # free, idle, or the controller itself starting over: bind
+                    del self._offers[message.session]
+                    self.session, self.client = message.session, sender
+                    self._last_sequence, self._last_heard = message.sequence, now
+            else:
+                raise ProtocolError("wrong_session", f"{message.session:#x}")
         except ProtocolError as error:
             self.rejected[error.reason] += 1
             return None
-        self._last_sequence[key] = message.sequence
+        self.accepted += 1
+        return message
+
+    def welcome(self, hello: Message, sender: tuple[str, int], now: float) -> bytes:
+        """The answer to an accepted ``HELLO``: a ``WELCOME`` offering a fresh session to ``sender``."""
+        session = _fresh_id({self.session, *self._offers})
+        self._offers[session] = [sender, 0]
+        while len(self._offers) > self.max_offers:
+            self._offers.popitem(last=False)
+        return self._encode(MessageType.WELCOME, session, hello.body, now)
+
+    def encode(self, kind: MessageType, body: Body, now: float) -> bytes | None:
+        """A message to the bound controller (``None`` while none is bound)."""
+        return None if self.session is None else self._encode(kind, self.session, body, now)
+
+
+class SessionClient(_Receiver):
+    """The workstation's gate for one peer (the robot, or the motion capture): opens sessions, checks what comes.
+
+    :param key: the shared key
+    :param accept: the message types acted on besides ``WELCOME``
+    """
+
+    def __init__(self, key: bytes, accept: tuple[MessageType, ...]) -> None:
+        super().__init__(key, (*accept, MessageType.WELCOME))
+        self.session: int | None = None
+        self.last_heard = -math.inf  # when a message was last accepted
+        self.last_hello = -math.inf
+        self._last_sequence = 0
+        self._nonces: deque[int] = deque(maxlen=MAX_NONCES)
+
+    def needs_hello(self, now: float) -> bool:
+        """Whether to open a (new) session: none yet, or nothing accepted for :data:`REHELLO_S` (the peer may
+        have restarted), and no ``HELLO`` within :data:`HELLO_INTERVAL_S`."""
+        return (self.session is None or now - self.last_heard > REHELLO_S) and now - self.last_hello >= HELLO_INTERVAL_S
+
+    def hello(self, now: float) -> bytes:
+        """A ``HELLO`` with a fresh nonce (the current session stays in use until a ``WELCOME`` answers it)."""
+        nonce = secrets.randbits(64)
+        self._nonces.append(nonce)
+        self.last_hello = now
+        return self._encode(MessageType.HELLO, 0, nonce, now)
+
+    def encode(self, kind: MessageType, body: Body, now: float) -> bytes | None:
+        """A message in the current session (``None`` while there is none)."""
+        return None if self.session is None else self._encode(kind, self.session, body, now)
+
+    def check(self, data: bytes, now: float) -> Message | None:
+        """The message, or ``None`` (counted in :attr:`rejected` by reason) if it must not be acted on. An
+        accepted ``WELCOME`` makes its session the current one."""
+        try:
+            message = self._decode(data)
+            if message.type == MessageType.WELCOME:
+                if message.body not in self._nonces:
+                    raise ProtocolError("unsolicited", "a WELCOME answering no HELLO of ours")
+                self._nonces.clear()  # one answer opens the session; later ones are late answers
+                self.session, self._last_sequence = message.session, message.sequence
+            elif self.session is None or message.session != self.session:
+                raise ProtocolError("wrong_session", f"{message.session:#x}")
+            elif message.sequence <= self._last_sequence:
+                raise ProtocolError("stale_sequence", f"{message.sequence} after {self._last_sequence}")
+            else:
+                self._last_sequence = message.sequence
+        except ProtocolError as error:
+            self.rejected[error.reason] += 1
+            return None
+        self.last_heard = now
         self.accepted += 1
         return message
