@@ -19,7 +19,10 @@ class HumanEffort:
     :param task_switches: resets at which the scheduler changed the task
     :param stand_up_time_s: time spent by the stand-up controller (s)
     :param manual_reset_time_s: time spent on manual resets (s)
-    :param link_losses: episodes ended because the robot's state or pose went stale (hardware)
+    :param link_losses: episodes ended because the robot's state or pose went stale or it was emergency-stopped,
+        and resets interrupted by one (hardware)
+    :param link_restore_time_s: time an operator took to restore a link lost between episodes, or to clear an
+        emergency stop (s, hardware)
     """
 
     falls: int = 0
@@ -33,6 +36,7 @@ class HumanEffort:
     stand_up_time_s: float = 0.0
     manual_reset_time_s: float = 0.0
     link_losses: int = 0
+    link_restore_time_s: float = 0.0
 
     @property
     def manual_resets(self) -> int:

@@ -23,6 +23,8 @@ from minitaur_env.terrain import get_terrain
 from minitaur_env.workspace import Workspace, workspace_size
 
 BACKENDS = ("sim", "hardware")
+#: Times a reset asks the operator to restore a lost link before it gives up.
+MAX_LINK_RESTORES = 3
 # Per control step: 8 motor angles, IMU roll, pitch, roll rate, pitch rate, the 8 numbers of the previous action.
 FRAME_SIZE = NUM_MOTORS + 4 + NUM_MOTORS
 _FRAME_HIGH = np.concatenate(
@@ -91,8 +93,10 @@ class MinitaurRealEnv(gym.Env):
     - ``backend``: ``"sim"`` (PyBullet, default) or ``"hardware"`` (the real robot over the network:
       :class:`~minitaur_env.backends.hardware.HardwareBackend`, configured by ``backend_options``).
     - ``backend_options``: keyword arguments of the hardware backend (``robot_address``, ``pose_address``,
-      ``operator``, timeouts); only with ``backend="hardware"``. A lost link (stale state or pose, emergency
-      stop) ends the episode as ``truncated`` with ``info["truncation_reason"]`` naming it.
+      ``operator``, ``key_file``, timeouts); only with ``backend="hardware"``. A lost link (stale state or pose,
+      emergency stop) ends the episode as ``truncated`` with ``info["truncation_reason"]`` naming it; one lost
+      during a reset is counted (``link_losses``) and the operator hook is asked to restore it (or to clear the
+      emergency stop), up to 3 times, the time they took charged to ``link_restore_time_s``.
     - ``terrain``: ``"flat"``, ``"mattress"`` (soft gel foam, 4 cm) or ``"doormat"`` (rubber, 1.5 cm crevices).
     - ``workspace``: (length along x, width along y) in m, or a preset of the paper: ``"small"`` (1.2 x 0.8),
       ``"medium"`` (2.0 x 1.4), ``"large"`` (5.0 x 2.0, the default); ``workspace_center``.
@@ -244,10 +248,9 @@ class MinitaurRealEnv(gym.Env):
         if seed is not None and self._started and self._backend_kind == "sim":  # the real world cannot be rebuilt
             self._backend.close()
             self._make_backend()
-        reset_info = self._recover() if self._started else {"reset_kind": "start", "reset_time_s": 0.0}
+        reset_info, state = self._recover_through_link_losses()
         self._started = True
 
-        state = self._backend.read_state()
         switched = False
         if self._tasks is not None:  # the scheduler picks the task after the robot has been stood up or carried back
             # a robot that walks on from the last episode is still moving: its band is the one that stopped it
@@ -391,6 +394,28 @@ class MinitaurRealEnv(gym.Env):
         return None
 
     # --- Between episodes: the robot stays where it is, unless it must not --------------------------------------
+
+    def _recover_through_link_losses(self) -> tuple[dict[str, Any], RobotState]:
+        """:meth:`_recover` (or, at the start, nothing) and the state after it; a link lost meanwhile (a stall, a
+        stale reading, an emergency stop) is counted and the operator asked to restore it, and the reset begins
+        again, at most ``MAX_LINK_RESTORES`` times: a reset never ends training for a lost link that a person
+        can restore."""
+        restores, restore_time = 0, 0.0
+        while True:
+            try:
+                reset_info = self._recover() if self._started else {"reset_kind": "start", "reset_time_s": 0.0}
+                state = self._backend.read_state()
+                break
+            except LinkLost as lost:
+                self.human_effort.link_losses += 1
+                if restores == MAX_LINK_RESTORES:
+                    raise RuntimeError(f"the link to the robot stayed lost after {restores} restorations: {lost}") from lost
+                restores += 1
+                spent = self._backend.restore_link(lost)  # raises without an operator hook, as a manual reset does
+                self.human_effort.link_restore_time_s += spent
+                restore_time += spent
+        reset_info["reset_time_s"] += restore_time
+        return {**reset_info, "link_restores": restores, "link_restore_time_s": restore_time}, state
 
     def _recover(self) -> dict[str, Any]:
         """Stand the robot up if it has fallen, and have a person bring it back if it must; count both."""

@@ -7,9 +7,11 @@ import hmac
 import os
 import re
 import secrets
+import select
 import socket
 import subprocess
 import sys
+import threading
 import time
 
 import gymnasium as gym
@@ -17,7 +19,7 @@ import numpy as np
 import pytest
 
 import minitaur_env  # noqa: F401
-from minitaur_env.backends.hardware import HardwareBackend
+from minitaur_env.backends.hardware import HardwareBackend, LinkLost, local_address_toward
 from minitaur_env.hardware.emulator import NetworkFaults, RobotEmulator
 from minitaur_env.hardware.protocol import (
     KEY_ENV,
@@ -364,7 +366,8 @@ def process_running(pid: int) -> bool:
 @pytest.mark.realtime
 def test_the_watchdog_relaxes_the_robot_when_commands_stop(emulator):
     emu = emulator(watchdog_s=0.1)
-    backend = HardwareBackend(emu.robot_address, emu.pose_address)
+    backend = HardwareBackend(emu.robot_address, emu.pose_address, bind_address="127.0.0.2")  # loopback's other address
+    assert emu.commands.client[0] == "127.0.0.2"  # the control process listens where it was told, not everywhere
     for _ in range(10):
         backend.apply_motor_targets(STAND)
         backend.advance()
@@ -375,17 +378,211 @@ def test_the_watchdog_relaxes_the_robot_when_commands_stop(emulator):
 
 
 @pytest.mark.realtime
-def test_the_emergency_stop_relaxes_the_robot_and_refuses_commands(emulator):
+def test_the_emergency_stop_needs_the_key_and_is_cleared_only_by_the_operator(emulator, link_key):
     emu = emulator()
     env = hardware_env(emu)
+    backend = env.unwrapped.backend
     env.reset()
     env.step(np.zeros(8, dtype=np.float32))
-    env.unwrapped.backend.emergency_stop()
+    outsider, insider = Peer(secrets.token_bytes(32), emu.robot_address), Peer(link_key, emu.robot_address)
+    outsider.raw(encode(outsider.client.key, MessageType.ESTOP, emu.commands.session, 10**9, 0.0))
+    wait_for(lambda: emu.commands.rejected["bad_tag"] == 1)
+    assert emu.commands.rejected == {"bad_tag": 1} and not emu.status & Status.ESTOP  # no key, no stop
+
+    backend.emergency_stop()
     wait_for(lambda: emu.status & Status.ESTOP and emu.robot.motor_model.kp == 0.0)
     assert emu.status & Status.ESTOP and emu.robot.motor_model.kp == 0.0
     _, _, terminated, truncated, info = env.step(np.zeros(8, dtype=np.float32))
     assert truncated and info["truncation_reason"] == "estop"
+    outsider.raw(encode(outsider.client.key, MessageType.CLEAR_ESTOP, emu.commands.session, 10**9 + 1, 0.0))
+    insider.connect()  # a second key holder: it may stop the robot, not release it
+    insider.send(MessageType.CLEAR_ESTOP)
+    wait_for(lambda: emu.commands.rejected == {"bad_tag": 2, "not_controller": 1})
+    assert emu.commands.rejected == {"bad_tag": 2, "not_controller": 1} and emu.status & Status.ESTOP  # latched
+
+    with pytest.raises(RuntimeError, match="operator hook"):  # nobody to ask: the reset says so
+        env.reset()
+    assert env.unwrapped.human_effort.link_losses == 2 and emu.status & Status.ESTOP
+    requests = []
+    backend.operator = requests.append  # the operator confirms at once
+    _, info = env.reset()
+    assert len(requests) == 1 and requests[0].startswith("the robot is emergency-stopped")
+    assert info["link_restores"] == 1 and info["human_effort"]["link_losses"] == 3
+    assert not emu.status & Status.ESTOP and not backend.estopped
+    for _ in range(10):
+        _, _, terminated, truncated, info = env.step(np.zeros(8, dtype=np.float32))
+        assert not truncated, info.get("truncation_reason")
+    wait_for(lambda: emu.robot.motor_model.kp == 0.5)
+    assert emu.robot.motor_model.kp == 0.5  # commanded again
+    outsider.close()
+    insider.close()
     env.close()
+
+
+def link_lost(backend: HardwareBackend) -> bool:
+    """Whether the backend's reading is stale now."""
+    try:
+        backend.read_state()
+    except LinkLost:
+        return True
+    return False
+
+
+class Relay:
+    """A man in the middle on loopback between the backend and the robot: it forwards both ways and records every
+    datagram the backend sends, as anyone on the robot's network could."""
+
+    def __init__(self, target: tuple[str, int]) -> None:
+        self.target, self.recorded, self._controller = target, [], None
+        self.front, self.back = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+        for sock in (self.front, self.back):
+            sock.bind(("127.0.0.1", 0))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._forward, daemon=True)
+        self._thread.start()
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.front.getsockname()
+
+    def _forward(self) -> None:
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.front, self.back], [], [], 0.01)
+            for sock in ready:
+                try:
+                    data, sender = sock.recvfrom(2048)
+                except OSError:  # the robot's port is closed (a restart): ICMP says so
+                    continue
+                if sock is self.front:
+                    self._controller = sender
+                    self.recorded.append(data)
+                    self.back.sendto(data, self.target)
+                elif self._controller is not None:
+                    self.front.sendto(data, self._controller)
+
+    def replay(self, data: bytes) -> None:
+        """Send ``data`` to the robot from the address the robot knows the controller by."""
+        self.back.sendto(data, self.target)
+
+    def recorded_of(self, *kinds: MessageType) -> list[bytes]:
+        return [data for data in self.recorded if data[5] in kinds]  # byte 5: the type
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.front.close()
+        self.back.close()
+
+
+@pytest.fixture
+def relay():
+    """A :class:`Relay` to a target, factory style; closed after the test."""
+    made = []
+    yield lambda target: made.append(Relay(target)) or made[-1]
+    for each in made:
+        each.close()
+
+
+@pytest.mark.realtime
+def test_an_outsider_cannot_use_the_link_while_the_controller_works(emulator, relay, link_key):
+    emu = emulator()
+    middle = relay(emu.robot_address)
+    options = dict(robot_address=middle.address, pose_address=emu.pose_address)
+    env = gym.make("MinitaurReal-v0", backend="hardware", backend_options=options, episode_duration_s=1.0)
+    env.reset()
+    recorded = middle.recorded_of(MessageType.COMMAND, MessageType.SUBSCRIBE)
+    assert recorded, "the relay recorded nothing of the controller's"
+    wrong_key = secrets.token_bytes(32)
+    outsider, insider = Peer(wrong_key, emu.robot_address), Peer(link_key, emu.robot_address)
+    insider.connect()  # a second key holder, once the controller has bound the robot
+    stiff = Command(np.zeros(8), 5.0, 0.5)
+    gains, sent = [], 0
+    for step in range(60):
+        session = emu.commands.session
+        outsider.raw(encode(wrong_key, MessageType.COMMAND, session, 10**9 + 2 * step, 0.0, stiff))  # bad_tag
+        outsider.raw(encode(wrong_key, MessageType.ESTOP, session, 10**9 + 2 * step + 1, 0.0))  # bad_tag
+        outsider.raw(b"MNTR\x01" + bytes(60))  # the old protocol's: bad_version
+        outsider.raw(recorded[step % len(recorded)])  # a replay from elsewhere: not_controller
+        middle.replay(recorded[step % len(recorded)])  # from the controller's own address: stale_sequence
+        insider.send(MessageType.COMMAND, stiff)  # authentic, but not the controller: not_controller
+        sent += 1
+        _, _, terminated, truncated, info = env.step(np.zeros(8, dtype=np.float32))
+        gains.append(emu.robot.motor_model.kp)
+        if terminated or truncated:
+            break
+    assert info["truncation_reason"] == "time_limit" and step == 49  # the controller worked throughout
+    assert set(gains) <= {0.0, 0.5} and gains[-1] == 0.5  # its gains (or relaxed, between episodes), never 5
+    expected = {"bad_tag": 2 * sent, "bad_version": sent, "not_controller": 2 * sent, "stale_sequence": sent}
+    wait_for(lambda: emu.commands.rejected == expected)
+    assert emu.commands.rejected == expected and not emu.status & Status.ESTOP
+    backend = env.unwrapped.backend
+    assert backend.states.rejected.total() == 0 and backend.poses.rejected.total() == 0
+
+    env.close()  # the controller leaves; the recordings go on being replayed
+    left = time.monotonic()
+    while time.monotonic() - left < 0.5:
+        for datagram in recorded:
+            middle.replay(datagram)
+            outsider.raw(datagram)
+        time.sleep(0.02)
+    assert emu.status & Status.WATCHDOG and emu.robot.motor_model.kp == 0.0  # relaxed, not held stiff
+    outsider.close()
+    insider.close()
+
+
+@pytest.mark.realtime
+def test_a_robot_restart_between_episodes_asks_the_operator_and_training_goes_on(emulator, relay):
+    emu = emulator()
+    ports = dict(robot_port=emu.robot_address[1], pose_port=emu.pose_address[1])
+    middle = relay(emu.robot_address)
+    requests, restarted = [], []
+
+    def operator(request):  # the person restarts the robot
+        requests.append(request)
+        restarted.append(emulator(**ports))
+
+    options = dict(robot_address=middle.address, pose_address=emu.pose_address, operator=operator)
+    env = gym.make("MinitaurReal-v0", backend="hardware", backend_options=options, episode_duration_s=0.3)
+    env.reset()
+    for _ in range(15):
+        env.step(np.zeros(8, dtype=np.float32))
+    old_boot = middle.recorded_of(MessageType.COMMAND, MessageType.SUBSCRIBE)
+    emu.stop()  # the robot goes down between episodes
+    wait_for(lambda: link_lost(env.unwrapped.backend))
+    assert link_lost(env.unwrapped.backend)
+    _, info = env.reset()  # SB3's automatic reset: no traceback, the operator asked, the reset goes on
+    assert len(requests) == 1 and requests[0].startswith("the link to the robot is lost (stale_state")
+    assert info["link_restores"] == 1 and info["link_restore_time_s"] > 0
+    assert info["human_effort"]["link_losses"] == 1 and info["human_effort"]["link_restore_time_s"] > 0
+    for _ in range(15):
+        _, _, terminated, truncated, info = env.step(np.zeros(8, dtype=np.float32))
+    assert truncated and info["truncation_reason"] == "time_limit"  # the restarted robot took over, no lockout
+    robot = restarted[0]
+    before = robot.commands.rejected["wrong_session"]  # the controller's own, sent before its next HELLO
+    assert set(robot.commands.rejected) <= {"wrong_session"}
+    for datagram in old_boot:
+        middle.replay(datagram)  # the old boot's sessions: unknown to the new one
+    wait_for(lambda: robot.commands.rejected["wrong_session"] == before + len(old_boot))
+    assert robot.commands.rejected == {"wrong_session": before + len(old_boot)}
+    env.close()
+
+
+@pytest.mark.realtime
+def test_a_link_that_stays_lost_ends_the_reset_after_bounded_restorations(emulator):
+    emu = emulator()
+    requests = []
+    env = hardware_env(emu, operator=requests.append, connect_timeout_s=0.3, episode_duration_s=0.3)
+    env.reset()
+    emu.stop()  # and nobody brings it back
+    wait_for(lambda: link_lost(env.unwrapped.backend))
+    with pytest.raises(RuntimeError, match="stayed lost after 3 restorations"):
+        env.reset()
+    assert len(requests) == 3 and env.unwrapped.human_effort.link_losses == 4
+    env.close()
+
+
+def test_the_control_process_listens_on_the_interface_toward_the_robot():
+    assert local_address_toward(("127.0.0.1", 9870)) == "127.0.0.1"
 
 
 @pytest.mark.realtime

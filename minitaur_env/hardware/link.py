@@ -198,7 +198,9 @@ class ControlLoop:
         self.socket.bind((config.bind_address, 0))
         self.robot = SessionClient(config.key, accept=(MessageType.STATE,))
         self.mocap = SessionClient(config.key, accept=(MessageType.POSE,))
-        self.sent: dict[int, float] = {}  # command sequence -> send time, for the round trip
+        self.sent: dict[int, float] = {}  # command sequence -> send time, for the round trip (in sending order)
+        self.round_trip = float("nan")
+        self.answered = 0  # the newest command a state has echoed
         self.errors = np.frombuffer(link.errors, dtype=np.float64)
         self.ticks = self.deadline_misses = self.errors_written = 0
         self.sent_number, self.awaited = 0, 0
@@ -315,6 +317,9 @@ class ControlLoop:
             if message is None:
                 self.report_rejects()
             elif message.type == MessageType.WELCOME:
+                # A new session (the robot may have restarted): round trips count from its commands only.
+                self.sent.clear()
+                self.answered, self.round_trip = 0, float("nan")
                 self.send(MessageType.SUBSCRIBE)  # binds the new session at once
             else:
                 self.take_state(message.body, now)
@@ -336,7 +341,6 @@ class ControlLoop:
     def take_state(self, state, now: float) -> None:
         if self.clearing > max(self.cleared, self.clear_failed) and self.clear_ticks and not state.status & Status.ESTOP:
             self.cleared = self.clearing
-        sent = self.sent.get(state.command_sequence)
         self.link.report.write(
             state_received=now,
             motor_angles=state.motor_angles,
@@ -344,12 +348,28 @@ class ControlLoop:
             imu=(state.roll, state.pitch, state.roll_rate, state.pitch_rate),
             status=state.status,
             command_sequence=state.command_sequence,
-            # Clocks of two machines do not compare; a round trip on this one does.
-            round_trip=now - sent if sent is not None else float("nan"),
+            round_trip=self.measure_round_trip(state.command_sequence, now),
             states_accepted=self.robot.accepted,
             cleared=self.cleared,
         )
         self.link.notify()
+
+    def measure_round_trip(self, echoed: int, now: float) -> float:
+        """The round trip a state shows (clocks of two machines do not compare; a round trip on this one does).
+        While a newer command than the one it echoes is on its way, at least the time since the first of those
+        was sent; otherwise the time the echoed command took to be answered the first time (a robot answering
+        the same command for long, as while nothing is sent during an emergency stop or a manual reset, is not
+        late for it)."""
+        newer = None
+        for sequence in reversed(self.sent):  # the newest first: a state echoes one of the last few
+            if sequence <= echoed:
+                break
+            newer = sequence
+        if newer is not None:
+            return now - self.sent[newer]
+        if echoed > self.answered and echoed in self.sent:
+            self.answered, self.round_trip = echoed, now - self.sent[echoed]
+        return self.round_trip
 
     def report_rejects(self) -> None:
         counts = {f"state_{reason}": self.robot.rejected[reason] for reason in REJECT_REASONS}

@@ -23,6 +23,7 @@ EFFORT_COUNTERS = [
     "stand_up_time_s",
     "manual_reset_time_s",
     "reset_time_s",
+    "link_restore_time_s",
 ]
 #: Columns of the episode table (``episodes.csv``), one row per finished episode.
 EPISODE_COLUMNS = [
