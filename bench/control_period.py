@@ -6,7 +6,7 @@ schedule: first for ``--steps`` control steps of a policy with no learning, then
 ``SafeSAC.learn`` with 2 gradient steps per control step (256-256 networks, batch 256), in the same run.
 The goal: p99 at most 2 ms with learning on. On a virtual machine the host's steal stalls every loop
 inside it, so each phase's ticks are also split by the share of CPU time the host took in the same 0.25 s
-window.
+window. The emulator and the backend share a fresh random link key, in a file of a temporary folder.
 
 Usage::
 
@@ -17,10 +17,13 @@ from __future__ import annotations
 
 import argparse
 import re
+import secrets
 import subprocess
 import sys
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -30,8 +33,16 @@ import minitaur_env  # noqa: F401
 from sb3_safe import SafeSAC
 
 
-def start_emulator() -> tuple[subprocess.Popen, tuple[str, int], tuple[str, int]]:
-    command = [sys.executable, "-m", "minitaur_env.emulator", "--robot-port", "0", "--pose-port", "0"]
+def write_key(folder: Path) -> Path:
+    """A fresh random link key in ``folder`` (mode 600): the bench's robot and backend hold it, nobody else."""
+    path = folder / "link.key"
+    path.touch(mode=0o600)
+    path.write_text(secrets.token_hex(32))
+    return path
+
+
+def start_emulator(key_file: Path) -> tuple[subprocess.Popen, tuple[str, int], tuple[str, int]]:
+    command = [sys.executable, "-m", "minitaur_env.emulator", "--key-file", str(key_file), "--robot-port", "0", "--pose-port", "0"]
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     for line in process.stdout:
         found = re.findall(r"udp://([\d.]+):(\d+)", line)
@@ -121,9 +132,11 @@ def main() -> None:
     args = parser.parse_args()
     th.set_num_threads(args.threads)
 
-    emulator, robot, pose = start_emulator()
+    folder = tempfile.TemporaryDirectory()
+    key_file = write_key(Path(folder.name))
+    emulator, robot, pose = start_emulator(key_file)
     try:
-        options = dict(robot_address=robot, pose_address=pose, realtime=not args.no_realtime)
+        options = dict(robot_address=robot, pose_address=pose, realtime=not args.no_realtime, key_file=key_file)
         env = gym.make("MinitaurReal-v0", backend="hardware", backend_options=options, episode_duration_s=3600.0)
         backend = env.unwrapped.backend
         obs, _ = env.reset(seed=0)
@@ -143,6 +156,7 @@ def main() -> None:
     finally:
         emulator.terminate()
         emulator.wait(timeout=10)
+        folder.cleanup()
 
 
 if __name__ == "__main__":

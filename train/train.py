@@ -44,6 +44,7 @@ from stable_baselines3.common.logger import configure
 
 import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
 from minitaur_env.backends.hardware import terminal_operator
+from minitaur_env.hardware.protocol import load_key
 from minitaur_env.scheduler import task_set
 from minitaur_env.terrain import TERRAINS
 from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace
@@ -64,6 +65,9 @@ class TrainConfig:
     (see the README): at reward scale 1 a step's reward (a few mm) is lost beside SAC's entropy bonus; the drift
     cost and the band that widens with the outward speed keep a fast two-task robot from leaving the workspace
     by a long side.
+
+    ``key_file`` (hardware) names the file of the link's shared key; ``None``: ``$MINITAUR_LINK_KEY_FILE`` or
+    ``$MINITAUR_LINK_KEY`` (the README's hardware section). The key itself is never stored in ``config.json``.
     """
 
     algo: str = "safe_sac"
@@ -89,6 +93,7 @@ class TrainConfig:
     backend: str = "sim"
     robot_address: str = "127.0.0.1:9870"
     pose_address: str = "127.0.0.1:9871"
+    key_file: str | None = None
 
     def __post_init__(self) -> None:
         self.net_arch = tuple(self.net_arch)
@@ -123,6 +128,8 @@ class TrainConfig:
             raise ValueError(f"eval_every needs a second robot: use it in sim only, got eval_every={self.eval_every!r}")
         for name in ("robot_address", "pose_address"):
             _address(getattr(self, name), name)
+        if self.backend == "hardware":
+            load_key(self.key_file)  # no key, an unreadable or a short one: say so now, not after the setup
         if not self.net_arch or min(self.net_arch) < 1:
             raise ValueError(f"net_arch must be positive layer sizes, got {self.net_arch!r}")
 
@@ -143,7 +150,8 @@ class TrainConfig:
                 backend_options=dict(
                     robot_address=_address(self.robot_address, "robot_address"),
                     pose_address=_address(self.pose_address, "pose_address"),
-                    operator=terminal_operator,  # manual resets: a prompt in this terminal
+                    operator=terminal_operator,  # manual resets, lost links: a prompt in this terminal
+                    key_file=self.key_file,
                 ),
             )
         return dict(
@@ -422,6 +430,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
     add("--backend", choices=["sim", "hardware"], default=defaults.backend, help="hardware: the real robot (README)")
     add("--robot-address", default=defaults.robot_address, help="host:port of the robot (hardware)")
     add("--pose-address", default=defaults.pose_address, help="host:port of the motion-capture source (hardware)")
+    add("--key-file", default=defaults.key_file, help="the link's key (hardware); default: $MINITAUR_LINK_KEY_FILE or $MINITAUR_LINK_KEY")
     add("--out", type=Path, default=Path("runs"), help="folder of the run folders")
     add("--resume", action="store_true", help="continue the run from its checkpoint")
     add("--no-progress-bar", action="store_true")
