@@ -428,6 +428,29 @@ def link_lost(backend: HardwareBackend) -> bool:
     return False
 
 
+@pytest.mark.realtime
+def test_the_robot_latches_an_emergency_stop_until_its_controller_clears_it(emulator, link_key):
+    emu = emulator()
+    controller = Peer(link_key, emu.robot_address)
+    controller.connect()
+    controller.send(MessageType.COMMAND, Command(STAND, 0.5, 0.005))
+    controller.send(MessageType.ESTOP)
+    wait_for(lambda: emu.status & Status.ESTOP)
+    lean = np.r_[STAND[:7], 2.0]
+    for _ in range(3):
+        controller.send(MessageType.COMMAND, Command(lean, 0.5, 0.005))
+    wait_for(lambda: emu.ignored["estopped"] == 3)
+    assert emu.ignored == {"estopped": 3} and emu.status & Status.ESTOP  # refused, and still stopped
+    assert emu.robot.motor_model.kp == 0.0 and not np.allclose(emu.robot.motor_targets, lean)
+    controller.send(MessageType.CLEAR_ESTOP)
+    wait_for(lambda: not emu.status & Status.ESTOP)
+    controller.send(MessageType.COMMAND, Command(lean, 0.5, 0.005))
+    wait_for(lambda: np.allclose(emu.robot.motor_targets, lean, rtol=1e-6))
+    np.testing.assert_allclose(emu.robot.motor_targets, lean, rtol=1e-6)  # commanded again
+    assert emu.commands.rejected.total() == 0
+    controller.close()
+
+
 class Relay:
     """A man in the middle on loopback between the backend and the robot: it forwards both ways and records every
     datagram the backend sends, as anyone on the robot's network could."""

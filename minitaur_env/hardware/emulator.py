@@ -121,7 +121,7 @@ class RobotEmulator:
             unbound=(MessageType.ESTOP,),  # whoever holds the key may stop the robot
         )
         self.subscriptions = SessionServer(key, accept=(MessageType.SUBSCRIBE,), idle_s=idle_s)
-        self.ignored: Counter[str] = Counter()  # authentic commands not acted on ("estopped")
+        self.ignored: Counter[str] = Counter()  # accepted commands not acted on: "estopped" (the stop is latched)
         self.status = Status.OK
         self.periods = 0
         self._command: Command | None = None

@@ -145,7 +145,6 @@ REJECT_REASONS = (
     "stale_sequence",  # replayed or reordered
     "unsolicited",  # a WELCOME answering no HELLO of ours
     "unknown_sender",  # a datagram from neither the robot's nor the motion capture's address (workstation)
-    "estopped",  # a command while the robot is emergency-stopped (robot side)
 )
 
 
