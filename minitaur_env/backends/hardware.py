@@ -354,7 +354,8 @@ class HardwareBackend(RobotBackend):
         cleared with :meth:`clear_emergency_stop`), then wait up to ``connect_timeout_s`` for a fresh reading;
         the time it took.
 
-        :raises RuntimeError: without an operator hook, or when the control process has exited
+        :raises RuntimeError: without an operator hook, or when the control process has exited (never
+            :class:`LinkLost`: a link still lost is for the caller's next read to find)
         """
         if self.operator is None:
             raise RuntimeError(
@@ -368,7 +369,10 @@ class HardwareBackend(RobotBackend):
             self.operator(
                 f"the robot is emergency-stopped ({lost}): make it safe, then confirm to clear the emergency stop"
             )
-            self.clear_emergency_stop()
+            try:
+                self.clear_emergency_stop()
+            except LinkLost:
+                pass  # not confirmed (yet): the reset's next try finds the robot stopped and asks again
         else:
             self.operator(
                 f"the link to the robot is lost ({lost}): check the robot, the network and the motion capture, "
