@@ -203,9 +203,7 @@ def keyword_names(function: Callable[..., Any]) -> tuple[str, ...]:
     return tuple(name for name, parameter in inspect.signature(function).parameters.items() if parameter.kind in kinds)
 
 
-def options(
-    name: str, value: Any, known: Iterable[str], reserved: Mapping[str, str] | None = None
-) -> dict[str, Any]:
+def options(name: str, value: Any, known: Iterable[str], reserved: Mapping[str, str] | None = None) -> dict[str, Any]:
     """``value`` (``None`` or a mapping) as a dict whose keys are all ``known``.
 
     :param name: the argument's name (``"backend_options"``)

@@ -229,7 +229,9 @@ def test_unknown_backend_options_list_every_argument_of_the_hardware_backend():
     with pytest.raises(ValueError) as raised:
         gym.make("MinitaurReal-v0", backend="hardware", backend_options={"nonsense": 1})
     known = re.search(r"known: (.*)$", str(raised.value)).group(1).split(", ")
-    arguments = [name for name in inspect.signature(HardwareBackend).parameters if name not in ("kp", "kd", "control_period_s")]
+    arguments = [
+        name for name in inspect.signature(HardwareBackend).parameters if name not in ("kp", "kd", "control_period_s")
+    ]
     assert known == arguments and "connect_timeout_s" in known
 
 

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import os
 import re
+import secrets
+import select
 import socket
-import struct
 import subprocess
 import sys
 import threading
@@ -18,13 +21,18 @@ import numpy as np
 import pytest
 
 import minitaur_env  # noqa: F401
-from minitaur_env.backends.hardware import HardwareBackend
+from minitaur_env.backends.hardware import HardwareBackend, LinkLost, local_address_toward
 from minitaur_env.hardware.emulator import NetworkFaults, RobotEmulator
 from minitaur_env.hardware.protocol import (
+    KEY_ENV,
+    KEY_FILE_ENV,
+    TAG_SIZE,
     Command,
-    MessageChecker,
     MessageType,
     Pose,
+    ProtocolError,
+    SessionClient,
+    SessionServer,
     State,
     Status,
     decode,
@@ -32,6 +40,21 @@ from minitaur_env.hardware.protocol import (
 )
 
 STAND = np.full(8, np.pi / 2)
+#: The key of the tests that need no emulator (each emulator test gets its own: the ``link_key`` fixture).
+KEY = secrets.token_bytes(32)
+
+
+@pytest.fixture(autouse=True)
+def link_key(tmp_path, monkeypatch) -> bytes:
+    """A fresh random key for each test, in a file (mode 600) named by ``$MINITAUR_LINK_KEY_FILE``: every emulator
+    (thread or process) and backend the test makes holds it, and nothing else does."""
+    key = secrets.token_bytes(32)
+    path = tmp_path / "link.key"
+    path.write_text(key.hex())
+    path.chmod(0o600)
+    monkeypatch.setenv(KEY_FILE_ENV, str(path))
+    monkeypatch.delenv(KEY_ENV, raising=False)
+    return key
 
 
 def hardware_backend(emu, **kwargs) -> HardwareBackend:
@@ -46,9 +69,20 @@ class EmulatorAddresses(NamedTuple):
 
 @pytest.fixture
 def emulator_process():
-    """``python -m minitaur_env.emulator`` in its own process, as a robot would be: its robot and pose addresses."""
+    """``python -m minitaur_env.emulator`` in its own process, as a robot would be: its robot and pose addresses
+    (the key: the test's, through ``$MINITAUR_LINK_KEY_FILE``)."""
     process = subprocess.Popen(
-        [sys.executable, "-m", "minitaur_env.emulator", "--robot-port", "0", "--pose-port", "0"],
+        [
+            sys.executable,
+            "-m",
+            "minitaur_env.emulator",
+            "--key-file",
+            os.environ[KEY_FILE_ENV],
+            "--robot-port",
+            "0",
+            "--pose-port",
+            "0",
+        ],
         stdout=subprocess.PIPE,
         stderr=subprocess.DEVNULL,
         text=True,
@@ -64,11 +98,12 @@ def emulator_process():
 
 
 @pytest.fixture
-def emulator():
-    """An emulated robot, factory style: ``emulator(faults=..., watchdog_s=...)``."""
+def emulator(link_key):
+    """An emulated robot holding the test's key, factory style: ``emulator(faults=..., watchdog_s=...)``."""
     made = []
 
     def _make(**kwargs):
+        kwargs.setdefault("key", link_key)
         made.append(RobotEmulator(**kwargs).start())
         return made[-1]
 
@@ -86,87 +121,142 @@ def wait_for(condition, timeout_s: float = 5.0) -> None:
 
 
 def hardware_env(emu, **kwargs):
+    """``MinitaurReal-v0`` on ``emu`` (the key: the test's, through ``$MINITAUR_LINK_KEY_FILE``); ``operator`` and
+    ``connect_timeout_s`` go to the backend."""
     options = dict(robot_address=emu.robot_address, pose_address=emu.pose_address, operator=kwargs.pop("operator", None))
+    if "connect_timeout_s" in kwargs:
+        options["connect_timeout_s"] = kwargs.pop("connect_timeout_s")
     return gym.make("MinitaurReal-v0", backend="hardware", backend_options=options, **kwargs)
+
+
+class Peer:
+    """A workstation of the test's own on loopback: a socket and a :class:`SessionClient` for one port of the
+    robot. With the right key it is a second controller; with another, an outsider."""
+
+    def __init__(self, key: bytes, address: tuple[str, int]) -> None:
+        self.address, self.client = address, SessionClient(key, accept=(MessageType.STATE, MessageType.POSE))
+        self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.socket.bind(("127.0.0.1", 0))
+        self.socket.settimeout(0.01)
+
+    def send(self, kind: MessageType, body=None) -> None:
+        now = time.monotonic()
+        data = self.client.hello(now) if kind == MessageType.HELLO else self.client.encode(kind, body, now)
+        assert data is not None, "no session: connect() first"
+        self.socket.sendto(data, self.address)
+
+    def raw(self, data: bytes) -> None:
+        self.socket.sendto(data, self.address)
+
+    def receive(self, timeout_s: float = 0.2) -> int:
+        """Take in what comes for ``timeout_s``; the number of messages accepted."""
+        before, deadline = self.client.accepted, time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                data, _ = self.socket.recvfrom(2048)
+            except socket.timeout:
+                continue
+            self.client.check(data, time.monotonic())
+        return self.client.accepted - before
+
+    def connect(self, timeout_s: float = 5.0) -> None:
+        """HELLO until a WELCOME opens a session."""
+        deadline = time.monotonic() + timeout_s
+        while self.client.session is None and time.monotonic() < deadline:
+            self.send(MessageType.HELLO)
+            self.receive(0.1)
+        assert self.client.session is not None, "no WELCOME"
+
+    def close(self) -> None:
+        self.socket.close()
+
+
+def _retagged(data: bytes, key: bytes = KEY) -> bytes:
+    """``data`` with its tag made valid again under ``key`` (an insider's malformed message)."""
+    return data[:-TAG_SIZE] + hmac.new(key, data[:-TAG_SIZE], hashlib.sha256).digest()
 
 
 # --- Protocol ---------------------------------------------------------------------------------------------------------
 
 
 def test_every_message_type_survives_the_wire():
-    state = State(np.arange(8.0), -np.arange(8.0), 0.1, -0.2, 1.5, -2.5, Status.WATCHDOG, 41)
+    state = State(np.arange(8.0), -np.arange(8.0), 0.1, -0.2, 1.5, -2.5, Status.WATCHDOG, 2**40 + 1)
     for kind, body in [
         (MessageType.COMMAND, Command(STAND, 0.5, 0.005)),
         (MessageType.STATE, state),
         (MessageType.POSE, Pose(1.0, -2.0, 0.15, 3.0)),
         (MessageType.ESTOP, None),
+        (MessageType.HELLO, 2**63 + 5),
+        (MessageType.CLEAR_ESTOP, None),
     ]:
-        message = decode(encode(kind, 7, 12.5, body))
-        assert (message.type, message.sequence, message.timestamp) == (kind, 7, 12.5)
-        if body is not None:
+        message = decode(KEY, encode(KEY, kind, 2**64 - 1, 2**64 - 2, 12.5, body))
+        assert (message.type, message.session, message.sequence, message.timestamp) == (kind, 2**64 - 1, 2**64 - 2, 12.5)
+        if isinstance(body, int):
+            assert message.body == body
+        elif body is not None:
             for field, value in vars(body).items():
                 np.testing.assert_allclose(getattr(message.body, field), value, rtol=1e-6)
 
 
-def _with_fixed_checksum(data: bytes) -> bytes:
-    import zlib
-
-    return data[:-4] + struct.pack("<I", zlib.crc32(data[:-4]))
+def _command(targets=STAND, kp=0.5, timestamp=0.0) -> bytes:
+    return encode(KEY, MessageType.COMMAND, 7, 1, timestamp, Command(np.asarray(targets, dtype=float), kp, 0.0))
 
 
 @pytest.mark.parametrize(
     ("reason", "datagram"),
     [
-        ("truncated", encode(MessageType.COMMAND, 1, 0.0, Command(STAND, 0.5, 0.0))[:10]),
-        ("bad_length", encode(MessageType.COMMAND, 1, 0.0, Command(STAND, 0.5, 0.0))[:-5]),
-        ("bad_magic", _with_fixed_checksum(b"XXXX" + encode(MessageType.ESTOP, 1, 0.0)[4:])),
-        (
-            "bad_version",
-            _with_fixed_checksum(encode(MessageType.ESTOP, 1, 0.0)[:4] + b"\x09" + encode(MessageType.ESTOP, 1, 0.0)[5:]),
-        ),
-        ("bad_checksum", encode(MessageType.COMMAND, 1, 0.0, Command(STAND, 0.5, 0.0))[:-1] + b"\x00"),
-        ("non_finite", encode(MessageType.COMMAND, 1, 0.0, Command(np.r_[STAND[:7], np.nan], 0.5, 0.0))),
-        ("non_finite", encode(MessageType.COMMAND, 1, float("inf"), Command(STAND, 0.5, 0.0))),
-        ("out_of_range", encode(MessageType.COMMAND, 1, 0.0, Command(np.r_[STAND[:7], 9.0], 0.5, 0.0))),
-        ("out_of_range", encode(MessageType.COMMAND, 1, 0.0, Command(STAND, 50.0, 0.0))),
-        ("unexpected_type", encode(MessageType.POSE, 1, 0.0, Pose(0.0, 0.0, 0.1, 0.0))),
+        ("truncated", _command()[:10]),
+        ("bad_length", _command()[:-5]),
+        ("bad_length", _command() + b"\x00" * 100),
+        ("bad_magic", _retagged(b"XXXX" + _command()[4:])),
+        ("bad_version", _retagged(_command()[:4] + b"\x01" + _command()[5:])),
+        ("unknown_type", _retagged(_command()[:5] + b"\x63" + _command()[6:])),
+        ("bad_tag", _command()[:-1] + bytes([_command()[-1] ^ 1])),
+        ("bad_tag", encode(secrets.token_bytes(32), MessageType.COMMAND, 7, 1, 0.0, Command(STAND, 0.5, 0.0))),
+        ("non_finite", _command(np.r_[STAND[:7], np.nan])),
+        ("non_finite", _command(timestamp=float("inf"))),
+        ("out_of_range", _command(np.r_[STAND[:7], 9.0])),
+        ("out_of_range", _command(kp=50.0)),
     ],
 )
-def test_malformed_messages_are_rejected_and_counted_by_reason(reason, datagram):
-    checker = MessageChecker(accept=(MessageType.COMMAND, MessageType.ESTOP))
-    assert checker.check(datagram, "robot") is None
-    assert checker.rejected == {reason: 1} and checker.accepted == 0
+def test_malformed_messages_are_rejected_by_reason(reason, datagram):
+    with pytest.raises(ProtocolError) as rejected:
+        decode(KEY, datagram)
+    assert rejected.value.reason == reason
 
 
-def test_replayed_and_reordered_messages_are_rejected():
-    checker = MessageChecker(accept=(MessageType.COMMAND,))
-    first, second = (encode(MessageType.COMMAND, n, 0.0, Command(STAND, 0.5, 0.0)) for n in (5, 6))
-    assert checker.check(first, "a") is not None and checker.check(second, "a") is not None
-    assert checker.check(second, "a") is None and checker.check(first, "a") is None  # replayed, then reordered
-    assert checker.check(first, "b") is not None  # another sender has its own sequence
-    assert checker.rejected == {"stale_sequence": 2} and checker.accepted == 3
+def test_a_receiver_counts_what_it_does_not_act_on():
+    server = SessionServer(KEY, accept=(MessageType.COMMAND,), idle_s=1.0)
+    pose = encode(KEY, MessageType.POSE, 0, 1, 0.0, Pose(0.0, 0.0, 0.1, 0.0))
+    assert server.check(pose, ("127.0.0.1", 1), 0.0) is None and server.check(_command()[:-1], ("127.0.0.1", 1), 0.0) is None
+    assert server.rejected == {"unexpected_type": 1, "bad_length": 1} and server.accepted == 0
 
 
 @pytest.mark.realtime
-def test_the_emulated_robot_never_acts_on_a_bad_command(emulator):
+def test_the_emulated_robot_never_acts_on_a_bad_command(emulator, link_key):
     emu = emulator()
-    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    good = encode(MessageType.COMMAND, 1, 0.0, Command(STAND, 0.5, 0.005))
+    controller = Peer(link_key, emu.robot_address)
+    controller.connect()
+    controller.send(MessageType.COMMAND, Command(STAND, 0.5, 0.005))
+    wait_for(lambda: emu.commands.session is not None)  # the command bound the session
+    good = controller.client.encode(MessageType.COMMAND, Command(STAND, 0.5, 0.005), 0.0)
     bad = [
-        encode(MessageType.COMMAND, 2, 0.0, Command(np.full(8, np.nan), 0.5, 0.005)),
-        encode(MessageType.COMMAND, 3, 0.0, Command(np.full(8, 7.0), 0.5, 0.005)),
-        good[:-3],
-        good,  # a replay of sequence 1
+        controller.client.encode(MessageType.COMMAND, Command(np.full(8, np.nan), 0.5, 0.005), 0.0),
+        controller.client.encode(MessageType.COMMAND, Command(np.full(8, 7.0), 0.5, 0.005), 0.0),
+        controller.client.encode(MessageType.COMMAND, Command(np.zeros(8), 5.0, 0.005), 0.0)[:-3],
+        encode(
+            secrets.token_bytes(32), MessageType.COMMAND, controller.client.session, 10**6, 0.0, Command(np.zeros(8), 5.0, 0.0)
+        ),
     ]
-    sender.sendto(good, emu.robot_address)
-    wait_for(lambda: emu.commands.accepted == 1)  # so that the last of the bad ones is a replay of an accepted one
-    assert emu.commands.accepted == 1
-    for datagram in bad:
-        sender.sendto(datagram, emu.robot_address)
-    wait_for(lambda: emu.commands.rejected.total() == len(bad))  # the emulator's thread takes them in at its pace
-    sender.close()
-    assert emu.commands.accepted == 1
-    assert emu.commands.rejected == {"non_finite": 1, "out_of_range": 1, "bad_length": 1, "stale_sequence": 1}
+    accepted = emu.commands.accepted
+    controller.raw(good)
+    wait_for(lambda: emu.commands.accepted == accepted + 1)
+    for datagram in [*bad, good]:  # good again: a replay
+        controller.raw(datagram)
+    wait_for(lambda: emu.commands.rejected.total() == len(bad) + 1)  # the emulator's thread takes them in at its pace
+    controller.close()
+    assert emu.commands.accepted == accepted + 1
+    assert emu.commands.rejected == {"non_finite": 1, "out_of_range": 1, "bad_length": 1, "bad_tag": 1, "stale_sequence": 1}
     np.testing.assert_allclose(emu.robot.motor_targets, STAND, rtol=1e-6)  # the good command, sent as f32
 
 
@@ -398,7 +488,8 @@ def test_a_script_with_no_main_guard_drives_the_hardware_backend(emulator, tmp_p
 @pytest.mark.realtime
 def test_the_watchdog_relaxes_the_robot_when_commands_stop(emulator):
     emu = emulator(watchdog_s=0.1)
-    backend = hardware_backend(emu)
+    backend = hardware_backend(emu, bind_address="127.0.0.2")  # loopback's other address
+    assert emu.commands.client[0] == "127.0.0.2"  # the control process listens where it was told, not everywhere
     backend.apply_motor_targets(STAND)
     backend.advance()  # from now on the control process sends these targets every tick
     wait_for(lambda: emu.robot.motor_model.kp == 0.5 and not emu.status & Status.WATCHDOG)
@@ -409,17 +500,234 @@ def test_the_watchdog_relaxes_the_robot_when_commands_stop(emulator):
 
 
 @pytest.mark.realtime
-def test_the_emergency_stop_relaxes_the_robot_and_refuses_commands(emulator):
+def test_the_emergency_stop_needs_the_key_and_is_cleared_only_by_the_operator(emulator, link_key):
     emu = emulator()
     env = hardware_env(emu)
+    backend = env.unwrapped.backend
     env.reset()
     env.step(np.zeros(8, dtype=np.float32))
-    env.unwrapped.backend.emergency_stop()
+    outsider, insider = Peer(secrets.token_bytes(32), emu.robot_address), Peer(link_key, emu.robot_address)
+    outsider.raw(encode(outsider.client.key, MessageType.ESTOP, emu.commands.session, 10**9, 0.0))
+    wait_for(lambda: emu.commands.rejected["bad_tag"] == 1)
+    assert emu.commands.rejected == {"bad_tag": 1} and not emu.status & Status.ESTOP  # no key, no stop
+
+    backend.emergency_stop()
     wait_for(lambda: emu.status & Status.ESTOP and emu.robot.motor_model.kp == 0.0)
     assert emu.status & Status.ESTOP and emu.robot.motor_model.kp == 0.0
     _, _, terminated, truncated, info = env.step(np.zeros(8, dtype=np.float32))
     assert truncated and info["truncation_reason"] == "estop"
+    outsider.raw(encode(outsider.client.key, MessageType.CLEAR_ESTOP, emu.commands.session, 10**9 + 1, 0.0))
+    insider.connect()  # a second key holder: it may stop the robot, not release it
+    insider.send(MessageType.CLEAR_ESTOP)
+    wait_for(lambda: emu.commands.rejected == {"bad_tag": 2, "not_controller": 1})
+    assert emu.commands.rejected == {"bad_tag": 2, "not_controller": 1} and emu.status & Status.ESTOP  # latched
+
+    with pytest.raises(RuntimeError, match="operator hook"):  # nobody to ask: the reset says so
+        env.reset()
+    assert env.unwrapped.human_effort.link_losses == 2 and emu.status & Status.ESTOP
+    requests = []
+    backend.operator = requests.append  # the operator confirms at once
+    _, info = env.reset()
+    assert len(requests) == 1 and requests[0].startswith("the robot is emergency-stopped")
+    assert info["link_restores"] == 1 and info["human_effort"]["link_losses"] == 3
+    assert not emu.status & Status.ESTOP and not backend.estopped
+    for _ in range(10):
+        _, _, terminated, truncated, info = env.step(np.zeros(8, dtype=np.float32))
+        assert not truncated, info.get("truncation_reason")
+    wait_for(lambda: emu.robot.motor_model.kp == 0.5)
+    assert emu.robot.motor_model.kp == 0.5  # commanded again
+    outsider.close()
+    insider.close()
     env.close()
+
+
+def link_lost(backend: HardwareBackend) -> bool:
+    """Whether the backend's reading is stale now."""
+    try:
+        backend.read_state()
+    except LinkLost:
+        return True
+    return False
+
+
+@pytest.mark.realtime
+def test_the_robot_latches_an_emergency_stop_until_its_controller_clears_it(emulator, link_key):
+    emu = emulator()
+    controller = Peer(link_key, emu.robot_address)
+    controller.connect()
+    controller.send(MessageType.COMMAND, Command(STAND, 0.5, 0.005))
+    controller.send(MessageType.ESTOP)
+    wait_for(lambda: emu.status & Status.ESTOP)
+    lean = np.r_[STAND[:7], 2.0]
+    for _ in range(3):
+        controller.send(MessageType.COMMAND, Command(lean, 0.5, 0.005))
+    wait_for(lambda: emu.ignored["estopped"] == 3)
+    assert emu.ignored == {"estopped": 3} and emu.status & Status.ESTOP  # refused, and still stopped
+    assert emu.robot.motor_model.kp == 0.0 and not np.allclose(emu.robot.motor_targets, lean)
+    controller.send(MessageType.CLEAR_ESTOP)
+    wait_for(lambda: not emu.status & Status.ESTOP)
+    controller.send(MessageType.COMMAND, Command(lean, 0.5, 0.005))
+    wait_for(lambda: np.allclose(emu.robot.motor_targets, lean, rtol=1e-6))
+    np.testing.assert_allclose(emu.robot.motor_targets, lean, rtol=1e-6)  # commanded again
+    assert emu.commands.rejected.total() == 0
+    controller.close()
+
+
+class Relay:
+    """A man in the middle on loopback between the backend and the robot: it forwards both ways and records every
+    datagram the backend sends, as anyone on the robot's network could."""
+
+    def __init__(self, target: tuple[str, int]) -> None:
+        self.target, self.recorded, self._controller = target, [], None
+        self.front, self.back = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+        for sock in (self.front, self.back):
+            sock.bind(("127.0.0.1", 0))
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._forward, daemon=True)
+        self._thread.start()
+
+    @property
+    def address(self) -> tuple[str, int]:
+        return self.front.getsockname()
+
+    def _forward(self) -> None:
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.front, self.back], [], [], 0.01)
+            for sock in ready:
+                try:
+                    data, sender = sock.recvfrom(2048)
+                except OSError:  # the robot's port is closed (a restart): ICMP says so
+                    continue
+                if sock is self.front:
+                    self._controller = sender
+                    self.recorded.append(data)
+                    self.back.sendto(data, self.target)
+                elif self._controller is not None:
+                    self.front.sendto(data, self._controller)
+
+    def replay(self, data: bytes) -> None:
+        """Send ``data`` to the robot from the address the robot knows the controller by."""
+        self.back.sendto(data, self.target)
+
+    def recorded_of(self, *kinds: MessageType) -> list[bytes]:
+        return [data for data in self.recorded if data[5] in kinds]  # byte 5: the type
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self.front.close()
+        self.back.close()
+
+
+@pytest.fixture
+def relay():
+    """A :class:`Relay` to a target, factory style; closed after the test."""
+    made = []
+    yield lambda target: made.append(Relay(target)) or made[-1]
+    for each in made:
+        each.close()
+
+
+@pytest.mark.realtime
+def test_an_outsider_cannot_use_the_link_while_the_controller_works(emulator, relay, link_key):
+    emu = emulator()
+    middle = relay(emu.robot_address)
+    options = dict(robot_address=middle.address, pose_address=emu.pose_address)
+    env = gym.make("MinitaurReal-v0", backend="hardware", backend_options=options, episode_duration_s=1.0)
+    env.reset()
+    recorded = middle.recorded_of(MessageType.COMMAND, MessageType.SUBSCRIBE)
+    assert recorded, "the relay recorded nothing of the controller's"
+    wrong_key = secrets.token_bytes(32)
+    outsider, insider = Peer(wrong_key, emu.robot_address), Peer(link_key, emu.robot_address)
+    insider.connect()  # a second key holder, once the controller has bound the robot
+    stiff = Command(np.zeros(8), 5.0, 0.5)
+    gains, sent = [], 0
+    for step in range(60):
+        session = emu.commands.session
+        outsider.raw(encode(wrong_key, MessageType.COMMAND, session, 10**9 + 2 * step, 0.0, stiff))  # bad_tag
+        outsider.raw(encode(wrong_key, MessageType.ESTOP, session, 10**9 + 2 * step + 1, 0.0))  # bad_tag
+        outsider.raw(b"MNTR\x01" + bytes(60))  # the old protocol's: bad_version
+        outsider.raw(recorded[step % len(recorded)])  # a replay from elsewhere: not_controller
+        middle.replay(recorded[step % len(recorded)])  # from the controller's own address: stale_sequence
+        insider.send(MessageType.COMMAND, stiff)  # authentic, but not the controller: not_controller
+        sent += 1
+        _, _, terminated, truncated, info = env.step(np.zeros(8, dtype=np.float32))
+        gains.append(emu.robot.motor_model.kp)
+        if terminated or truncated:
+            break
+    assert info["truncation_reason"] == "time_limit" and step == 49  # the controller worked throughout
+    assert set(gains) <= {0.0, 0.5} and gains[-1] == 0.5  # its gains (or relaxed, between episodes), never 5
+    expected = {"bad_tag": 2 * sent, "bad_version": sent, "not_controller": 2 * sent, "stale_sequence": sent}
+    wait_for(lambda: emu.commands.rejected == expected)
+    assert emu.commands.rejected == expected and not emu.status & Status.ESTOP
+    backend = env.unwrapped.backend
+    assert backend.states.rejected.total() == 0 and backend.poses.rejected.total() == 0
+
+    env.close()  # the controller leaves; the recordings go on being replayed
+    left = time.monotonic()
+    while time.monotonic() - left < 0.5:
+        for datagram in recorded:
+            middle.replay(datagram)
+            outsider.raw(datagram)
+        time.sleep(0.02)
+    assert emu.status & Status.WATCHDOG and emu.robot.motor_model.kp == 0.0  # relaxed, not held stiff
+    outsider.close()
+    insider.close()
+
+
+@pytest.mark.realtime
+def test_a_robot_restart_between_episodes_asks_the_operator_and_training_goes_on(emulator, relay):
+    emu = emulator()
+    ports = dict(robot_port=emu.robot_address[1], pose_port=emu.pose_address[1])
+    middle = relay(emu.robot_address)
+    requests, restarted = [], []
+
+    def operator(request):  # the person restarts the robot
+        requests.append(request)
+        restarted.append(emulator(**ports))
+
+    options = dict(robot_address=middle.address, pose_address=emu.pose_address, operator=operator)
+    env = gym.make("MinitaurReal-v0", backend="hardware", backend_options=options, episode_duration_s=0.3)
+    env.reset()
+    for _ in range(15):
+        env.step(np.zeros(8, dtype=np.float32))
+    old_boot = middle.recorded_of(MessageType.COMMAND, MessageType.SUBSCRIBE)
+    emu.stop()  # the robot goes down between episodes
+    wait_for(lambda: link_lost(env.unwrapped.backend))
+    assert link_lost(env.unwrapped.backend)
+    _, info = env.reset()  # SB3's automatic reset: no traceback, the operator asked, the reset goes on
+    assert len(requests) == 1 and requests[0].startswith("the link to the robot is lost (stale_state")
+    assert info["link_restores"] == 1 and info["link_restore_time_s"] > 0
+    assert info["human_effort"]["link_losses"] == 1 and info["human_effort"]["link_restore_time_s"] > 0
+    for _ in range(15):
+        _, _, terminated, truncated, info = env.step(np.zeros(8, dtype=np.float32))
+    assert truncated and info["truncation_reason"] == "time_limit"  # the restarted robot took over, no lockout
+    robot = restarted[0]
+    before = robot.commands.rejected["wrong_session"]  # the controller's own, sent before its next HELLO
+    assert set(robot.commands.rejected) <= {"wrong_session"}
+    for datagram in old_boot:
+        middle.replay(datagram)  # the old boot's sessions: unknown to the new one
+    wait_for(lambda: robot.commands.rejected["wrong_session"] == before + len(old_boot))
+    assert robot.commands.rejected == {"wrong_session": before + len(old_boot)}
+    env.close()
+
+
+@pytest.mark.realtime
+def test_a_link_that_stays_lost_ends_the_reset_after_bounded_restorations(emulator):
+    emu = emulator()
+    requests = []
+    env = hardware_env(emu, operator=requests.append, connect_timeout_s=0.3, episode_duration_s=0.3)
+    env.reset()
+    emu.stop()  # and nobody brings it back
+    wait_for(lambda: link_lost(env.unwrapped.backend))
+    with pytest.raises(RuntimeError, match="stayed lost after 3 restorations"):
+        env.reset()
+    assert len(requests) == 3 and env.unwrapped.human_effort.link_losses == 4
+    env.close()
+
+
+def test_the_control_process_listens_on_the_interface_toward_the_robot():
+    assert local_address_toward(("127.0.0.1", 9870)) == "127.0.0.1"
 
 
 @pytest.mark.realtime
