@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
+import json
 from collections import deque
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -209,6 +212,7 @@ class MinitaurRealEnv(gym.Env):
 
         self.human_effort = HumanEffort()
         self._started = False
+        self._resuming = False  # restore_resume_state() was called: the first reset continues a checkpointed run
         self._history: deque[np.ndarray] = deque(maxlen=history_length)
         self._steps = 0
         self._velocity = np.zeros(2)  # the torso's horizontal velocity over the last control step (m/s, world)
@@ -244,12 +248,12 @@ class MinitaurRealEnv(gym.Env):
         if seed is not None and self._started and self._backend_kind == "sim":  # the real world cannot be rebuilt
             self._backend.close()
             self._make_backend()
-        reset_info = self._recover() if self._started else {"reset_kind": "start", "reset_time_s": 0.0}
+        reset_info = self._recover() if self._started else self._first_reset_info()
         self._started = True
 
         state = self._backend.read_state()
         switched = False
-        if self._tasks is not None:  # the scheduler picks the task after the robot has been stood up or carried back
+        if self._tasks is not None and reset_info["reset_kind"] != "resume":  # the scheduler picks the task after the robot has been stood up or carried back
             # a robot that walks on from the last episode is still moving: its band is the one that stopped it
             velocity = self._velocity if reset_info["reset_kind"] == "continue" else np.zeros(2)
             goal = self._workspace.scheduling_goal(state.position, velocity)
@@ -416,6 +420,62 @@ class MinitaurRealEnv(gym.Env):
         spent = self._backend.manual_reset(self._workspace.center, 0.0)
         self.human_effort.manual_reset_time_s += spent
         return spent
+
+    # --- Resuming a run from a checkpoint ------------------------------------------------------------------------------
+
+    def save_resume_state(self, folder: str | Path) -> bool:
+        """Write what a resumed run needs to go on where this one stands: the human-effort counters, the task, the
+        torso's velocity and (sim) the robot's physical state (``env.json``, and the backend's files).
+
+        :param folder: an existing folder
+        :return: whether the backend saved the robot's physical state (the simulator does, a real robot cannot)
+        """
+        folder = Path(folder)
+        physical = self._backend.save_state(folder)
+        state = dict(
+            human_effort=dataclasses.asdict(self.human_effort),
+            task=self._task.tolist(),
+            velocity=self._velocity.tolist(),
+            physical_state=physical,
+        )
+        (folder / "env.json").write_text(json.dumps(state, indent=2))
+        return physical
+
+    def restore_resume_state(self, folder: str | Path) -> bool:
+        """Take up a checkpointed run in this new env: its counters, task and robot (see :meth:`save_resume_state`).
+
+        The counters go on from the saved ones, so ``info["human_effort"]`` continues. In sim the robot is put back
+        exactly as it was (pose, joints, velocities, the held command); a real robot stands wherever it is. The first
+        reset then keeps the task, counts nothing (no manual reset) and reports ``reset_kind="resume"``.
+
+        :param folder: a folder written by :meth:`save_resume_state`
+        :return: whether the robot's physical state was restored
+        :raises RuntimeError: if the env has been reset already
+        :raises FileNotFoundError, ValueError: if the saved state is missing or damaged
+        """
+        if self._started:
+            raise RuntimeError("restore_resume_state() takes up a run in a new env, before its first reset")
+        path = Path(folder) / "env.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} not found: no saved env state")
+        try:
+            state = json.loads(path.read_text())
+            effort = HumanEffort(**state["human_effort"])
+            task, velocity, physical = task_vector(state["task"]), np.asarray(state["velocity"], float), state["physical_state"]
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
+            raise ValueError(f"{path} is damaged: {error}") from None
+        if velocity.shape != (2,):
+            raise ValueError(f"{path} is damaged: velocity must have 2 numbers, got {state['velocity']!r}")
+        restored = bool(physical) and self._backend_kind == "sim"
+        if restored:
+            self._backend.restore_state(folder)
+        self.human_effort, self._task, self._velocity = effort, task, velocity
+        self._resuming = True
+        return restored
+
+    def _first_reset_info(self) -> dict[str, Any]:
+        kind, self._resuming = ("resume" if self._resuming else "start"), False
+        return {"reset_kind": kind, "reset_time_s": 0.0}
 
     def _make_backend(self) -> None:
         if self._backend_kind == "hardware":

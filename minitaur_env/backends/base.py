@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -145,6 +146,23 @@ class RobotBackend(abc.ABC):
         from minitaur_env.standup import StandUpController
 
         return (controller or StandUpController()).run(self, toward)
+
+    def save_state(self, folder: Path) -> bool:
+        """Write the robot's physical state into ``folder``, for a run that resumes from a checkpoint.
+
+        The default says it cannot: a real robot cannot be put back where it stood by writing a file.
+
+        :param folder: an existing folder
+        :return: whether a state was written (then :meth:`restore_state` reads it back)
+        """
+        return False
+
+    def restore_state(self, folder: Path) -> None:
+        """Put the robot back in the state :meth:`save_state` wrote into ``folder``.
+
+        :raises NotImplementedError: where the backend cannot (its :meth:`save_state` writes nothing)
+        """
+        raise NotImplementedError(f"{type(self).__name__} cannot restore a saved physical state")
 
     def render(self, width: int, height: int) -> np.ndarray:
         """An RGB frame of the robot (``height x width x 3``, uint8), where the backend has a camera."""

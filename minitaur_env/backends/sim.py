@@ -6,6 +6,9 @@ motor model turns the PD law into a torque, as the robot's motor drivers do betw
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import numpy as np
 import pybullet
 import pybullet_data
@@ -112,7 +115,11 @@ class PyBulletBackend(RobotBackend):
         self._client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
         self._client.setAdditionalSearchPath(pybullet_data.getDataPath())
         self._client.setGravity(0.0, 0.0, -9.8)
-        self._client.setPhysicsEngineParameter(fixedTimeStep=self.control_period_s / substeps, numSolverIterations=50)
+        # deterministicOverlappingPairs: contact pairs in a fixed order, so that a world restored from a saved state
+        # (restore_state, a resumed run) steps exactly as the one that saved it did; without it they diverge at once.
+        self._client.setPhysicsEngineParameter(
+            fixedTimeStep=self.control_period_s / substeps, numSolverIterations=50, deterministicOverlappingPairs=1
+        )
         self.ground_ids = build_terrain(self._client, terrain, terrain_center, terrain_extent)
         self.robot_id = self._client.loadURDF(URDF, [terrain_center[0], terrain_center[1], SPAWN_HEIGHT])
         joints = {
@@ -180,6 +187,43 @@ class PyBulletBackend(RobotBackend):
     def manual_reset(self, position: tuple[float, float], yaw: float) -> float:
         self._place(position, yaw)
         return self.manual_reset_time_s
+
+    #: Files of :meth:`save_state`: PyBullet's own snapshot of the world, and the backend's clock and held command.
+    STATE_FILES = ("robot.bullet", "robot.json")
+
+    def save_state(self, folder: Path) -> bool:
+        """Write the world (every body's pose, velocities and joint states, PyBullet's ``saveBullet``), the clock and
+        the held motor targets into ``folder``. A backend built with the same arguments steps on from it exactly."""
+        folder = Path(folder)
+        self._client.saveBullet(str(folder / self.STATE_FILES[0]))
+        targets = None if self._motor_targets is None else self._motor_targets.tolist()
+        (folder / self.STATE_FILES[1]).write_text(json.dumps(dict(time=self._time, motor_targets=targets)))
+        return True
+
+    def restore_state(self, folder: Path) -> None:
+        """Restore what :meth:`save_state` wrote; the world must have been built with the same terrain and workspace.
+
+        :raises FileNotFoundError: if a state file is missing
+        :raises ValueError: if PyBullet cannot read the snapshot or the clock file is damaged
+        """
+        folder = Path(folder)
+        world, extra = (folder / name for name in self.STATE_FILES)
+        for path in (world, extra):
+            if not path.is_file():
+                raise FileNotFoundError(f"{path} not found: no saved robot state")
+        try:
+            saved = json.loads(extra.read_text())
+            motor_targets = saved["motor_targets"]
+            clock = float(saved["time"])
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
+            raise ValueError(f"{extra} is damaged: {error}") from None
+        try:
+            self._client.restoreState(fileName=str(world))
+        except pybullet.error as error:
+            raise ValueError(f"PyBullet cannot restore {world}: {error}") from None
+        self._time = clock
+        self._motor_targets = None if motor_targets is None else np.asarray(motor_targets, dtype=np.float64)
+        self._external_force = None
 
     def render(self, width: int, height: int) -> np.ndarray:
         target, _ = self._client.getBasePositionAndOrientation(self.robot_id)
