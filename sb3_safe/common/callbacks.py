@@ -24,7 +24,7 @@ EFFORT_COUNTERS = [
     "manual_reset_time_s",
     "reset_time_s",
 ]
-#: Columns of the episode table (``episodes.csv``), one row per finished episode.
+#: Columns of the episode table (``episodes.csv``), one row per episode.
 EPISODE_COLUMNS = [
     "episode",
     "task",
@@ -40,6 +40,8 @@ EPISODE_COLUMNS = [
     "y_end",
     *EFFORT_COUNTERS,
 ]
+#: Columns of the path table (``path.csv``).
+PATH_COLUMNS = ["timestep", "episode", "x", "y", "task"]
 
 
 def _write_csv(frame: pd.DataFrame, path: Path) -> None:
@@ -49,19 +51,35 @@ def _write_csv(frame: pd.DataFrame, path: Path) -> None:
     os.replace(tmp, path)
 
 
+#: What :class:`HumanEffortCallback` needs in every step's ``info`` (``MinitaurReal-v0`` gives them).
+REQUIRED_INFO_KEYS = ("x", "y", "task")
+#: ``end`` of the row of an episode still under way: while training goes on (a checkpoint), after it stopped, and
+#: once a resumed run has taken over (the episode was cut by the stop; the resumed run starts a new one).
+IN_PROGRESS, UNFINISHED, INTERRUPTED = "in_progress", "unfinished", "interrupted"
+
+
 class HumanEffortCallback(BaseCallback):
     """Counts what the paper counts, per task and in total, from the ``MinitaurReal-v0`` infos.
 
-    Each finished episode becomes a row of a pandas table: its task, return (``task_return``: less the fixed
-    safety penalty of :class:`SafetyPenaltyWrapper`, so baselines compare in task reward), length, mean speed along the
-    task direction (m/s) and yaw rate (rad/s), how it ended (``fall``, ``time_limit``, ``boundary``,
-    ``out_of_workspace``), the kind of the reset that followed, and how much each of the env's counters
-    (falls, stand-ups, manual resets, time spent resetting, ...) grew over the episode and that reset, so
-    the effort is charged to the task that caused it. The env's own counters are the source: the callback
-    differences the ``human_effort`` snapshots of consecutive resets. :meth:`summary` sums the rows per
-    task and in total; the sums go to SB3's logger as ``effort/<counter>`` and ``effort/<task>/<counter>`` at
-    every episode end and, with ``log_dir``, to ``episodes.csv`` and ``path.csv`` (the torso's x, y and
-    task every ``path_every`` steps).
+    Each episode becomes a row of a pandas table: its task, return (``task_return``: less the fixed safety penalty
+    of :class:`SafetyPenaltyWrapper`, so baselines compare in task reward), length, mean speed along the task
+    direction (m/s) and yaw rate (rad/s), how it ended, the kind of the reset that followed, and how much each of the
+    env's counters (falls, stand-ups, manual resets, time spent resetting, ...) grew over the episode and that reset,
+    so the effort is charged to the task that caused it. The env's own counters are the source: the callback
+    differences the ``human_effort`` snapshots of consecutive resets.
+
+    ``end`` is what the env said: ``info["truncation_reason"]`` where it gives one (``time_limit``, ``boundary``,
+    ``out_of_workspace``, a hardware link loss); ``fall`` where the env's fall counter grew; ``time_limit`` for a
+    wrapper's time limit (gymnasium's ``TimeLimit``, ``gym.make(..., max_episode_steps=...)``: SB3 marks it
+    ``TimeLimit.truncated``; the env's ``time_limit_truncations`` does not count these); ``terminated`` where another
+    env terminated without saying why. The episode under way is a row too, so that the rows' steps always add up to
+    the steps taken: ``in_progress`` while training goes on (the tables written at a checkpoint), ``unfinished``
+    once it stopped, and ``interrupted`` (reset kind ``resume``) when a resumed run took over from a checkpoint
+    (:meth:`state_dict`, :meth:`load_state_dict`).
+
+    :meth:`summary` sums the rows per task and in total; the sums go to SB3's logger as ``effort/<counter>`` and
+    ``effort/<task>/<counter>`` at every episode end and, with ``log_dir``, to ``episodes.csv`` and ``path.csv``
+    (the torso's x, y and task every ``path_every`` steps).
 
     :param log_dir: folder for the CSV files (``None``: keep them in memory only)
     :param path_every: record the path every this many steps (0: not at all)
@@ -77,31 +95,68 @@ class HumanEffortCallback(BaseCallback):
         self.log_dir = None if log_dir is None else Path(log_dir)
         self.path_every = path_every
         self.save_every_episodes = save_every_episodes
+        #: The finished episodes' rows (:meth:`table` adds the episodes under way).
         self.episodes: list[dict[str, Any]] = []
         self.path: list[tuple[int, int, float, float, str]] = []
         self._running: dict[int, dict[str, Any]] = {}
         self._effort: dict[int, dict[str, float]] = {}  # the latest human_effort snapshot per env
+        self._interrupted: dict[int, dict[str, Any]] = {}  # episodes under way at a checkpoint, closed on resume
+        self._training = False
+        self._info_checked = False
 
     def _on_training_start(self) -> None:
         if self.log_dir is not None:
             self.log_dir.mkdir(parents=True, exist_ok=True)
+        self._training = True
         for i in range(self.training_env.num_envs):
-            self._effort[i] = self._reset_info(i).get("human_effort", {})
+            reset_info = self._reset_info(i)
+            if i in self._interrupted:  # its steps are counted; the resumed run's reset began a new episode
+                self._running[i] = self._interrupted.pop(i)
+                self._finish(i, INTERRUPTED, reset_info.get("reset_kind", ""), reset_info.get("human_effort", {}))
+            self._effort[i] = reset_info.get("human_effort", {})
 
     def _on_step(self) -> bool:
         rewards, dones, infos = self.locals["rewards"], self.locals["dones"], self.locals["infos"]
         for i, (reward, done, info) in enumerate(zip(rewards, dones, infos)):
+            if not self._info_checked:
+                self._check_info(info)
             run = self._running.setdefault(i, {"steps": 0, "return": 0.0, "penalty": 0.0, "speed": 0.0, "yaw_rate": 0.0})
             run["steps"] += 1
             run["return"] += float(reward)
             run["penalty"] += float(info.get("reward_safety", 0.0))  # SafetyPenaltyWrapper's w f_s, if any
             run["speed"] += float(info.get("forward_velocity", 0.0)) * self._direction(info)
             run["yaw_rate"] += float(info.get("yaw_rate", 0.0))
+            run.update(task=info["task"], x=float(info["x"]), y=float(info["y"]))
             if self.path_every and self.num_timesteps % self.path_every == 0:
                 self.path.append((self.num_timesteps, len(self.episodes), info["x"], info["y"], info["task"]))
             if done:
-                self._finish(i, info, self._reset_info(i))
+                reset_info = self._reset_info(i)
+                after = reset_info.get("human_effort", info.get("human_effort", {}))
+                end = self._end(info, self._effort.get(i, {}), after)
+                self._finish(i, end, reset_info.get("reset_kind", ""), after)
         return True
+
+    def _check_info(self, info: dict[str, Any]) -> None:
+        missing = [key for key in REQUIRED_INFO_KEYS if key not in info]
+        if missing:
+            raise ValueError(
+                f"HumanEffortCallback needs info['x'], info['y'] (the torso's position, m) and info['task'] at every "
+                f"step, as MinitaurReal-v0 gives them, and info['human_effort'] (the env's counters) at resets; this "
+                f"env's step info lacks {missing} (it has {sorted(info)})"
+            )
+        self._info_checked = True
+
+    @staticmethod
+    def _end(info: dict[str, Any], before: dict[str, float], after: dict[str, float]) -> str:
+        """How an episode ended, as the env said it (never a guess)."""
+        reason = info.get("truncation_reason")
+        if reason:
+            return str(reason)
+        if after.get("falls", 0) > before.get("falls", 0):
+            return "fall"
+        if info.get("TimeLimit.truncated", False):  # a wrapper's time limit, which has no truncation_reason
+            return "time_limit"
+        return "terminated"  # the env ended the episode without saying why
 
     @staticmethod
     def _direction(info: dict[str, Any]) -> float:
@@ -112,53 +167,113 @@ class HumanEffortCallback(BaseCallback):
         reset_infos = getattr(self.training_env, "reset_infos", None)  # a VecEnv keeps each env's latest reset info
         return reset_infos[env_index] if reset_infos else {}
 
-    def _finish(self, env_index: int, info: dict[str, Any], reset_info: dict[str, Any]) -> None:
-        run = self._running.pop(env_index)
-        task = info["task"]
-        before, after = self._effort.get(env_index, {}), reset_info.get("human_effort", info.get("human_effort", {}))
-        self._effort[env_index] = after
-        row = {
-            "episode": len(self.episodes),
-            "task": task,
-            "timestep": self.num_timesteps,
+    def _row(
+        self, run: dict[str, Any], before: dict[str, float], after: dict[str, float], end: str, reset_kind: str,
+        episode: int, timestep: int,
+    ) -> dict[str, Any]:
+        return {
+            "episode": episode,
+            "task": run["task"],
+            "timestep": timestep,
             "steps": run["steps"],
             "return": run["return"],
             "task_return": run["return"] - run["penalty"],
             "speed_m_s": run["speed"] / run["steps"],
             "yaw_rate_rad_s": run["yaw_rate"] / run["steps"],
-            "end": "fall" if info.get("truncation_reason") is None else info["truncation_reason"],
-            "reset_kind": reset_info.get("reset_kind", ""),
-            "x_end": info["x"],
-            "y_end": info["y"],
+            "end": end,
+            "reset_kind": reset_kind,
+            "x_end": run["x"],
+            "y_end": run["y"],
             **{name: after.get(name, 0) - before.get(name, 0) for name in EFFORT_COUNTERS},
         }
+
+    def _finish(self, env_index: int, end: str, reset_kind: str, after: dict[str, float]) -> None:
+        run, before = self._running.pop(env_index), self._effort.get(env_index, {})
+        timestep = run.pop("timestep") if "timestep" in run else self._timestep()  # an interrupted one: its checkpoint's
+        row = self._row(run, before, after, end, reset_kind, len(self.episodes), timestep)
+        self._effort[env_index] = after
         self.episodes.append(row)
         summary = self.summary()
         for name, value in summary.loc["total"].items():
             self.logger.record(f"effort/{name}", value)
-        for name, value in summary.loc[task].items():
-            self.logger.record(f"effort/{task}/{name}", value)
+        for name, value in summary.loc[row["task"]].items():
+            self.logger.record(f"effort/{row['task']}/{name}", value)
         if self.log_dir is not None and len(self.episodes) % self.save_every_episodes == 0:
             self.save()
 
+    def _current_effort(self, env_index: int) -> dict[str, float]:
+        """The env's counters now, mid-episode (the last snapshot where the env does not expose them)."""
+        try:
+            return self.training_env.get_attr("human_effort", [env_index])[0].as_dict()
+        except AttributeError:
+            return self._effort.get(env_index, {})
+
+    def _timestep(self) -> int:
+        model = getattr(self, "model", None)
+        return self.num_timesteps if model is None else model.num_timesteps
+
+    def running_rows(self) -> list[dict[str, Any]]:
+        """A row for each episode under way: ``end`` is ``in_progress`` while training goes on, else ``unfinished``
+        (the reset kind is empty: no reset has followed)."""
+        rows, end = [], IN_PROGRESS if self._training else UNFINISHED
+        for env_index, run in sorted(self._running.items()):
+            if run["steps"]:
+                before, after = self._effort.get(env_index, {}), self._current_effort(env_index)
+                rows.append(self._row(run, before, after, end, "", len(self.episodes) + len(rows), self._timestep()))
+        for env_index, run in sorted(self._interrupted.items()):  # from a checkpoint, before a resumed run took over
+            before = self._effort.get(env_index, {})
+            rows.append(self._row(run, before, before, UNFINISHED, "", len(self.episodes) + len(rows), run["timestep"]))
+        return rows
+
+    def table(self) -> pd.DataFrame:
+        """Every episode's row, the ones under way included: their ``steps`` add up to the steps taken."""
+        return pd.DataFrame(self.episodes + self.running_rows(), columns=EPISODE_COLUMNS)
+
     def summary(self) -> pd.DataFrame:
-        """Counters per task (rows) and in total (row ``total``)."""
-        table = pd.DataFrame(self.episodes, columns=EPISODE_COLUMNS)
-        counters = table[["task", "steps", *EFFORT_COUNTERS]].assign(episodes=1)
+        """Counters per task (rows) and in total (row ``total``), the episodes under way included."""
+        counters = self.table()[["task", "steps", *EFFORT_COUNTERS]].assign(episodes=1)
         counters = counters.astype({name: float for name in ["steps", *EFFORT_COUNTERS]})  # numeric even when empty
         per_task = counters.groupby("task").sum(numeric_only=True)
         per_task.loc["total"] = per_task.sum()
         return per_task
 
-    def save(self) -> None:
-        """Write ``episodes.csv`` and ``path.csv`` to ``log_dir``."""
-        if self.log_dir is None:
+    def save(self, folder: str | Path | None = None) -> None:
+        """Write ``episodes.csv`` (:meth:`table`) and ``path.csv`` to ``folder`` (default: ``log_dir``)."""
+        folder = self.log_dir if folder is None else Path(folder)
+        if folder is None:
             raise ValueError("HumanEffortCallback has no log_dir to save to")
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        _write_csv(pd.DataFrame(self.episodes, columns=EPISODE_COLUMNS), self.log_dir / "episodes.csv")
-        _write_csv(pd.DataFrame(self.path, columns=["timestep", "episode", "x", "y", "task"]), self.log_dir / "path.csv")
+        folder.mkdir(parents=True, exist_ok=True)
+        _write_csv(self.table(), folder / "episodes.csv")
+        _write_csv(pd.DataFrame(self.path, columns=PATH_COLUMNS), folder / "path.csv")
+
+    def state_dict(self) -> dict[str, Any]:
+        """What a resumed run needs beyond the tables: the episodes under way and the counters they started from
+        (JSON-serialisable; floats round-trip exactly)."""
+        running = {str(i): {**run, "timestep": self._timestep()} for i, run in self._running.items() if run["steps"]}
+        running.update({str(i): run for i, run in self._interrupted.items()})
+        return dict(finished_episodes=len(self.episodes), running=running, effort={str(i): e for i, e in self._effort.items()})
+
+    def load_state_dict(self, state: dict[str, Any], episodes: pd.DataFrame, path: pd.DataFrame) -> None:
+        """Take up the tables and state of a checkpoint (:meth:`state_dict`, :meth:`table`, ``path.csv``).
+
+        The episodes that were under way are closed as ``interrupted`` when training starts again: the env's first
+        reset (a resumed env's, ``reset_kind="resume"``) begins a new episode.
+
+        :raises ValueError: if the tables and the state do not agree
+        """
+        finished, running = int(state["finished_episodes"]), state["running"]
+        if list(episodes.columns) != EPISODE_COLUMNS or list(path.columns) != PATH_COLUMNS:
+            raise ValueError(f"the tables' columns are not {EPISODE_COLUMNS} and {PATH_COLUMNS}")
+        if len(episodes) != finished + len(running):
+            raise ValueError(f"{len(episodes)} episode rows, expected {finished} finished and {len(running)} under way")
+        self.episodes = episodes.iloc[:finished].to_dict("records")
+        self.path = list(path.itertuples(index=False, name=None))
+        self._interrupted = {int(i): dict(run) for i, run in running.items()}
+        self._effort = {int(i): dict(e) for i, e in state["effort"].items()}
+        self._running = {}
 
     def _on_training_end(self) -> None:
+        self._training = False
         if self.log_dir is not None:
             self.save()
 

@@ -28,6 +28,10 @@ class MultiTaskSafeSAC:
     buffer, then its ``train`` takes ``gradient_steps`` gradient steps. The other learners do nothing
     meanwhile. Nothing sim-only is used: only the env's API.
 
+    Each control step is one SB3 rollout, so a callback's ``on_rollout_start`` comes after the previous step's
+    transition is in its learner's replay buffer and its gradient steps are taken: the point where a checkpoint
+    holds everything (SB3's ``on_step`` comes before the transition is stored, ``on_rollout_end`` before training).
+
     :param policy: the policy of every learner (``"MlpPolicy"``)
     :param env: the scheduled env; wrapped with SB3's ``Monitor`` and ``DummyVecEnv`` like any SB3 env
     :param tasks: the task names (default: the env's ``tasks``)
@@ -36,7 +40,8 @@ class MultiTaskSafeSAC:
     :param seed: seed of the first learner; the others get ``seed + 1``, ...
     :param verbose: SB3 verbosity
     :param log_dir: folder for SB3's CSV logs: ``<log_dir>/<task>/progress.csv`` per learner (``train/lambda``, ...)
-        and ``<log_dir>/progress.csv`` for the set (the callbacks' ``effort/...`` keys); ``None``: no files
+        and ``<log_dir>/progress.csv`` for the set (the callbacks' ``effort/...`` keys, and ``time/total_timesteps``,
+        the steps of all learners together); ``None``: no files
     :param learner_kwargs: keyword arguments of every learner (``learning_rate``, ``batch_size``, ...)
     """
 
@@ -160,10 +165,24 @@ class MultiTaskSafeSAC:
                 self._task = self.env.reset_infos[0]["task"]  # the scheduler's choice for the next episode
                 episodes += 1
                 if log_interval and episodes % log_interval == 0:
-                    self._logger.dump(step=self.num_timesteps)  # what callbacks recorded at the set's level
+                    self._dump_set_logs()  # what callbacks recorded at the set's level
         callback.on_training_end()
-        self._logger.dump(step=self.num_timesteps)
+        self.dump_logs()
         return self
+
+    def dump_logs(self) -> None:
+        """Write what is pending in every learner's log and the set's (done at the end of :meth:`learn`, and by a
+        checkpoint), so that the CSV logs hold the last values, not those of the last episode some learner ended."""
+        for learner in self.learners.values():
+            logger = getattr(learner, "_logger", None)  # SB3 makes it at the first learn() or set_logger()
+            if logger is not None and logger.name_to_value and hasattr(learner, "start_time"):
+                learner.dump_logs()
+        self._dump_set_logs()
+
+    def _dump_set_logs(self) -> None:
+        if self._logger.name_to_value:
+            self._logger.record("time/total_timesteps", self.num_timesteps)  # SB3's CSV writer has no step column
+            self._logger.dump(step=self.num_timesteps)
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool) -> BaseCallback:
         # As SB3's BaseAlgorithm._init_callback, bound to the multi-task learner.
