@@ -9,11 +9,13 @@ writes one folder, ``<out>/<run name>/``, named after its configuration and seed
     path.csv              the torso's x, y and task every 5 control steps
     eval.csv              deterministic evaluation episodes (with --eval-every)
     logs/<segment>/       SB3's CSV logs (progress.csv per task: lambda, losses, ...), one segment per (re)start
-    checkpoint/           the latest checkpoint: models, replay buffers, the CSV tables at that step
+    checkpoint/           the latest checkpoint: models, replay buffers, tables, env and robot state, RNG states
+    checkpoint.prev/      the one before, the fallback if the latest is damaged
     final/                the final models
     plots/*.png           learning curves, human effort over training, the path in the workspace
 
-``--resume`` continues a killed run from its checkpoint, replay buffers and counters included.
+``--resume`` continues a killed run from its latest good checkpoint, replay buffers, counters and the simulated
+robot's pose included; it refuses, with a one-line error, where there is no checkpoint to resume from.
 
 Usage::
 
@@ -25,10 +27,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import hashlib
 import json
 import os
+import pickle
+import random
 import shutil
+import sys
 import time
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -48,12 +55,25 @@ from minitaur_env.scheduler import task_set
 from minitaur_env.terrain import TERRAINS
 from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace
 from sb3_safe import HumanEffortCallback, MultiTaskSafeSAC, SafeSAC, SafetyPenaltyWrapper
-from sb3_safe.common.callbacks import EPISODE_COLUMNS, ControlTimingCallback
+from sb3_safe.common.callbacks import EPISODE_COLUMNS, PATH_COLUMNS, ControlTimingCallback
 
 ALGOS: dict[str, type[BaseAlgorithm]] = {"safe_sac": SafeSAC, "sac": SAC, "td3": TD3, "ppo": PPO}
 OFF_POLICY = ("safe_sac", "sac", "td3")
 EVAL_COLUMNS = ["timestep", "task", "task_timesteps", "steps", "fell", "speed_m_s", "yaw_rate_rad_s", "drift_m"]
-PATH_COLUMNS = ["timestep", "episode", "x", "y", "task"]
+#: The checkpoint folders of a run: the latest, one being written, the one before.
+LATEST, NEW, PREVIOUS = "checkpoint", "checkpoint.new", "checkpoint.prev"
+#: What a run folder may hold besides ``config.json``: a folder with any of these and no configuration is not a
+#: run this script wrote, and is never written over.
+RUN_FILES = ("episodes.csv", "path.csv", "eval.csv", LATEST, NEW, PREVIOUS, "final", "logs", "plots")
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint that cannot be resumed from, or a run with none that can. The message is one line naming what
+    is wrong; ``folder`` is the damaged checkpoint, where there is one."""
+
+    def __init__(self, message: str, folder: Path | None = None) -> None:
+        super().__init__(message)
+        self.folder = folder
 
 
 @dataclass
@@ -202,10 +222,7 @@ def make_model(config: TrainConfig, env: gym.Env, log_dir: Path) -> MultiTaskSaf
         )
         model.set_logger(configure(str(log_dir / "forward"), ["csv"]))
         return model
-    # A learner never holds more than the run's steps; SB3's default of 1M rows would make every checkpoint
-    # pickle about 1 GB of empty buffer per task. Sampling is the same: SB3 samples from the filled part.
-    buffer_size = min(1_000_000, config.steps)
-    kwargs.update(learning_starts=config.learning_starts, batch_size=config.batch_size, buffer_size=buffer_size)
+    kwargs.update(learning_starts=config.learning_starts, batch_size=config.batch_size, buffer_size=buffer_size(config))
     return MultiTaskSafeSAC(
         "MlpPolicy",
         env,
@@ -218,11 +235,40 @@ def make_model(config: TrainConfig, env: gym.Env, log_dir: Path) -> MultiTaskSaf
     )
 
 
+def buffer_size(config: TrainConfig) -> int:
+    """Replay buffer rows per learner: a learner never holds more than the run's steps; SB3's default of 1M rows
+    would make every checkpoint pickle about 1 GB of empty buffer per task. Sampling is the same: SB3 samples from
+    the filled part."""
+    return min(1_000_000, config.steps)
+
+
+def grow_replay_buffer(learner: BaseAlgorithm, size: int) -> None:
+    """Give a learner's replay buffer room for ``size`` rows, its transitions kept (a resumed run made longer).
+
+    A buffer that has wrapped round already (its oldest transitions overwritten) stays as it is.
+    """
+    buffer = learner.replay_buffer
+    old = buffer.buffer_size
+    if size <= old:
+        return
+    if buffer.full:
+        if learner.num_timesteps != old:
+            return
+        buffer.pos, buffer.full = old, False  # exactly full: nothing overwritten yet
+    for name, value in vars(buffer).items():  # every per-row array: observations, actions, rewards, safety, ...
+        if isinstance(value, np.ndarray) and value.ndim >= 1 and value.shape[0] == old:
+            grown = np.zeros((size, *value.shape[1:]), dtype=value.dtype)
+            grown[:old] = value
+            setattr(buffer, name, grown)
+    buffer.buffer_size = learner.buffer_size = size
+
+
 def load_model(config: TrainConfig, env: gym.Env, folder: Path, log_dir: Path) -> MultiTaskSafeSAC | BaseAlgorithm:
     """A model saved by :func:`save_model`, replay buffers included."""
     if config.algo == "ppo":
         model = PPO.load(folder / "forward.zip", env=env)
         model.set_logger(configure(str(log_dir / "forward"), ["csv"]))
+        model._last_obs = None  # noqa: SLF001 (SB3 then resets the new env, which takes up the saved robot)
         return model
     return MultiTaskSafeSAC.load(folder, env=env, learner_class=ALGOS[config.algo], log_dir=log_dir)
 
@@ -269,9 +315,10 @@ class CheckpointAndEvalCallback(BaseCallback):
     """Every ``checkpoint_every`` control steps, a checkpoint that a killed run resumes from; every
     ``eval_every`` steps, one deterministic episode per task on a separate evaluation env.
 
-    SB3's ``CheckpointCallback`` keeps every checkpoint under a new name; a resumable run needs one latest
-    checkpoint, written so that a kill at any moment leaves a whole one: it is written beside the old one,
-    then swapped in by renames.
+    The checkpoint is taken at the start of a rollout: with the multi-task learner every control step is a rollout,
+    so the previous step's transition is in its replay buffer and its gradient steps are taken (SB3's ``on_step``
+    comes before the transition is stored). PPO's rollouts are ``rollout_steps`` long: its checkpoint comes at the
+    first rollout start after each multiple of ``checkpoint_every``, when its rollout buffer is empty.
     """
 
     def __init__(self, run: TrainingRun) -> None:
@@ -282,17 +329,164 @@ class CheckpointAndEvalCallback(BaseCallback):
         config, step = self.run.config, self.run.model.num_timesteps
         if config.eval_every and step % config.eval_every == 0:
             self.run.evaluate()
-        if step % config.checkpoint_every == 0:
-            self.run.checkpoint()
         return True
+
+    def _on_rollout_start(self) -> None:
+        every, step = self.run.config.checkpoint_every, self.run.model.num_timesteps
+        if step // every > self.run.checkpointed_at // every:
+            self.run.checkpoint()
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with path.open("rb") as file:
+        for block in iter(lambda: file.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _one_line(error: BaseException) -> str:
+    return " ".join(f"{type(error).__name__}: {error}".split())
+
+
+def _action_space(model: MultiTaskSafeSAC | BaseAlgorithm):
+    # The multi-task learners share the env's action space, and with it its random stream (warm-up actions).
+    return model.env.action_space if isinstance(model, MultiTaskSafeSAC) else model.action_space
+
+
+def rng_state(model: MultiTaskSafeSAC | BaseAlgorithm) -> dict[str, Any]:
+    """The random generators a run draws from: Python's, NumPy's (replay sampling), torch's (the policies'
+    sampling) and the action space's (the warm-up's random actions)."""
+    return dict(
+        python=random.getstate(),
+        numpy=np.random.get_state(),
+        torch=th.get_rng_state(),
+        action_space=_action_space(model).np_random.bit_generator.state,
+    )
+
+
+def set_rng_state(model: MultiTaskSafeSAC | BaseAlgorithm, state: dict[str, Any]) -> None:
+    """Restore :func:`rng_state` (after loading: SB3's load seeds the generators afresh)."""
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    th.set_rng_state(state["torch"])
+    space = _action_space(model)
+    if isinstance(model, MultiTaskSafeSAC):
+        for learner in model.learners.values():  # SB3's load gives each learner its own copy of the space
+            learner.action_space = space
+    space.np_random.bit_generator.state = state["action_space"]
+
+
+@dataclass
+class _Checkpoint:
+    """A checkpoint folder whose files are whole, and what it holds beside the models."""
+
+    folder: Path
+    num_timesteps: int
+    episodes: pd.DataFrame
+    path: pd.DataFrame
+    eval_rows: pd.DataFrame
+    effort: dict[str, Any]
+    rng: dict[str, Any]
+    learner_steps: dict[str, int]
+
+
+def verify_checkpoint(folder: Path, config: TrainConfig) -> _Checkpoint:
+    """Check a checkpoint before anything is taken from it: every file the run needs is there, with the size and
+    SHA-256 recorded when it was written (a truncated or half-written file is caught here), the zips open and their
+    members read, the JSON files parse, the pickles load, the tables have their columns, and the steps agree (the
+    learners' with the checkpoint's, the episode rows' with both).
+
+    :raises CheckpointError: naming the folder, the file and what is wrong, in one line
+    """
+    name = folder.name
+
+    def fail(message: str) -> CheckpointError:
+        return CheckpointError(f"{name}: {message}", folder)
+
+    state_file = folder / "state.json"
+    if not state_file.is_file():
+        raise fail("no state.json (a checkpoint whose writing did not finish)")
+    try:
+        state = json.loads(state_file.read_text())
+        num_timesteps, files = int(state["num_timesteps"]), dict(state["files"])
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
+        raise fail(f"state.json is damaged ({_one_line(error)})") from None
+    if config.algo == "ppo":
+        needed = ["forward.zip"]
+    else:
+        needed = ["multitask.json"] + [f"{task}{suffix}" for task in config.task_names for suffix in (".zip", "_buffer.pkl")]
+    needed += ["episodes.csv", "path.csv", "eval.csv", "effort.json", "rng.pkl", "env/env.json"]
+    for relative in needed:
+        if relative not in files:
+            kind = "replay buffer " if relative.endswith("_buffer.pkl") else ""
+            raise fail(f"missing {kind}{relative}")
+    for relative, recorded in files.items():
+        path = folder / relative
+        if not path.is_file():
+            kind = "replay buffer " if relative.endswith("_buffer.pkl") else ""
+            raise fail(f"missing {kind}{relative}")
+        size = path.stat().st_size
+        if size != recorded["bytes"]:
+            raise fail(f"{relative} is truncated or changed: {size} bytes, written with {recorded['bytes']}")
+        if _sha256(path) != recorded["sha256"]:
+            raise fail(f"{relative} is damaged: its SHA-256 is not the one it was written with")
+    for relative in needed:
+        path = folder / relative
+        try:
+            if path.suffix == ".zip":
+                with zipfile.ZipFile(path) as archive:
+                    bad = archive.testzip()  # reads every member, checking its CRC
+                if bad is not None:
+                    raise ValueError(f"member {bad} is damaged")
+            elif path.suffix == ".json":
+                json.loads(path.read_text())
+        except (zipfile.BadZipFile, json.JSONDecodeError, OSError, ValueError) as error:
+            raise fail(f"{relative} is damaged ({_one_line(error)})") from None
+    tables = {}
+    for relative, columns in (("episodes.csv", EPISODE_COLUMNS), ("path.csv", PATH_COLUMNS), ("eval.csv", EVAL_COLUMNS)):
+        try:
+            table = pd.read_csv(folder / relative)
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as error:
+            raise fail(f"{relative} is damaged ({_one_line(error)})") from None
+        if list(table.columns) != columns:
+            raise fail(f"{relative} has columns {list(table.columns)}, expected {columns}")
+        tables[relative] = table
+    try:
+        rng = pickle.loads((folder / "rng.pkl").read_bytes())
+        effort = json.loads((folder / "effort.json").read_text())
+        finished, running = int(effort["finished_episodes"]), dict(effort["running"])
+    except (pickle.UnpicklingError, EOFError, KeyError, TypeError, ValueError, AttributeError) as error:
+        raise fail(f"rng.pkl or effort.json is damaged ({_one_line(error)})") from None
+    episodes = tables["episodes.csv"]
+    if len(episodes) != finished + len(running):
+        raise fail(f"episodes.csv has {len(episodes)} rows, effort.json {finished} finished episodes and {len(running)} under way")
+    steps = pd.to_numeric(episodes["steps"], errors="coerce")
+    if steps.isna().any() or int(steps.sum()) != num_timesteps:
+        raise fail(f"episodes.csv accounts for {steps.sum()} steps, the checkpoint is at step {num_timesteps}")
+    learner_steps = {"forward": num_timesteps}
+    if config.algo != "ppo":
+        meta = json.loads((folder / "multitask.json").read_text())
+        learner_steps = {task: int(meta["num_timesteps"][task]) for task in config.task_names}
+        if sum(learner_steps.values()) != num_timesteps:
+            raise fail(f"multitask.json's learners took {sum(learner_steps.values())} steps, state.json says {num_timesteps}")
+    return _Checkpoint(folder, num_timesteps, episodes, tables["path.csv"], tables["eval.csv"], effort, rng, learner_steps)
 
 
 class TrainingRun:
     """A run folder and everything in it: make or resume, learn, checkpoint, evaluate, plot.
 
+    A resumed run takes up the latest whole checkpoint (:func:`verify_checkpoint`; the one before if the latest is
+    damaged, with a one-line warning): models, replay buffers (each holding its learner's steps), the tables, the
+    episode under way (closed as ``interrupted``), the env's counters, the simulated robot's physical state and the
+    random generators' states.
+
     :param config: the run's configuration
     :param out: the folder that holds the run folders
     :param resume: continue the run in ``out/<config.run_name>`` from its checkpoint
+    :raises FileExistsError: without ``resume``, if the folder holds a run or run files already
+    :raises FileNotFoundError: with ``resume``, if there is no configuration or no checkpoint
+    :raises CheckpointError: with ``resume``, if no checkpoint is whole
     """
 
     def __init__(self, config: TrainConfig, out: str | Path = "runs", resume: bool = False) -> None:
@@ -301,38 +495,113 @@ class TrainingRun:
         if resume:
             if not config_file.exists():
                 raise FileNotFoundError(f"nothing to resume: {config_file} does not exist")
-            saved = TrainConfig.load(config_file)
+            try:
+                saved = TrainConfig.load(config_file)
+            except (json.JSONDecodeError, TypeError, ValueError) as error:
+                raise CheckpointError(f"{config_file} is damaged ({_one_line(error)})") from None
             # The run is what it was; only its length may change on resume.
             config = dataclasses.replace(saved, steps=config.steps)
+            candidates = self._checkpoints(saved)
         elif config_file.exists():
             raise FileExistsError(f"{self.folder} holds a run already: pass --resume to continue it, or another --out")
+        else:
+            present = [name for name in RUN_FILES if (self.folder / name).exists()]
+            if present:
+                raise FileExistsError(
+                    f"{self.folder} holds run files ({', '.join(present)}) but no config.json: not written over; "
+                    f"move them away or choose another --out"
+                )
         self.config = config
         th.set_num_threads(config.threads)
-        self.folder.mkdir(parents=True, exist_ok=True)
-        config.save(config_file)
-
-        checkpoint = self._checkpoint_folder()
         segment = len(list((self.folder / "logs").glob("segment*"))) if (self.folder / "logs").exists() else 0
         log_dir = self.folder / "logs" / f"segment{segment}"  # SB3's CSV writer truncates: a new folder per (re)start
         self.env = make_env(config)
         self.effort = HumanEffortCallback(log_dir=self.folder)
         self.eval_rows: list[dict[str, Any]] = []
-        if resume and checkpoint is not None:
-            self.model = load_model(config, self.env, checkpoint, log_dir)
-            self.effort.episodes = pd.read_csv(checkpoint / "episodes.csv").to_dict("records")
-            self.effort.path = list(pd.read_csv(checkpoint / "path.csv").itertuples(index=False, name=None))
-            self.eval_rows = pd.read_csv(checkpoint / "eval.csv").to_dict("records")
-            self.resumed_from = self.model.num_timesteps
-        else:
-            self.model = make_model(config, self.env, log_dir)
-            self.resumed_from = 0
         self._eval_envs: dict[str, gym.Env] = {}
+        try:
+            self.model = self._resume(candidates, log_dir) if resume else make_model(config, self.env, log_dir)
+        except BaseException:
+            self.env.close()
+            raise
+        self.resumed_from = self.model.num_timesteps
+        self.checkpointed_at = self.resumed_from
+        self.folder.mkdir(parents=True, exist_ok=True)
+        config.save(config_file)
 
-    def _checkpoint_folder(self) -> Path | None:
-        for name in ("checkpoint", "checkpoint.old"):  # .old: a kill came between the two renames
-            if (self.folder / name / "state.json").exists():
-                return self.folder / name
-        return None
+    def _checkpoints(self, config: TrainConfig) -> list[_Checkpoint | CheckpointError]:
+        """The run's checkpoint folders, verified: the whole ones newest first, then what is wrong with the others."""
+        found = [self.folder / name for name in (LATEST, NEW, PREVIOUS) if (self.folder / name).is_dir()]
+        # A checkpoint.new without state.json is one a kill interrupted while it was written: nothing to report.
+        found = [folder for folder in found if folder.name != NEW or (folder / "state.json").exists()]
+        if not found:
+            raise FileNotFoundError(
+                f"nothing to resume: {self.folder} has no checkpoint (the run stopped before its first one, at step "
+                f"{config.checkpoint_every}); remove the folder to start it again"
+            )
+        good, bad = [], []
+        for folder in found:
+            try:
+                good.append(verify_checkpoint(folder, config))
+            except CheckpointError as error:
+                bad.append(error)
+        return sorted(good, key=lambda checkpoint: -checkpoint.num_timesteps) + bad
+
+    def _resume(self, candidates: list[_Checkpoint | CheckpointError], log_dir: Path) -> MultiTaskSafeSAC | BaseAlgorithm:
+        bad = [c for c in candidates if isinstance(c, CheckpointError)]
+        for checkpoint in (c for c in candidates if isinstance(c, _Checkpoint)):
+            try:
+                model = self._load_checkpoint(checkpoint, log_dir)
+            except CheckpointError as error:
+                bad.append(error)
+                continue
+            if bad:
+                problems = "; ".join(map(str, bad))
+                print(f"warning: {problems}: resuming from {checkpoint.folder.name} at step {checkpoint.num_timesteps}",
+                      file=sys.stderr, flush=True)
+            self._set_aside(bad, checkpoint)
+            return model
+        raise CheckpointError(f"cannot resume {self.folder}: {'; '.join(map(str, bad))}")
+
+    def _load_checkpoint(self, checkpoint: _Checkpoint, log_dir: Path) -> MultiTaskSafeSAC | BaseAlgorithm:
+        """Load a verified checkpoint and take it up: models, buffers, tables, env and robot, random generators."""
+        folder, name = checkpoint.folder, checkpoint.folder.name
+        try:
+            model = load_model(self.config, self.env, folder, log_dir)
+        except Exception as error:  # noqa: BLE001 (a damaged pickle can raise almost anything: name it, in one line)
+            raise CheckpointError(f"{name}: the models do not load ({_one_line(error)})", folder) from None
+        if isinstance(model, MultiTaskSafeSAC):
+            for task, learner in model.learners.items():
+                buffer, expected = learner.replay_buffer, checkpoint.learner_steps[task]
+                if learner.num_timesteps != expected:
+                    raise CheckpointError(f"{name}: {task}.zip took {learner.num_timesteps} steps, multitask.json says {expected}", folder)
+                # Every step taken is in the buffer, none lost at the checkpoint (a full buffer wraps round)
+                if buffer is None or buffer.size() != min(expected, buffer.buffer_size):
+                    size = None if buffer is None else buffer.size()
+                    raise CheckpointError(f"{name}: {task}_buffer.pkl holds {size} transitions, its learner took {expected} steps", folder)
+            for learner in model.learners.values():  # a run made longer on resume: room for all its steps
+                grow_replay_buffer(learner, buffer_size(self.config))
+        elif model.num_timesteps != checkpoint.num_timesteps:
+            raise CheckpointError(f"{name}: forward.zip took {model.num_timesteps} steps, state.json says {checkpoint.num_timesteps}", folder)
+        try:
+            self.effort.load_state_dict(checkpoint.effort, checkpoint.episodes, checkpoint.path)
+            self.env.unwrapped.restore_resume_state(folder / "env")
+        except (FileNotFoundError, ValueError, KeyError, TypeError) as error:
+            raise CheckpointError(f"{name}: the saved env state does not load ({_one_line(error)})", folder) from None
+        self.eval_rows = checkpoint.eval_rows.to_dict("records")
+        set_rng_state(model, checkpoint.rng)
+        return model
+
+    def _set_aside(self, bad: list[CheckpointError], chosen: _Checkpoint) -> None:
+        """Keep the damaged checkpoints out of the rotation (renamed ``<name>.damaged``), and finish a rotation that a
+        kill interrupted, so that the next checkpoint keeps the one resumed from as the previous one."""
+        for error in bad:
+            if error.folder is not None and error.folder.exists():
+                target = error.folder.with_name(error.folder.name + ".damaged")
+                shutil.rmtree(target, ignore_errors=True)
+                os.replace(error.folder, target)
+        if chosen.folder.name == NEW:
+            self._rotate()
 
     def learn(self, progress_bar: bool = True) -> TrainingRun:
         """Train up to ``config.steps`` control steps in all, then save the final models and the plots."""
@@ -346,25 +615,53 @@ class TrainingRun:
         self.effort.save()
         self._save_eval()
         save_model(self.model, self.folder / "final", include_replay_buffers=False)
-        self.checkpoint()
+        if self.model.num_timesteps != self.checkpointed_at or not (self.folder / LATEST).exists():
+            self.checkpoint()
         self.plot()
         return self
 
     def checkpoint(self) -> None:
-        """Write the latest checkpoint: models, replay buffers, the CSV tables and the step count."""
-        new, current, old = (self.folder / name for name in ("checkpoint.new", "checkpoint", "checkpoint.old"))
+        """Write a checkpoint, beside the latest one, then swap it in by renames; the latest becomes the previous.
+
+        It holds the models and replay buffers, the tables (with the episode under way), the callback's and env's
+        state (counters, task, the simulated robot's physical state), the random generators' states, and last
+        ``state.json``: the step and each file's size and SHA-256, which :func:`verify_checkpoint` checks. A kill at
+        any moment leaves the latest or the previous checkpoint whole.
+        """
+        new = self.folder / NEW
         shutil.rmtree(new, ignore_errors=True)
+        if isinstance(self.model, MultiTaskSafeSAC):
+            self.model.dump_logs()  # the SB3 logs' last rows, before the state they describe is saved
         save_model(self.model, new, include_replay_buffers=True)
-        pd.DataFrame(self.effort.episodes, columns=EPISODE_COLUMNS).to_csv(new / "episodes.csv", index=False)
-        pd.DataFrame(self.effort.path, columns=PATH_COLUMNS).to_csv(new / "path.csv", index=False)
+        self.effort.save(new)
         pd.DataFrame(self.eval_rows, columns=EVAL_COLUMNS).to_csv(new / "eval.csv", index=False)
-        (new / "state.json").write_text(json.dumps(dict(num_timesteps=self.model.num_timesteps, time=time.time())))
-        shutil.rmtree(old, ignore_errors=True)
-        if current.exists():
-            os.replace(current, old)
-        os.replace(new, current)
-        shutil.rmtree(old, ignore_errors=True)
+        (new / "effort.json").write_text(json.dumps(self.effort.state_dict()))
+        (new / "env").mkdir()
+        self.env.unwrapped.save_resume_state(new / "env")
+        (new / "rng.pkl").write_bytes(pickle.dumps(rng_state(self.model)))
+        files = {
+            str(path.relative_to(new)): dict(bytes=path.stat().st_size, sha256=_sha256(path))
+            for path in sorted(new.rglob("*"))
+            if path.is_file()
+        }
+        state = dict(num_timesteps=self.model.num_timesteps, time=time.time(), files=files)
+        (new / "state.json").write_text(json.dumps(state, indent=1))
+        self._rotate()
+        self.checkpointed_at = self.model.num_timesteps
         self.effort.save()
+        self._save_eval()
+
+    def _rotate(self) -> None:
+        """checkpoint.new becomes the latest, the latest the previous; the previous one before goes."""
+        new, latest, previous = (self.folder / name for name in (NEW, LATEST, PREVIOUS))
+        if latest.exists():
+            if previous.exists():
+                trash = self.folder / "checkpoint.trash"  # renamed first: a kill mid-delete leaves no half checkpoint
+                shutil.rmtree(trash, ignore_errors=True)
+                os.replace(previous, trash)
+                shutil.rmtree(trash)
+            os.replace(latest, previous)
+        os.replace(new, latest)
 
     def evaluate(self) -> list[dict[str, Any]]:
         """One deterministic episode per task, appended to ``eval.csv``."""
@@ -439,7 +736,7 @@ def main(argv: list[str] | None = None) -> None:
     config, out, resume, progress_bar = parse_args(argv)
     try:
         run = TrainingRun(config, out=out, resume=resume)
-    except (FileExistsError, FileNotFoundError) as error:
+    except (FileExistsError, FileNotFoundError, CheckpointError) as error:
         raise SystemExit(f"error: {error}") from None
     started = time.perf_counter()
     print(f"run folder: {run.folder} (from step {run.resumed_from})", flush=True)
