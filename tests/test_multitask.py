@@ -7,7 +7,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
-from sb3_safe import HumanEffortCallback, MultiTaskSafeSAC
+from sb3_safe import HumanEffortCallback, MultiTaskSafeSAC, SafeSAC
 
 LEARNER = dict(learning_starts=20, batch_size=16, policy_kwargs=dict(net_arch=[16, 16]))
 
@@ -113,12 +113,51 @@ def test_counters_and_csv_agree_with_what_happened(tmp_path):
     assert totals["manual_reset_time_s"] == pytest.approx(30.0) and totals["stand_up_time_s"] > 0
     assert truth.falls == 1
     episodes = pd.read_csv(tmp_path / "episodes.csv")
-    assert len(episodes) == len(effort.episodes) and episodes["steps"].sum() <= 120
+    # Every step is in a row: the finished episodes and the one the run stopped in.
+    assert len(episodes) == len(effort.episodes) + 1 and episodes["steps"].sum() == 120 == totals["steps"]
+    assert episodes["end"].iloc[-1] == "unfinished" and episodes["episode"].tolist() == list(range(len(episodes)))
     assert episodes.loc[episodes["falls"] == 1, "end"].tolist() == ["fall"]
     assert "manual_reset_out_of_workspace" in episodes["reset_kind"].tolist()
     path = pd.read_csv(tmp_path / "path.csv")
     assert list(path.columns) == ["timestep", "episode", "x", "y", "task"] and len(path) == 120
     assert set(path["task"]) <= {"forward", "backward"}
+
+
+def test_a_wrappers_time_limit_is_a_time_limit_and_only_a_fall_is_a_fall():
+    # gymnasium's TimeLimit truncates without a truncation_reason: that is no fall (the env counted none).
+    env = Perturb(gym.make("MinitaurReal-v0", max_episode_steps=30), push_at=(70,))
+    model = SafeSAC("MlpPolicy", env, seed=0, **LEARNER)
+    effort = HumanEffortCallback()
+    model.learn(100, callback=effort)
+    table = effort.table()
+    falls = env.unwrapped.human_effort.falls
+    assert falls == 1  # the push at step 70 tips the robot over
+    assert (table["end"] == "fall").sum() == falls == table["falls"].sum()
+    assert table["end"].iloc[:2].tolist() == ["time_limit", "time_limit"] and table["steps"].iloc[:2].tolist() == [30, 30]
+    assert set(table["end"].iloc[:-1]) == {"time_limit", "fall"} and table["end"].iloc[-1] == "unfinished"
+    assert table["steps"].sum() == 100 == effort.summary().loc["total", "steps"]
+
+
+def test_another_env_gets_told_what_the_callback_needs():
+    model = SafeSAC("MlpPolicy", gym.make("Pendulum-v1"), **LEARNER)
+    with pytest.raises(ValueError, match=r"needs info\['x'\], info\['y'\].*lacks \['x', 'y', 'task'\]"):
+        model.learn(5, callback=HumanEffortCallback())
+
+
+def test_the_logs_get_their_last_rows_and_the_sets_log_a_step_column(tmp_path):
+    model = MultiTaskSafeSAC("MlpPolicy", make_env(), seed=0, log_dir=tmp_path, learner_kwargs=LEARNER)
+    model.learn(70, callback=HumanEffortCallback(), log_interval=1000)  # no dump during learn: only the final one
+    trained = [task for task, learner in model.learners.items() if learner.num_timesteps > LEARNER["learning_starts"]]
+    assert trained  # a precondition: some learner trained, and logged train/...
+    for task, learner in model.learners.items():
+        if task not in trained:  # warm-up steps only: nothing to log
+            assert (tmp_path / task / "progress.csv").stat().st_size == 0
+            continue
+        progress = pd.read_csv(tmp_path / task / "progress.csv")
+        assert progress["time/total_timesteps"].iloc[-1] == learner.num_timesteps
+        assert "train/lambda" in progress.columns
+    overall = pd.read_csv(tmp_path / "progress.csv")
+    assert overall["time/total_timesteps"].iloc[-1] == 70 and "effort/falls" in overall.columns
 
 
 def test_log_dir_gets_sb3_csv_logs_per_task_and_for_the_set(tmp_path):

@@ -167,22 +167,26 @@ class MultiTaskSafeSAC:
                 if log_interval and episodes % log_interval == 0:
                     self._dump_set_logs()  # what callbacks recorded at the set's level
         callback.on_training_end()
-        self.dump_logs()
+        self._dump_learner_logs()
+        self._dump_set_logs()
         return self
 
     def dump_logs(self) -> None:
-        """Write what is pending in every learner's log and the set's (done at the end of :meth:`learn`, and by a
-        checkpoint), so that the CSV logs hold the last values, not those of the last episode some learner ended."""
+        """Write what is pending in every learner's log and the set's (a checkpoint does, as :meth:`learn` does at
+        its end), so that the CSV logs hold the latest values, not those of the last episode some learner ended."""
+        self._dump_learner_logs()
+        if self._logger.name_to_value:
+            self._dump_set_logs()
+
+    def _dump_learner_logs(self) -> None:
         for learner in self.learners.values():
             logger = getattr(learner, "_logger", None)  # SB3 makes it at the first learn() or set_logger()
             if logger is not None and logger.name_to_value and hasattr(learner, "start_time"):
                 learner.dump_logs()
-        self._dump_set_logs()
 
     def _dump_set_logs(self) -> None:
-        if self._logger.name_to_value:
-            self._logger.record("time/total_timesteps", self.num_timesteps)  # SB3's CSV writer has no step column
-            self._logger.dump(step=self.num_timesteps)
+        self._logger.record("time/total_timesteps", self.num_timesteps)  # SB3's CSV writer has no step column
+        self._logger.dump(step=self.num_timesteps)
 
     def _init_callback(self, callback: MaybeCallback, progress_bar: bool) -> BaseCallback:
         # As SB3's BaseAlgorithm._init_callback, bound to the multi-task learner.
