@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -13,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from stable_baselines3.common.save_util import load_from_pkl
 
 from sb3_safe.common.callbacks import EPISODE_COLUMNS
 from train.navigate import DirectionalController, choose_gait
@@ -53,8 +55,27 @@ def test_the_script_writes_its_configuration_logs_models_and_plots(tmp_path):
     assert len(pd.read_csv(run / "episodes.csv")) == len(episodes)
 
 
+def check_resumed_run(run: Path, steps: int, resumes: int) -> None:
+    """What a run resumed after a kill must hold: every step in a replay buffer and in an episode row, the
+    episode that each resume cut short closed as ``interrupted``, the episodes numbered on."""
+    checkpoint = run / "checkpoint"
+    assert json.loads((checkpoint / "state.json").read_text())["num_timesteps"] == steps
+    meta = json.loads((checkpoint / "multitask.json").read_text())
+    assert sum(meta["num_timesteps"].values()) == steps
+    for task, task_steps in meta["num_timesteps"].items():  # no transition lost, none at any checkpoint or resume
+        assert load_from_pkl(checkpoint / f"{task}_buffer.pkl").size() == task_steps
+    episodes = pd.read_csv(run / "episodes.csv")
+    assert episodes["steps"].sum() == steps  # the interrupted episodes and the unfinished last one included
+    assert list(episodes["episode"]) == list(range(len(episodes)))
+    assert episodes["timestep"].is_monotonic_increasing and episodes["timestep"].iloc[-1] == steps
+    interrupted = episodes[episodes["end"] == "interrupted"]
+    assert len(interrupted) <= resumes and set(interrupted["reset_kind"]) <= {"resume"}
+    assert "fall" not in set(interrupted["end"]) and (episodes["manual_resets"] >= 0).all()
+    assert (run / "logs" / f"segment{resumes}").is_dir() and (run / "logs" / "segment0" / "forward" / "progress.csv").exists()
+
+
 @pytest.mark.subprocess
-def test_a_killed_run_resumes_from_its_checkpoint_with_its_counters(tmp_path):
+def test_a_run_killed_at_a_random_moment_resumes_from_its_checkpoint_losing_nothing(tmp_path):
     command = train_command(tmp_path, "--steps", "5000", "--checkpoint-every", "300")
     process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     run = tmp_path / TrainConfig().run_name
@@ -63,31 +84,74 @@ def test_a_killed_run_resumes_from_its_checkpoint_with_its_counters(tmp_path):
     while not (state.exists() and json.loads(state.read_text())["num_timesteps"] >= 600):
         assert process.poll() is None and time.monotonic() < deadline, "no checkpoint at step 600"
         time.sleep(0.2)
+    time.sleep(random.Random(13).uniform(0.0, 3.0))  # anywhere in the steps after it, or in the next checkpoint
     os.kill(process.pid, signal.SIGKILL)
     process.wait()
-    checkpoint_step = json.loads(state.read_text())["num_timesteps"]
-    saved_episodes = pd.read_csv(run / "checkpoint" / "episodes.csv")
-
     resumed = subprocess.run(
-        train_command(tmp_path, "--steps", str(checkpoint_step + 300), "--resume"),
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=300,
+        train_command(tmp_path, "--steps", "1200", "--resume"), cwd=ROOT, capture_output=True, text=True, timeout=300
     )
     assert resumed.returncode == 0, resumed.stderr
-    assert f"from step {checkpoint_step}" in resumed.stdout
-    assert json.loads(state.read_text())["num_timesteps"] == checkpoint_step + 300
+    started = int(resumed.stdout.split("(from step ")[1].split(")")[0])
+    assert started >= 600 and started % 300 == 0
+    check_resumed_run(run, 1200, resumes=1)
+    saved_episodes = pd.read_csv(run / "checkpoint.prev" / "episodes.csv")  # the checkpoint before the last, whole
     episodes = pd.read_csv(run / "episodes.csv")
-    # The episodes up to the checkpoint are kept as they were, and the new ones continue the count.
-    pd.testing.assert_frame_equal(episodes.iloc[: len(saved_episodes)], saved_episodes, check_dtype=False)
-    assert list(episodes["episode"]) == list(range(len(episodes)))
-    assert episodes["timestep"].is_monotonic_increasing and episodes["timestep"].iloc[-1] <= checkpoint_step + 300
-    # The replay buffers came back: each learner holds its steps from before the kill and after.
-    meta = json.loads((run / "checkpoint" / "multitask.json").read_text())
-    assert sum(meta["num_timesteps"].values()) == checkpoint_step + 300
-    assert (run / "logs" / "segment1").is_dir()  # the first segment's SB3 logs are not overwritten
-    assert (run / "logs" / "segment0" / "forward" / "progress.csv").exists()
+    finished = saved_episodes[~saved_episodes["end"].isin(["in_progress", "unfinished"])]
+    pd.testing.assert_frame_equal(episodes.iloc[: len(finished)], finished, check_dtype=False)
+
+
+# The training script with one of its checkpoint's steps held until the test kills it: the second checkpoint's
+# files written but not its state.json, the whole new checkpoint not yet swapped in, or the renames half done.
+STALLED_TRAINING = """
+import os, sys, time
+from pathlib import Path
+import train.train as tt
+point, marker, argv = sys.argv[1], Path(sys.argv[2]), sys.argv[3:]
+def stall():
+    marker.write_text(point)
+    time.sleep(600)
+if point == "files_written":
+    real_save = tt.save_model
+    def save_model(model, folder, include_replay_buffers):
+        real_save(model, folder, include_replay_buffers)
+        if folder.name == tt.NEW and model.num_timesteps >= 200:
+            stall()
+    tt.save_model = save_model
+else:
+    real_replace = os.replace
+    def replace(src, dst):
+        if point == "before_swap" and Path(src).name == tt.LATEST:
+            stall()
+        real_replace(src, dst)
+        if point == "between_renames" and Path(dst).name == tt.PREVIOUS:
+            stall()
+    os.replace = replace
+tt.main(argv)
+"""
+
+
+@pytest.mark.subprocess
+@pytest.mark.parametrize(("point", "resumed_from"), [("files_written", 100), ("before_swap", 200), ("between_renames", 200)])
+def test_a_run_killed_while_a_checkpoint_is_written_resumes_from_a_whole_one(tmp_path, point, resumed_from):
+    marker = tmp_path / "stalled"
+    command = [sys.executable, "-c", STALLED_TRAINING, point, str(marker), *train_command(tmp_path, "--steps", "300")[3:]]
+    process = subprocess.Popen([*command, "--checkpoint-every", "100"], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 240
+    while not marker.exists():
+        assert process.poll() is None, process.stderr.read().decode()
+        assert time.monotonic() < deadline, "the checkpoint at step 200 never came"
+        time.sleep(0.1)
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    resumed = subprocess.run(
+        train_command(tmp_path, "--steps", "300", "--resume"), cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"(from step {resumed_from})" in resumed.stdout
+    assert "Traceback" not in resumed.stderr and "warning" not in resumed.stderr  # nothing damaged: a kill is no damage
+    run = tmp_path / TrainConfig().run_name
+    check_resumed_run(run, 300, resumes=1)
+    assert json.loads((run / "checkpoint.prev" / "state.json").read_text())["num_timesteps"] == 200
 
 
 @pytest.mark.parametrize(("algo", "weight", "tasks"), [("sac", 1.0, 2), ("td3", 0.0, 2), ("ppo", 100.0, 1)])
