@@ -81,6 +81,8 @@ class MinitaurRealEnv(gym.Env):
     outside the workspace, or one that failed to stand up, gets a manual reset to the centre.
     ``reset(options={"task": ...})`` changes the task for the coming episode. The reset ``info``
     says what happened (``reset_kind``, ``reset_time_s``) and carries the ``human_effort`` counters.
+    A new env that takes up a checkpointed run (:meth:`restore_resume_state`) starts where that run's robot
+    stood, its counters and task going on, with ``reset_kind="resume"`` and nothing counted.
 
     ## Episode End
 
@@ -253,7 +255,8 @@ class MinitaurRealEnv(gym.Env):
 
         state = self._backend.read_state()
         switched = False
-        if self._tasks is not None and reset_info["reset_kind"] != "resume":  # the scheduler picks the task after the robot has been stood up or carried back
+        # The scheduler picks the task after the robot has been stood up or carried back (a resumed run keeps its task).
+        if self._tasks is not None and reset_info["reset_kind"] != "resume":
             # a robot that walks on from the last episode is still moving: its band is the one that stopped it
             velocity = self._velocity if reset_info["reset_kind"] == "continue" else np.zeros(2)
             goal = self._workspace.scheduling_goal(state.position, velocity)
@@ -461,7 +464,8 @@ class MinitaurRealEnv(gym.Env):
         try:
             state = json.loads(path.read_text())
             effort = HumanEffort(**state["human_effort"])
-            task, velocity, physical = task_vector(state["task"]), np.asarray(state["velocity"], float), state["physical_state"]
+            task, velocity = task_vector(state["task"]), np.asarray(state["velocity"], dtype=float)
+            physical = state["physical_state"]
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
             raise ValueError(f"{path} is damaged: {error}") from None
         if velocity.shape != (2,):

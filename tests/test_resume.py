@@ -97,7 +97,8 @@ def buffers_and_parameters(run: TrainingRun) -> dict[str, tuple]:
     out = {}
     for task, learner in run.model.learners.items():
         buffer, n = learner.replay_buffer, learner.replay_buffer.size()
-        arrays = [getattr(buffer, name)[:n].copy() for name in ("observations", "actions", "rewards", "dones", "timeouts", "safeties")]
+        names = ("observations", "actions", "rewards", "dones", "timeouts", "safeties")
+        arrays = [getattr(buffer, name)[:n].copy() for name in names]
         with th.no_grad():
             parameters = th.cat([p.flatten() for p in learner.policy.parameters()]).numpy().copy()
         out[task] = (n, arrays, parameters)
@@ -254,4 +255,5 @@ def test_run_files_without_a_configuration_are_not_written_over(tmp_path):
     with pytest.raises(SystemExit) as stopped:
         main(["--out", str(tmp_path), "--steps", "40", *TINY_ARGS])
     assert "holds run files (episodes.csv) but no config.json" in str(stopped.value.code)
-    assert (folder / "episodes.csv").read_text() == "precious\n" and sorted(p.name for p in folder.iterdir()) == ["episodes.csv"]
+    assert (folder / "episodes.csv").read_text() == "precious\n"
+    assert sorted(p.name for p in folder.iterdir()) == ["episodes.csv"]

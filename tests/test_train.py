@@ -135,10 +135,12 @@ tt.main(argv)
 def test_a_run_killed_while_a_checkpoint_is_written_resumes_from_a_whole_one(tmp_path, point, resumed_from):
     marker = tmp_path / "stalled"
     command = [sys.executable, "-c", STALLED_TRAINING, point, str(marker), *train_command(tmp_path, "--steps", "300")[3:]]
-    process = subprocess.Popen([*command, "--checkpoint-every", "100"], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    command += ["--checkpoint-every", "100"]
+    with (tmp_path / "stderr.txt").open("w") as stderr:  # a file, not a pipe: a full pipe would block the child
+        process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=stderr)
     deadline = time.monotonic() + 240
     while not marker.exists():
-        assert process.poll() is None, process.stderr.read().decode()
+        assert process.poll() is None, (tmp_path / "stderr.txt").read_text()
         assert time.monotonic() < deadline, "the checkpoint at step 200 never came"
         time.sleep(0.1)
     os.kill(process.pid, signal.SIGKILL)

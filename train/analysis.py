@@ -39,6 +39,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from sb3_safe.common.callbacks import CUT_SHORT  # noqa: E402
 from train.train import TrainConfig, TrainingRun  # noqa: E402
 
 #: variant label -> TrainConfig fields
@@ -77,7 +78,10 @@ def run_all(configs: list[TrainConfig], out: Path, jobs: int) -> list[Path]:
 
 
 def curve(episodes: pd.DataFrame, column: str, grid: np.ndarray, cumulative: bool) -> np.ndarray:
-    """``column`` at the control steps of ``grid``: its running sum, or its mean over the last 10 episodes."""
+    """``column`` at the control steps of ``grid``: its running sum, or its mean over the last 10 episodes (that the
+    env ended: not the one a run stopped or was resumed in, a part of an episode)."""
+    if not cumulative:
+        episodes = ended(episodes)
     if episodes.empty:
         return np.zeros(len(grid)) if cumulative else np.full(len(grid), np.nan)
     values = episodes[column].cumsum() if cumulative else episodes[column].rolling(10, min_periods=1).mean()
@@ -85,6 +89,11 @@ def curve(episodes: pd.DataFrame, column: str, grid: np.ndarray, cumulative: boo
     result = values.to_numpy(dtype=float)[np.clip(index, 0, None)]
     result[index < 0] = 0.0 if cumulative else np.nan
     return result
+
+
+def ended(episodes: pd.DataFrame) -> pd.DataFrame:
+    """The episodes the env ended, without the rows of those under way when the run stopped or was resumed."""
+    return episodes[~episodes["end"].isin(CUT_SHORT)]
 
 
 def band(ax: plt.Axes, grid: np.ndarray, runs: np.ndarray, label: str) -> None:
@@ -173,8 +182,8 @@ def algorithms_analysis(base: TrainConfig, seeds: list[int], out: Path, jobs: in
         seeds,
         lambda episodes: dict(
             falls=int(episodes["falls"].sum()),
-            final_task_return=float(episodes["task_return"].tail(10).mean()),
-            final_speed_m_s=float(episodes["speed_m_s"].tail(10).mean()),
+            final_task_return=float(ended(episodes)["task_return"].tail(10).mean()),
+            final_speed_m_s=float(ended(episodes)["speed_m_s"].tail(10).mean()),
         ),
     )
     final.to_csv(out / "algorithms.csv", index=False)

@@ -460,7 +460,7 @@ def verify_checkpoint(folder: Path, config: TrainConfig) -> _Checkpoint:
         raise fail(f"rng.pkl or effort.json is damaged ({_one_line(error)})") from None
     episodes = tables["episodes.csv"]
     if len(episodes) != finished + len(running):
-        raise fail(f"episodes.csv has {len(episodes)} rows, effort.json {finished} finished episodes and {len(running)} under way")
+        raise fail(f"episodes.csv has {len(episodes)} rows, effort.json {finished} finished and {len(running)} under way")
     steps = pd.to_numeric(episodes["steps"], errors="coerce")
     if steps.isna().any() or int(steps.sum()) != num_timesteps:
         raise fail(f"episodes.csv accounts for {steps.sum()} steps, the checkpoint is at step {num_timesteps}")
@@ -557,8 +557,8 @@ class TrainingRun:
                 continue
             if bad:
                 problems = "; ".join(map(str, bad))
-                print(f"warning: {problems}: resuming from {checkpoint.folder.name} at step {checkpoint.num_timesteps}",
-                      file=sys.stderr, flush=True)
+                where = f"resuming from {checkpoint.folder.name} at step {checkpoint.num_timesteps}"
+                print(f"warning: {problems}: {where}", file=sys.stderr, flush=True)
             self._set_aside(bad, checkpoint)
             return model
         raise CheckpointError(f"cannot resume {self.folder}: {'; '.join(map(str, bad))}")
@@ -574,15 +574,18 @@ class TrainingRun:
             for task, learner in model.learners.items():
                 buffer, expected = learner.replay_buffer, checkpoint.learner_steps[task]
                 if learner.num_timesteps != expected:
-                    raise CheckpointError(f"{name}: {task}.zip took {learner.num_timesteps} steps, multitask.json says {expected}", folder)
+                    message = f"{task}.zip took {learner.num_timesteps} steps, multitask.json says {expected}"
+                    raise CheckpointError(f"{name}: {message}", folder)
                 # Every step taken is in the buffer, none lost at the checkpoint (a full buffer wraps round)
                 if buffer is None or buffer.size() != min(expected, buffer.buffer_size):
                     size = None if buffer is None else buffer.size()
-                    raise CheckpointError(f"{name}: {task}_buffer.pkl holds {size} transitions, its learner took {expected} steps", folder)
+                    message = f"{task}_buffer.pkl holds {size} transitions, its learner took {expected} steps"
+                    raise CheckpointError(f"{name}: {message}", folder)
             for learner in model.learners.values():  # a run made longer on resume: room for all its steps
                 grow_replay_buffer(learner, buffer_size(self.config))
         elif model.num_timesteps != checkpoint.num_timesteps:
-            raise CheckpointError(f"{name}: forward.zip took {model.num_timesteps} steps, state.json says {checkpoint.num_timesteps}", folder)
+            message = f"forward.zip took {model.num_timesteps} steps, state.json says {checkpoint.num_timesteps}"
+            raise CheckpointError(f"{name}: {message}", folder)
         try:
             self.effort.load_state_dict(checkpoint.effort, checkpoint.episodes, checkpoint.path)
             self.env.unwrapped.restore_resume_state(folder / "env")

@@ -56,6 +56,8 @@ REQUIRED_INFO_KEYS = ("x", "y", "task")
 #: ``end`` of the row of an episode still under way: while training goes on (a checkpoint), after it stopped, and
 #: once a resumed run has taken over (the episode was cut by the stop; the resumed run starts a new one).
 IN_PROGRESS, UNFINISHED, INTERRUPTED = "in_progress", "unfinished", "interrupted"
+#: The ``end`` of the rows of episodes that the env did not end (their returns are of part of an episode).
+CUT_SHORT = (IN_PROGRESS, UNFINISHED, INTERRUPTED)
 
 
 class HumanEffortCallback(BaseCallback):
