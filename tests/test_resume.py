@@ -160,10 +160,14 @@ def test_the_checkpoints_hold_every_step_and_the_episode_under_way(checkpointed_
 
 def test_a_resumed_run_closes_the_interrupted_episode_and_accounts_for_every_step(checkpointed_run, tmp_path):
     folder = copy_run(checkpointed_run, tmp_path)
+    under_way = pd.read_csv(folder / LATEST / "episodes.csv").iloc[-1]
     run = resume(folder)
     assert run.resumed_from == 120
     for learner in run.model.learners.values():
         assert learner.replay_buffer.size() == learner.num_timesteps
+    # The robot stands where it stood at the checkpoint (the last step's position), not at the centre.
+    position = run.env.unwrapped.backend.read_state().position
+    assert (position[0], position[1]) == (under_way["x_end"], under_way["y_end"]) and np.hypot(*position[:2]) > 0.01
     run.learn(progress_bar=False)
     run.close()
     episodes = pd.read_csv(folder / "episodes.csv")
@@ -246,6 +250,10 @@ def test_a_resume_without_a_checkpoint_is_refused_and_writes_nothing(tmp_path):
     assert {str(p): p.stat().st_mtime_ns for p in folder.rglob("*")} == before
     with pytest.raises(SystemExit, match="config.json does not exist"):
         main(["--out", str(tmp_path / "elsewhere"), "--resume", *TINY_ARGS])
+    (folder / "config.json").write_text((folder / "config.json").read_text()[:30])
+    with pytest.raises(SystemExit, match="config.json is damaged") as stopped:
+        main(["--out", str(tmp_path), "--resume", *TINY_ARGS])
+    assert "\n" not in str(stopped.value.code)
 
 
 def test_run_files_without_a_configuration_are_not_written_over(tmp_path):

@@ -536,8 +536,8 @@ class TrainingRun:
         found = [folder for folder in found if folder.name != NEW or (folder / "state.json").exists()]
         if not found:
             raise FileNotFoundError(
-                f"nothing to resume: {self.folder} has no checkpoint (the run stopped before its first one, at step "
-                f"{config.checkpoint_every}); remove the folder to start it again"
+                f"nothing to resume: {self.folder} has no checkpoint ({LATEST}/ or {PREVIOUS}/; the run stopped before "
+                f"its first one, at step {config.checkpoint_every}): remove the folder to start it again"
             )
         good, bad = [], []
         for folder in found:
