@@ -44,7 +44,8 @@ class HumanEffort:
 
     @property
     def reset_time_s(self) -> float:
-        return self.stand_up_time_s + self.manual_reset_time_s
+        """All the time spent between episodes: standing up, manual resets, restoring a lost link."""
+        return self.stand_up_time_s + self.manual_reset_time_s + self.link_restore_time_s
 
     def as_dict(self) -> dict[str, float]:
         return {**asdict(self), "manual_resets": self.manual_resets, "reset_time_s": self.reset_time_s}
