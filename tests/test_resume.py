@@ -13,7 +13,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.save_util import load_from_pkl
 
-from minitaur_env.backends.base import RobotBackend
+from minitaur_env.backends.base import MotorLimits, RobotBackend
 from train.train import LATEST, NEW, PREVIOUS, CheckpointError, TrainConfig, TrainingRun, main
 
 TINY = dict(learning_starts=30, net_arch=(8,), batch_size=8, episode_s=0.7, threads=1)  # 35-step episodes
@@ -84,7 +84,7 @@ def test_a_backend_that_cannot_save_its_robot_says_so():
     class Robot(RobotBackend):  # what a real robot's backend inherits
         _send_motor_targets = advance = read_state = manual_reset = lambda self, *args: None
 
-    robot = Robot(0.02, motor_limits=None)
+    robot = Robot(0.02, motor_limits=MotorLimits())
     assert robot.save_state(Path("unused")) is False
     with pytest.raises(NotImplementedError, match="cannot restore"):
         robot.restore_state(Path("unused"))
