@@ -16,6 +16,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import secrets
 import subprocess
@@ -36,8 +37,9 @@ from sb3_safe import SafeSAC
 def write_key(folder: Path) -> Path:
     """A fresh random link key in ``folder`` (mode 600): the bench's robot and backend hold it, nobody else."""
     path = folder / "link.key"
-    path.touch(mode=0o600)
-    path.write_text(secrets.token_hex(32))
+    # Created private (O_EXCL: a new file, never one that exists), so the key is never readable by others.
+    with os.fdopen(os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY | os.O_CLOEXEC, 0o600), "w") as file:
+        file.write(secrets.token_hex(32))
     return path
 
 

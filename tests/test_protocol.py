@@ -19,7 +19,7 @@ from minitaur_env.hardware.protocol import (
     MAX_KD,
     MAX_KP,
     MAX_NONCES,
-    MAX_OFFERS,
+    MAX_UNBOUND,
     PAYLOADS,
     REHELLO_S,
     REJECT_REASONS,
@@ -231,11 +231,84 @@ def test_sequences_of_64_bits_lock_no_one_out():
 
 
 def test_the_memory_of_each_side_is_bounded():
-    server, client = SessionServer(KEY, accept=ROBOT_TYPES, idle_s=1.1), SessionClient(KEY, accept=(MessageType.STATE,))
-    for n in range(100):  # replayed (or real) HELLOs from many addresses
+    server = SessionServer(KEY, accept=ROBOT_TYPES, idle_s=1.1, unbound=(MessageType.ESTOP,))
+    client = SessionClient(KEY, accept=(MessageType.STATE,))
+    for n in range(100):  # replayed (or real) HELLOs from many addresses: nothing is stored per offer
         address = (f"10.0.{n // 256}.{n % 256}", 4000 + n)
         server.welcome(server.check(client.hello(0.0), address, 0.0), address, 0.0)
-    assert server.offers == MAX_OFFERS and len(client._nonces) == MAX_NONCES
+    assert server.welcomes == 100 and not server._unbound_sequences and len(client._nonces) == MAX_NONCES
+    for n in range(3 * MAX_UNBOUND):  # key holders' e-stops in offers of their own: a bounded memory of them
+        holder = SessionClient(KEY, accept=(MessageType.STATE,))
+        address = ("10.0.1.1", 6000 + n)
+        holder.check(server.welcome(server.check(holder.hello(0.0), address, 0.0), address, 0.0), 0.0)
+        assert server.check(holder.encode(MessageType.ESTOP, None, 0.0), address, 0.0) is not None
+    assert len(server._unbound_sequences) == MAX_UNBOUND
+
+
+def test_replayed_hellos_cannot_push_out_the_controllers_offer():
+    server = SessionServer(KEY, accept=ROBOT_TYPES, idle_s=1.1)
+    controller = SessionClient(KEY, accept=(MessageType.STATE,))
+    recorded = [controller.hello(0.0) for _ in range(3)]  # HELLOs an attacker recorded off the wire
+    hello = controller.hello(0.0)
+    welcome = server.welcome(server.check(hello, CONTROLLER, 0.0), CONTROLLER, 0.0)
+    answers = []
+    for n in range(100):  # no key needed: replayed copies, from the controller's address and from others
+        address = CONTROLLER if n % 2 else (f"10.0.2.{n}", 7000 + n)
+        replayed = server.check((recorded + [hello])[n % 4], address, 0.01)
+        answers.append(server.welcome(replayed, address, 0.01))
+    assert controller.check(welcome, 0.02).type == MessageType.WELCOME
+    assert server.check(controller.encode(MessageType.SUBSCRIBE, None, 0.02), CONTROLLER, 0.02) is not None
+    assert server.session == controller.session and server.client == CONTROLLER  # bound: the offer held
+    assert server.check(command(controller), CONTROLLER, 0.03) is not None and server.rejected.total() == 0
+    # What the replays cost: one WELCOME each, no larger than the HELLO, to the address it claimed (no amplification).
+    assert server.welcomes == 101 and {len(answer) for answer in answers} == {len(hello)}
+    # The controller takes none of those answers for its session: it holds no nonce of theirs any more.
+    assert all(controller.check(answer, 0.04) is None for answer in answers)
+    assert controller.session == server.session and controller.rejected == {"unsolicited": 100}
+
+
+def test_binding_spends_every_older_offer_and_an_offer_is_for_its_address_only():
+    server = SessionServer(KEY, accept=ROBOT_TYPES, idle_s=1.1)
+    client = SessionClient(KEY, accept=(MessageType.STATE,))
+    handshake(server, client)
+    first = client.session
+    old = command(client)
+    handshake(server, client, now=0.1)  # the controller starts over: the new session spends the old one
+    assert server.session == client.session != first
+    assert server.check(old, CONTROLLER, 0.2) is None and server.rejected == {"wrong_session": 1}
+    other = SessionClient(KEY, accept=(MessageType.STATE,))
+    offered = server.welcome(server.check(other.hello(0.3), OTHER, 0.3), OTHER, 0.3)
+    assert other.check(offered, 0.3) is not None
+    subscribe = other.encode(MessageType.SUBSCRIBE, None, 5.0)
+    assert server.check(subscribe, CONTROLLER, 5.0) is None  # offered to OTHER, not to whoever sends it
+    assert server.rejected == {"wrong_session": 2} and server.session == client.session
+
+
+def test_a_clear_estop_binds_no_session():
+    server = SessionServer(
+        KEY, accept=ROBOT_TYPES, idle_s=1.1, unbound=(MessageType.ESTOP,), bound_only=(MessageType.CLEAR_ESTOP,)
+    )
+    client = SessionClient(KEY, accept=(MessageType.STATE,))
+    client.check(server.welcome(server.check(client.hello(0.0), CONTROLLER, 0.0), CONTROLLER, 0.0), 0.0)
+    assert server.check(client.encode(MessageType.CLEAR_ESTOP, None, 0.1), CONTROLLER, 0.1) is None
+    assert server.session is None and server.rejected == {"not_controller": 1}  # free robot, offered session: refused
+    server.check(client.encode(MessageType.SUBSCRIBE, None, 0.2), CONTROLLER, 0.2)  # bound now
+    assert server.check(client.encode(MessageType.CLEAR_ESTOP, None, 0.3), CONTROLLER, 0.3).type == MessageType.CLEAR_ESTOP
+
+
+def test_a_bye_releases_the_robot_at_once_and_cannot_be_replayed():
+    server = SessionServer(KEY, accept=ROBOT_TYPES, idle_s=1.1)
+    first, second = (SessionClient(KEY, accept=(MessageType.STATE,)) for _ in range(2))
+    handshake(server, first, CONTROLLER, now=0.0)
+    recorded = [command(first, now=0.1), first.encode(MessageType.BYE, None, 0.2)]
+    assert server.check(recorded[0], CONTROLLER, 0.1) is not None
+    assert server.check(recorded[1], CONTROLLER, 0.2).type == MessageType.BYE and server.session is None
+    handshake(server, second, OTHER, now=0.3)  # another controller, long before the watchdog plus grace
+    assert server.client == OTHER and server.session == second.session
+    for datagram in recorded:  # the first one's session is spent: its recordings do nothing
+        assert server.check(datagram, CONTROLLER, 0.4) is None
+    assert server.rejected == {"wrong_session": 2} and server.client == OTHER
+    assert server.check(first.encode(MessageType.BYE, None, 0.5), CONTROLLER, 0.5) is None  # nor can it release another's
 
 
 # --- The key -----------------------------------------------------------------------------------------------------------
@@ -276,6 +349,23 @@ def test_a_short_malformed_or_exposed_key_file_is_refused_naming_it(tmp_path, te
         load_key(tmp_path / "missing.key", environ={})
     with pytest.raises(LinkKeyError, match=f"\\${KEY_ENV} has 4 bytes"):
         load_key(environ={KEY_ENV: "abcdabcd"})
+
+
+def test_a_key_file_is_checked_on_what_is_read_a_link_or_another_users_file_refused(tmp_path):
+    key = secrets.token_bytes(32)
+    path = key_file(tmp_path, key.hex())
+    link = tmp_path / "via-link.key"
+    link.symlink_to(path)
+    with pytest.raises(LinkKeyError, match="symbolic link is refused") as refused:
+        load_key(link, environ={})
+    assert str(link) in str(refused.value)
+    with pytest.raises(LinkKeyError, match="not a regular file"):
+        load_key(tmp_path, environ={})  # a directory opens, and is refused on what was opened
+    assert load_key(path, environ={}) == key
+    if os.geteuid() == 0:  # root can give the file away: then it is another user's
+        os.chown(path, 12345, -1)
+        with pytest.raises(LinkKeyError, match="belongs to user 12345"):
+            load_key(path, environ={})
 
 
 def test_the_backend_and_the_emulator_refuse_to_start_without_a_key(monkeypatch):

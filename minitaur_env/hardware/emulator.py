@@ -10,7 +10,8 @@ refuses replays, old sessions and stale sequences, counting each refusal (:attr:
 truth, as motion capture) to the bound subscriber. It enforces the watchdog (no command for ``watchdog_s``:
 motors relaxed, kp = 0, and :attr:`Status.WATCHDOG` set) and the emergency stop (latched until a
 ``CLEAR_ESTOP`` of the bound controller; the commands it refuses meanwhile are counted in
-:attr:`RobotEmulator.ignored`), and it can make the network worse on purpose: latency, jitter, packet loss
+:attr:`RobotEmulator.ignored`); a ``BYE`` of the bound controller releases the robot (relaxed, free for another
+controller) at once; and it can make the network worse on purpose: latency, jitter, packet loss
 (each direction) and a disconnect after some time.
 
 Usage (the key: ``--key-file``, else ``$MINITAUR_LINK_KEY_FILE``, else ``$MINITAUR_LINK_KEY``)::
@@ -119,6 +120,7 @@ class RobotEmulator:
             accept=(MessageType.COMMAND, MessageType.ESTOP, MessageType.CLEAR_ESTOP, MessageType.SUBSCRIBE),
             idle_s=idle_s,
             unbound=(MessageType.ESTOP,),  # whoever holds the key may stop the robot
+            bound_only=(MessageType.CLEAR_ESTOP,),  # only the controller that holds it may release it
         )
         self.subscriptions = SessionServer(key, accept=(MessageType.SUBSCRIBE,), idle_s=idle_s)
         self.ignored: Counter[str] = Counter()  # accepted commands not acted on: "estopped" (the stop is latched)
@@ -230,8 +232,10 @@ class RobotEmulator:
             self._send(sock, gate.welcome(message, sender, now), sender)
         elif message.type == MessageType.ESTOP:
             self.status |= Status.ESTOP
-        elif message.type == MessageType.CLEAR_ESTOP:  # from the bound controller only (the gate binds first)
+        elif message.type == MessageType.CLEAR_ESTOP:  # in the bound session, from its controller (the gate says)
             self.status &= ~Status.ESTOP
+        elif message.type == MessageType.BYE and gate is self.commands:  # the controller left: relax at once
+            self._last_command_time = -np.inf
         elif message.type == MessageType.COMMAND:
             if self.status & Status.ESTOP:
                 self.ignored["estopped"] += 1

@@ -19,6 +19,7 @@ type                  number  payload
 ``HELLO``             6       a fresh random nonce u64; session 0 (workstation -> either)
 ``WELCOME``           7       the nonce of the ``HELLO`` it answers u64; session: a fresh one (either -> workstation)
 ``CLEAR_ESTOP``       8       none: release a latched emergency stop, sent only on an operator's word (workstation -> robot)
+``BYE``               9       none: the bound controller leaves; the robot is released at once (workstation -> either)
 ====================  ======  ===========================================================================
 
 **Key.** Both ends hold the same secret key of at least :data:`MIN_KEY_BYTES` bytes (:func:`load_key`: a
@@ -27,16 +28,24 @@ the key is the only thing that distinguishes the controller from anyone else on 
 
 **Sessions.** A session id is drawn by the robot (or the motion-capture source), never by the workstation:
 the workstation sends ``HELLO`` with a fresh random nonce; the robot answers ``WELCOME`` carrying that nonce
-and a new random 64-bit session id; every later message either way carries that session id and a sequence
+and a session id it can check later without having stored it (:meth:`SessionServer.welcome`: a 32-bit count
+of the offers of this boot and a 32-bit HMAC, under a secret drawn at each boot, of that count and the
+address the ``HELLO`` came from); every later message either way carries that session id and a sequence
 number that grows by at least one per message (64 bits: it never wraps). The robot acts only on the session
-it is bound to (:class:`SessionServer`): the first authenticated message of an offered session binds it, as
-long as the bound session has been idle for longer than the robot's watchdog plus a grace (or comes from the
-same address: the controller itself starting over); anything else is refused as ``not_controller``. A session
-id is never offered twice, so a message recorded before a restart of either end carries a session that is no
-longer known (``wrong_session``), and a restarted robot is reached by the workstation's next ``HELLO`` (it
-sends one after :data:`REHELLO_S` without an accepted message). Per-sender memory is bounded: the robot keeps
-its bound session and the last :data:`MAX_OFFERS` offers, the workstation its session and the last
-:data:`MAX_NONCES` nonces.
+it is bound to (:class:`SessionServer`): the first authenticated message of an offered session binds it, if
+the offer was made to the address it comes from, is newer than the session bound last (an older one is spent),
+and no other controller is bound and has been heard within the robot's watchdog plus a grace (the bound
+controller itself, from the same address, may start over at any time, and a ``BYE`` of its session releases
+the robot at once); anything else is refused (``wrong_session``, ``not_controller``). As offers are not
+stored, no number of ``HELLO``, replayed or new, pushes out the controller's: each is answered by one
+``WELCOME`` of the same size to the address it claims (a reflection with no amplification). A message
+recorded before a restart of either end carries a session that does not verify under the new boot's secret,
+or that the workstation no longer holds (``wrong_session``), and a restarted robot is reached by the
+workstation's next ``HELLO`` (it sends one after :data:`REHELLO_S` without an accepted message). Memory is
+bounded: the robot keeps its bound session, the count of its offers and the sequences of the unbound
+messages (``ESTOP``) of the last :data:`MAX_UNBOUND` offers; the workstation its session and the last
+:data:`MAX_NONCES` nonces (so a ``WELCOME`` that takes longer than :data:`MAX_NONCES` times
+:data:`HELLO_INTERVAL_S`, 0.4 s, to come back answers no nonce still held, and the handshake never completes).
 
 A receiver (:class:`SessionServer` on the robot side, :class:`SessionClient` on the workstation's) rejects,
 counts by reason (:data:`REJECT_REASONS`) and never returns a message that is too short or too long, of another
@@ -48,7 +57,8 @@ The robot side must: apply each accepted ``COMMAND``'s targets and gains to its 
 answer every control period with a ``STATE`` to the bound controller; when no command has come for
 ``watchdog_s`` (the *watchdog*), hold the last targets with the motors relaxed (kp = 0, kd kept: the robot
 sinks down slowly), setting :attr:`Status.WATCHDOG` until commands resume; on ``ESTOP``, relax and refuse
-commands until a ``CLEAR_ESTOP`` from the bound controller, or a restart.
+commands until a ``CLEAR_ESTOP`` from the bound controller (one that binds no session: it is refused in an
+unbound offer), or a restart.
 """
 
 from __future__ import annotations
@@ -86,8 +96,9 @@ MAX_POSITION = 100.0
 MIN_KEY_BYTES = 32
 #: Environment variables :func:`load_key` reads: the path of a key file, or the key itself (hex).
 KEY_FILE_ENV, KEY_ENV = "MINITAUR_LINK_KEY_FILE", "MINITAUR_LINK_KEY"
-#: Offers (sessions sent in a ``WELCOME`` and not yet bound) a :class:`SessionServer` keeps.
-MAX_OFFERS = 8
+#: Offers (sessions sent in a ``WELCOME`` and not bound) whose unbound messages' sequences (``ESTOP``) a
+#: :class:`SessionServer` remembers, so that a replayed e-stop of a key holder does not stop the robot again.
+MAX_UNBOUND = 8
 #: ``HELLO`` nonces a :class:`SessionClient` waits for an answer to.
 MAX_NONCES = 4
 #: The workstation starts a new session after this long without an accepted message from a peer (s): past the
@@ -106,6 +117,7 @@ class MessageType(enum.IntEnum):
     HELLO = 6
     WELCOME = 7
     CLEAR_ESTOP = 8
+    BYE = 9
 
 
 class Status(enum.IntFlag):
@@ -125,6 +137,7 @@ PAYLOADS = {
     MessageType.HELLO: struct.Struct("<Q"),
     MessageType.WELCOME: struct.Struct("<Q"),
     MessageType.CLEAR_ESTOP: struct.Struct("<"),
+    MessageType.BYE: struct.Struct("<"),
 }
 _LONGEST = HEADER.size + max(payload.size for payload in PAYLOADS.values()) + TAG_SIZE
 
@@ -140,7 +153,7 @@ REJECT_REASONS = (
     "non_finite",
     "out_of_range",
     "unexpected_type",  # a type this receiver does not act on
-    "wrong_session",  # no session this receiver knows: from before a restart, or never offered
+    "wrong_session",  # no session this receiver knows: from before a restart, spent, or never offered to its sender
     "not_controller",  # authentic, but another controller holds the robot (or another address sent it)
     "stale_sequence",  # replayed or reordered
     "unsolicited",  # a WELCOME answering no HELLO of ours
@@ -171,32 +184,52 @@ def check_key(key: bytes, where: str = "the key") -> bytes:
 
 def load_key(key_file: str | os.PathLike | None = None, environ: dict[str, str] | None = None) -> bytes:
     """The link's shared key: from ``key_file``, else the file named by ``$MINITAUR_LINK_KEY_FILE``, else
-    ``$MINITAUR_LINK_KEY``. A key file holds the key as hex (whitespace ignored) and must not be readable by
-    group or others (as ssh insists for its keys); ``$MINITAUR_LINK_KEY`` holds it as hex. There is no default.
+    ``$MINITAUR_LINK_KEY``. A key file holds the key as hex (whitespace ignored), must be a regular file (not a
+    symbolic link) owned by this user and must not be readable by group or others (as ssh insists for its keys);
+    the checks and the read are of the one file opened. ``$MINITAUR_LINK_KEY`` holds it as hex. There is no
+    default.
 
-    Make one with ``python -c "import secrets; print(secrets.token_hex(32))" > link.key; chmod 600 link.key``.
+    Make one with ``(umask 077; python -c "import secrets; print(secrets.token_hex(32))" > link.key)``.
 
-    :raises LinkKeyError: no key in any of those places, or one that is unreadable or shorter than 32 bytes
+    :raises LinkKeyError: no key in any of those places, or one that is unreadable, exposed or shorter than 32 bytes
     """
     environ = os.environ if environ is None else environ
     if key_file is None and environ.get(KEY_FILE_ENV):
         key_file = environ[KEY_FILE_ENV]
     if key_file is not None:
-        path = Path(key_file)
-        try:
-            mode = path.stat().st_mode
-            text = path.read_text()
-        except (OSError, UnicodeDecodeError) as error:
-            raise LinkKeyError(f"cannot read the link key file {str(path)!r}: {error}") from None
-        if mode & (stat.S_IRWXG | stat.S_IRWXO):
-            raise LinkKeyError(f"the link key file {str(path)!r} is readable by others (mode {mode & 0o777:o}): chmod 600 it")
-        return check_key(_from_hex(text, f"the link key file {str(path)!r}"), f"the link key file {str(path)!r}")
+        where = f"the link key file {str(Path(key_file))!r}"
+        return check_key(_from_hex(_read_private(Path(key_file), where), where), where)
     if environ.get(KEY_ENV):
         return check_key(_from_hex(environ[KEY_ENV], f"${KEY_ENV}"), f"${KEY_ENV}")
     raise LinkKeyError(
         f"no key for the robot link: looked for a key_file argument, ${KEY_FILE_ENV} and ${KEY_ENV} "
         "(see README: 'The real robot: the hardware backend')"
     )
+
+
+def _read_private(path: Path, where: str) -> str:
+    """The text of ``path``, checked on the descriptor it is read from (no window between check and read in which
+    the file could be swapped), and refused if it is a link, not a regular file, another user's or exposed."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except OSError as error:
+        hint = " (a symbolic link is refused: name the file itself)" if path.is_symlink() else ""
+        raise LinkKeyError(f"cannot read {where}: {error}{hint}") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise LinkKeyError(f"{where} is not a regular file")
+        if info.st_uid != os.geteuid():
+            raise LinkKeyError(f"{where} belongs to user {info.st_uid}, not to this user ({os.geteuid()})")
+        if info.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+            mode = info.st_mode & 0o777
+            raise LinkKeyError(f"{where} is readable by others (mode {mode:o}): chmod 600 it")
+        with os.fdopen(os.dup(fd), "rb") as file:  # the checked file, not whatever the name points to now
+            return file.read().decode()
+    except (OSError, UnicodeDecodeError) as error:
+        raise LinkKeyError(f"cannot read {where}: {error}") from None
+    finally:
+        os.close(fd)
 
 
 def _from_hex(text: str, where: str) -> bytes:
@@ -360,12 +393,10 @@ def _body(kind: MessageType, values: tuple) -> Body:
     return None
 
 
-def _fresh_id(taken) -> int:
-    """A random 64-bit id, never 0 (HELLO's session) and not one in ``taken``."""
-    while True:
-        value = secrets.randbits(64)
-        if value and value not in taken:
-            return value
+def _newer(sequence: int, last: int) -> None:
+    """Refuse a sequence number that is not newer than the last one accepted (a replay, or a reordered datagram)."""
+    if sequence <= last:
+        raise ProtocolError("stale_sequence", f"{sequence} after {last}")
 
 
 class _Receiver:
@@ -374,6 +405,7 @@ class _Receiver:
         self.accept = frozenset(accept)
         self.rejected: Counter[str] = Counter()
         self.accepted = 0
+        self.session: int | None = None
         self._sequence = itertools.count(1)
 
     def _decode(self, data: bytes) -> Message:
@@ -385,17 +417,35 @@ class _Receiver:
     def _encode(self, kind: MessageType, session: int, body: Body, now: float) -> bytes:
         return encode(self.key, kind, session, next(self._sequence), now, body)
 
+    def encode(self, kind: MessageType, body: Body, now: float) -> bytes | None:
+        """A message in the current session: the bound one (robot side), the one opened (workstation side);
+        ``None`` while there is none."""
+        return None if self.session is None else self._encode(kind, self.session, body, now)
+
+
+#: Bits of a session id that count the offers of a boot (the rest: the offer's HMAC).
+_COUNT_BITS = 32
+_MAC_MASK = (1 << (64 - _COUNT_BITS)) - 1
+
 
 class SessionServer(_Receiver):
     """The robot's (or the motion-capture source's) gate: answers ``HELLO``, binds one controller, counts refusals.
 
+    Offers are not stored: a session id is ``count << 32 | mac``, ``count`` the number of offers made so far
+    (this boot) and ``mac`` 32 bits of HMAC-SHA256, under a secret drawn at the start, of ``count`` and the
+    address the offer went to; the robot recomputes it when a message comes in the session. Binding spends the
+    offer and every older one (a replay of any of them is ``wrong_session``); so nothing that arrives, however
+    many ``HELLO`` it answers, can push out the controller's offer.
+
     :param key: the shared key
-    :param accept: the message types acted on besides ``HELLO``
+    :param accept: the message types acted on besides ``HELLO`` and ``BYE``
     :param idle_s: a bound session silent for longer than this (the watchdog plus a grace) may be replaced by
         another controller's
     :param unbound: types accepted from an offered session without binding it (``ESTOP``: anyone who holds the
         key may stop the robot, none may take it over while its controller is active)
-    :param max_offers: offers kept (the oldest is forgotten first)
+    :param bound_only: types accepted only in the bound session, from the bound controller: they never bind one
+        (``CLEAR_ESTOP``: only the controller that holds the robot releases its stop)
+    :param max_unbound: offers whose unbound messages' sequences are remembered (the oldest is forgotten first)
     """
 
     def __init__(
@@ -404,74 +454,95 @@ class SessionServer(_Receiver):
         accept: tuple[MessageType, ...],
         idle_s: float,
         unbound: tuple[MessageType, ...] = (),
-        max_offers: int = MAX_OFFERS,
+        bound_only: tuple[MessageType, ...] = (),
+        max_unbound: int = MAX_UNBOUND,
     ) -> None:
-        super().__init__(key, (*accept, MessageType.HELLO))
+        super().__init__(key, (*accept, MessageType.HELLO, MessageType.BYE))
         if not idle_s > 0:
             raise ValueError(f"idle_s must be positive, got {idle_s!r}")
-        self.idle_s, self.unbound, self.max_offers = float(idle_s), frozenset(unbound), int(max_offers)
-        self.session: int | None = None
+        if not (isinstance(max_unbound, int) and max_unbound >= 1):
+            raise ValueError(f"max_unbound must be a positive integer, got {max_unbound!r}")
+        self.idle_s, self.max_unbound = float(idle_s), max_unbound
+        self.unbound, self.bound_only = frozenset(unbound), frozenset(bound_only)
         self.client: tuple[str, int] | None = None  # the bound controller's address
-        self.hellos = 0
+        self.welcomes = 0  # offers made (one per authenticated HELLO): what the robot sent in answer
         self._last_sequence = 0
         self._last_heard = -math.inf
-        self._offers: OrderedDict[int, list] = OrderedDict()  # session -> [address, last sequence]
-
-    @property
-    def offers(self) -> int:
-        """Offered sessions not yet bound (at most ``max_offers``)."""
-        return len(self._offers)
+        self._secret = secrets.token_bytes(32)  # of this boot: no offer of an earlier one verifies
+        self._count = 0  # offers made under this secret
+        self._spent = 0  # the count of the newest session bound: it and every older offer are spent
+        self._unbound_sequences: OrderedDict[int, int] = OrderedDict()  # offer -> last sequence of an unbound message
 
     def active(self, now: float) -> bool:
         """Whether a controller is bound and was heard from within ``idle_s``."""
         return self.session is not None and now - self._last_heard <= self.idle_s
 
+    def _mac(self, count: int, address: tuple[str, int]) -> int:
+        data = count.to_bytes(8, "little") + f"{address[0]}:{address[1]}".encode()
+        return int.from_bytes(_tag(self._secret, data)[:8], "little") & _MAC_MASK
+
+    def _offer_count(self, session: int, sender: tuple[str, int]) -> int:
+        """The count of ``session`` if it is an offer of this boot to ``sender``, not spent; else ``ProtocolError``."""
+        count = session >> (64 - _COUNT_BITS)
+        if not 0 < count <= self._count or not hmac.compare_digest(
+            (session & _MAC_MASK).to_bytes(8, "little"), self._mac(count, sender).to_bytes(8, "little")
+        ):
+            raise ProtocolError("wrong_session", f"{session:#x} was not offered to {sender} in this boot")
+        if count <= self._spent:
+            raise ProtocolError("wrong_session", f"{session:#x} is spent: a newer session was bound")
+        return count
+
     def check(self, data: bytes, sender: tuple[str, int], now: float) -> Message | None:
         """The message, or ``None`` (counted in :attr:`rejected` by reason) if it must not be acted on. An
-        accepted ``HELLO`` is to be answered with :meth:`welcome`."""
+        accepted ``HELLO`` is to be answered with :meth:`welcome`; an accepted ``BYE`` has released the robot."""
         try:
             message = self._decode(data)
-            if message.type == MessageType.HELLO:
-                self.hellos += 1
-            elif message.session == self.session and self.session is not None:
-                if sender != self.client:
-                    raise ProtocolError("not_controller", f"session of {self.client}, sent from {sender}")
-                if message.sequence <= self._last_sequence:
-                    raise ProtocolError("stale_sequence", f"{message.sequence} after {self._last_sequence}")
-                self._last_sequence, self._last_heard = message.sequence, now
-            elif message.session in self._offers:
-                address, last = self._offers[message.session]
-                if sender != address:
-                    raise ProtocolError("not_controller", f"offered to {address}, sent from {sender}")
-                if message.sequence <= last:
-                    raise ProtocolError("stale_sequence", f"{message.sequence} after {last}")
-                if message.type in self.unbound:
-                    self._offers[message.session][1] = message.sequence
-                elif self.active(now) and sender != self.client:
-                    raise ProtocolError("not_controller", f"{self.client} holds the session")
-                else:  # free, idle, or the controller itself starting over: bind
-                    del self._offers[message.session]
-                    self.session, self.client = message.session, sender
-                    self._last_sequence, self._last_heard = message.sequence, now
-            else:
-                raise ProtocolError("wrong_session", f"{message.session:#x}")
+            if message.type != MessageType.HELLO:
+                self._admit(message, sender, now)
         except ProtocolError as error:
             self.rejected[error.reason] += 1
             return None
         self.accepted += 1
         return message
 
-    def welcome(self, hello: Message, sender: tuple[str, int], now: float) -> bytes:
-        """The answer to an accepted ``HELLO``: a ``WELCOME`` offering a fresh session to ``sender``."""
-        session = _fresh_id({self.session, *self._offers})
-        self._offers[session] = [sender, 0]
-        while len(self._offers) > self.max_offers:
-            self._offers.popitem(last=False)
-        return self._encode(MessageType.WELCOME, session, hello.body, now)
+    def _admit(self, message: Message, sender: tuple[str, int], now: float) -> None:
+        if self.session is not None and message.session == self.session:
+            if sender != self.client:
+                raise ProtocolError("not_controller", f"session of {self.client}, sent from {sender}")
+            _newer(message.sequence, self._last_sequence)
+            self._last_sequence, self._last_heard = message.sequence, now
+            if message.type == MessageType.BYE:  # the controller leaves: free at once (the session stays spent)
+                self.session = self.client = None
+            return
+        count = self._offer_count(message.session, sender)
+        if message.type in self.unbound:
+            _newer(message.sequence, self._unbound_sequences.get(message.session, 0))
+            self._unbound_sequences[message.session] = message.sequence
+            self._unbound_sequences.move_to_end(message.session)
+            while len(self._unbound_sequences) > self.max_unbound:
+                self._unbound_sequences.popitem(last=False)
+        elif message.type == MessageType.BYE:
+            raise ProtocolError("wrong_session", "a BYE of a session that is not bound")
+        elif self.active(now) and sender != self.client:
+            raise ProtocolError("not_controller", f"{self.client} holds the session")
+        elif message.type in self.bound_only:
+            raise ProtocolError("not_controller", f"a {message.type.name} binds no session: only the bound controller's")
+        else:  # free, idle, or the controller itself starting over: bind, and spend this offer and every older one
+            self.session, self.client, self._spent = message.session, sender, count
+            self._last_sequence, self._last_heard = message.sequence, now
+            for session in [session for session in self._unbound_sequences if session >> (64 - _COUNT_BITS) <= count]:
+                del self._unbound_sequences[session]
 
-    def encode(self, kind: MessageType, body: Body, now: float) -> bytes | None:
-        """A message to the bound controller (``None`` while none is bound)."""
-        return None if self.session is None else self._encode(kind, self.session, body, now)
+    def welcome(self, hello: Message, sender: tuple[str, int], now: float) -> bytes:
+        """The answer to an accepted ``HELLO``: a ``WELCOME`` offering a session to ``sender`` (nothing is stored
+        but the count of offers)."""
+        if self._count == (1 << _COUNT_BITS) - 1:  # 4 billion offers: a new secret spends every offer at once
+            self._secret, self._count, self._spent = secrets.token_bytes(32), 0, 0
+            self._unbound_sequences.clear()
+        self._count += 1
+        self.welcomes += 1
+        session = self._count << (64 - _COUNT_BITS) | self._mac(self._count, sender)
+        return self._encode(MessageType.WELCOME, session, hello.body, now)
 
 
 class SessionClient(_Receiver):
@@ -483,9 +554,9 @@ class SessionClient(_Receiver):
 
     def __init__(self, key: bytes, accept: tuple[MessageType, ...]) -> None:
         super().__init__(key, (*accept, MessageType.WELCOME))
-        self.session: int | None = None
         self.last_heard = -math.inf  # when a message was last accepted
         self.last_hello = -math.inf
+        self.welcomed = 0  # WELCOMEs accepted: the peer holds the key and answered
         self._last_sequence = 0
         self._nonces: deque[int] = deque(maxlen=MAX_NONCES)
 
@@ -501,10 +572,6 @@ class SessionClient(_Receiver):
         self.last_hello = now
         return self._encode(MessageType.HELLO, 0, nonce, now)
 
-    def encode(self, kind: MessageType, body: Body, now: float) -> bytes | None:
-        """A message in the current session (``None`` while there is none)."""
-        return None if self.session is None else self._encode(kind, self.session, body, now)
-
     def check(self, data: bytes, now: float) -> Message | None:
         """The message, or ``None`` (counted in :attr:`rejected` by reason) if it must not be acted on. An
         accepted ``WELCOME`` makes its session the current one."""
@@ -515,11 +582,11 @@ class SessionClient(_Receiver):
                     raise ProtocolError("unsolicited", "a WELCOME answering no HELLO of ours")
                 self._nonces.clear()  # one answer opens the session; later ones are late answers
                 self.session, self._last_sequence = message.session, message.sequence
+                self.welcomed += 1
             elif self.session is None or message.session != self.session:
                 raise ProtocolError("wrong_session", f"{message.session:#x}")
-            elif message.sequence <= self._last_sequence:
-                raise ProtocolError("stale_sequence", f"{message.sequence} after {self._last_sequence}")
             else:
+                _newer(message.sequence, self._last_sequence)
                 self._last_sequence = message.sequence
         except ProtocolError as error:
             self.rejected[error.reason] += 1
