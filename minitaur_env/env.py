@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import time
 from collections import deque
 from collections.abc import Sequence
 from pathlib import Path
@@ -15,7 +16,7 @@ from gymnasium import spaces
 
 from minitaur_env import _validation
 from minitaur_env.actions import ButterworthFilter, LegModel
-from minitaur_env.backends.base import RobotBackend, RobotState
+from minitaur_env.backends.base import RobotBackend, RobotState, StandUpResult
 from minitaur_env.backends.hardware import HardwareBackend, LinkLost
 from minitaur_env.backends.sim import MotorModel, PyBulletBackend
 from minitaur_env.effort import HumanEffort
@@ -43,6 +44,19 @@ FRAME_SIZE = NUM_MOTORS + 4 + NUM_MOTORS
 _FRAME_HIGH = np.concatenate(
     [np.full(NUM_MOTORS, np.pi), [np.pi, np.pi / 2, GYRO_RANGE_RAD_S, GYRO_RANGE_RAD_S], np.ones(NUM_MOTORS)]
 ).astype(np.float32)
+
+
+@dataclasses.dataclass
+class _Recovery:
+    """What one reset did to make the robot ready, across the tries that lost links interrupted: the last kind of
+    recovery (``continue``: none), its time (s) and the stand-up attempts."""
+
+    kind: str = "continue"
+    elapsed: float = 0.0
+    attempts: int = 0
+
+    def count(self, kind: str, elapsed: float, attempts: int = 0) -> None:
+        self.kind, self.elapsed, self.attempts = kind, self.elapsed + elapsed, self.attempts + attempts
 
 
 class MinitaurRealEnv(gym.Env):
@@ -96,7 +110,9 @@ class MinitaurRealEnv(gym.Env):
     another key raises ``ValueError``). The reset ``info``
     says what happened (``reset_kind``, ``reset_time_s``) and carries the ``human_effort`` counters.
     A new env that takes up a checkpointed run (:meth:`restore_resume_state`) starts where that run's robot
-    stood, its counters and task going on, with ``reset_kind="resume"`` and nothing counted.
+    stood, its counters and task going on, with ``reset_kind="resume"`` and nothing counted; a real robot that
+    fell or was moved out of the workspace while the trainer was down is first recovered, counted, as after any
+    episode (``reset_kind`` then says how).
 
     ## Episode End
 
@@ -249,6 +265,7 @@ class MinitaurRealEnv(gym.Env):
         self.human_effort = HumanEffort()
         self._started = False
         self._resuming = False  # restore_resume_state() was called: the first reset continues a checkpointed run
+        self._resumed_physically = False  # and put the robot back as it was (sim): nothing to recover
         self._history: deque[np.ndarray] = deque(maxlen=history_length)
         self._steps = 0
         self._velocity = np.zeros(2)  # the torso's horizontal velocity over the last control step (m/s, world)
@@ -434,11 +451,18 @@ class MinitaurRealEnv(gym.Env):
         """:meth:`_recover` (or, at the start, nothing) and the state after it; a link lost meanwhile (a stall, a
         stale reading, an emergency stop) is counted and the operator asked to restore it, and the reset begins
         again, at most ``MAX_LINK_RESTORES`` times: a reset never ends training for a lost link that a person
-        can restore."""
+        can restore. What an interrupted try did stays done: each stand-up and manual reset is counted once, with
+        its time, however many tries the reset took."""
         restores, restore_time = 0, 0.0
+        done = _Recovery()  # across the tries: a try begun again does not count the earlier one's work again
+        first = not self._started
+        # The start needs nothing; a resumed run whose robot was put back physically (sim) neither. A real robot may
+        # have fallen or been moved while the trainer was down: recovered like after any episode.
+        recover = not first or (self._resuming and not self._resumed_physically)
         while True:
             try:
-                reset_info = self._recover() if self._started else self._first_reset_info()
+                if recover:
+                    self._recover(done)
                 state = self._backend.read_state()
                 break
             except LinkLost as lost:
@@ -449,33 +473,61 @@ class MinitaurRealEnv(gym.Env):
                 spent = self._backend.restore_link(lost)  # raises without an operator hook, as a manual reset does
                 self.human_effort.link_restore_time_s += spent
                 restore_time += spent
-        reset_info["reset_time_s"] += restore_time
+        kind = done.kind
+        if first and kind == "continue":  # nothing to recover: a start, or a resumed run that goes on as it was
+            kind = "resume" if self._resuming else "start"
+        reset_info = {"reset_kind": kind, "reset_time_s": done.elapsed + restore_time}
+        if recover:
+            reset_info["stand_up_attempts"] = done.attempts
         return {**reset_info, "link_restores": restores, "link_restore_time_s": restore_time}, state
 
-    def _recover(self) -> dict[str, Any]:
-        """Stand the robot up if it has fallen, and have a person bring it back if it must; count both."""
-        kind, elapsed, attempts = "continue", 0.0, 0
+    def _recover(self, done: _Recovery) -> None:
+        """Stand the robot up if it has fallen, and have a person bring it back if it must; count both, in ``done``
+        too (a link lost meanwhile propagates, what was done before it counted)."""
         state = self._backend.read_state()
         if self._fallen(state):  # only a fall: a crouched or leaning robot that did not fall walks on
-            result = self._backend.stand_up(self._stand_up, toward=self._workspace.center)
-            self.human_effort.stand_ups += 1
-            self.human_effort.stand_up_time_s += result.duration_s
-            kind, elapsed, attempts = "stand_up", result.duration_s, result.attempts
-            if not result.success:
+            if not self._stand_up_once(done).success:
                 self.human_effort.stand_up_failures += 1
-                self.human_effort.manual_resets_stuck += 1
-                elapsed += self._manual_reset()
-                kind = "manual_reset_stuck"
+                self._manual_reset(done, "manual_reset_stuck")
         if not self._workspace.contains(self._backend.read_state().position):
-            self.human_effort.manual_resets_out_of_workspace += 1
-            elapsed += self._manual_reset()
-            kind = "manual_reset_out_of_workspace"
-        return {"reset_kind": kind, "reset_time_s": elapsed, "stand_up_attempts": attempts}
+            self._manual_reset(done, "manual_reset_out_of_workspace")
 
-    def _manual_reset(self) -> float:
-        spent = self._backend.manual_reset(self._workspace.center, 0.0)
+    def _stand_up_once(self, done: _Recovery) -> StandUpResult:
+        """Run the stand-up controller and count the run (one that a lost link interrupted too: it ran, for the
+        time until the loss, on the wall clock, as a real robot's does)."""
+        started = time.monotonic()
+        try:
+            result = self._backend.stand_up(self._stand_up, toward=self._workspace.center)
+        except LinkLost:
+            self._count_stand_up(done, time.monotonic() - started, attempts=1)
+            raise
+        self._count_stand_up(done, result.duration_s, result.attempts)
+        return result
+
+    def _count_stand_up(self, done: _Recovery, spent: float, attempts: int) -> None:
+        self.human_effort.stand_ups += 1
+        self.human_effort.stand_up_time_s += spent
+        done.count("stand_up", spent, attempts)
+
+    def _manual_reset(self, done: _Recovery, kind: str) -> None:
+        """Have a person put the robot upright at the workspace centre; count it (``kind`` says why). A link lost
+        once the person is done (the hardware backend's first command after it) still counts it, with its time."""
+        started = time.monotonic()
+        try:
+            spent = self._backend.manual_reset(self._workspace.center, 0.0)
+        except LinkLost:
+            spent = time.monotonic() - started
+            self._count_manual_reset(done, kind, spent)
+            raise
+        self._count_manual_reset(done, kind, spent)
+
+    def _count_manual_reset(self, done: _Recovery, kind: str, spent: float) -> None:
+        if kind == "manual_reset_stuck":
+            self.human_effort.manual_resets_stuck += 1
+        else:
+            self.human_effort.manual_resets_out_of_workspace += 1
         self.human_effort.manual_reset_time_s += spent
-        return spent
+        done.count(kind, spent)
 
     # --- Resuming a run from a checkpoint ------------------------------------------------------------------------------
 
@@ -502,7 +554,9 @@ class MinitaurRealEnv(gym.Env):
 
         The counters go on from the saved ones, so ``info["human_effort"]`` continues. In sim the robot is put back
         exactly as it was (pose, joints, velocities, the held command); a real robot stands wherever it is. The first
-        reset then keeps the task, counts nothing (no manual reset) and reports ``reset_kind="resume"``.
+        reset then keeps the task, counts nothing (no manual reset) and reports ``reset_kind="resume"``, unless the
+        robot was not put back (hardware) and has fallen or stands outside the workspace: then that reset recovers it
+        as after any episode (stand-up, manual reset, counted) and ``reset_kind`` says how.
 
         :param folder: a folder written by :meth:`save_resume_state`
         :return: whether the robot's physical state was restored
@@ -527,12 +581,8 @@ class MinitaurRealEnv(gym.Env):
         if restored:
             self._backend.restore_state(folder)
         self.human_effort, self._task, self._velocity = effort, task, velocity
-        self._resuming = True
+        self._resuming, self._resumed_physically = True, restored
         return restored
-
-    def _first_reset_info(self) -> dict[str, Any]:
-        """The reset info of the first reset: a start, or the continuation of a checkpointed run."""
-        return {"reset_kind": "resume" if self._resuming else "start", "reset_time_s": 0.0}
 
     def _make_backend(self) -> None:
         if self._backend_kind == "hardware":

@@ -87,3 +87,80 @@ def test_rgb_array_frames_follow_the_robot(make_env):
         rows, cols = np.nonzero(frame.max(axis=2) < 90)
         assert len(rows) > 20
         assert abs(rows.mean() - 30) < 10 and abs(cols.mean() - 40) < 12
+
+
+# --- Effort accounting when a lost link interrupts a reset (the hardware backend's case, played in sim) -----------
+
+
+def lose_the_link_once(backend, method: str, after_calls: int = 0, armed_by: str | None = None) -> None:
+    """Make ``backend.method`` raise ``LinkLost`` once, at its call number ``after_calls + 1`` counted from the return
+    of ``backend.armed_by`` (from now if ``None``); every other call runs as it is. The backend's operator restores
+    a link in 2 s."""
+    from minitaur_env.backends.hardware import LinkLost
+
+    original, calls, armed = getattr(backend, method), [0], [armed_by is None]
+
+    def flaky(*args, **kwargs):
+        if armed[0]:
+            calls[0] += 1
+            if calls[0] == after_calls + 1:
+                if method == "manual_reset":  # the person did it; the loss comes after (the next command)
+                    original(*args, **kwargs)
+                raise LinkLost("stale_state", "robot state 0.3 s old")
+        return original(*args, **kwargs)
+
+    setattr(backend, method, flaky)
+    if armed_by is not None:
+        arming = getattr(backend, armed_by)
+
+        def arm(*args, **kwargs):
+            result = arming(*args, **kwargs)
+            armed[0] = True
+            return result
+
+        setattr(backend, armed_by, arm)
+    backend.restore_link = lambda lost: 2.0
+
+
+def effort_delta(env, before: dict) -> dict:
+    after = env.unwrapped.human_effort.as_dict()
+    return {name: after[name] - before[name] for name in before}
+
+
+@pytest.mark.parametrize(
+    ("method", "armed_by", "stand_ups"),
+    [
+        ("read_state", "stand_up", 1),  # after the stand-up, at the workspace check: the retry finds the robot upright
+        ("advance", None, 2),  # in the middle of the stand-up: that run counts, and the one the retry makes
+    ],
+)
+def test_a_stand_up_interrupted_by_a_lost_link_is_counted_once_with_its_time(make_env, method, armed_by, stand_ups):
+    from conftest import tip_over
+
+    env = make_env()
+    env.reset(seed=0)
+    tip_over(env)
+    before = env.unwrapped.human_effort.as_dict()
+    lose_the_link_once(env.unwrapped.backend, method, after_calls=0 if armed_by else 20, armed_by=armed_by)
+    _, info = env.reset()
+    delta = effort_delta(env, before)
+    assert delta["link_losses"] == 1 and info["link_restores"] == 1 and delta["link_restore_time_s"] == 2.0
+    assert delta["stand_ups"] == stand_ups and info["reset_kind"] == "stand_up"
+    assert delta["stand_up_time_s"] > 0 and delta["manual_resets"] == 0
+    # Every second the effort counters took is in the reset's own account, and nothing else.
+    assert info["reset_time_s"] == pytest.approx(delta["reset_time_s"]) == pytest.approx(delta["stand_up_time_s"] + 2.0)
+
+
+def test_a_manual_reset_followed_by_a_lost_link_is_counted_once_with_its_time(make_env):
+    env = make_env()
+    env.reset(seed=0)
+    env.unwrapped.backend.set_torso_pose((10.0, 0.0), 0.0)  # outside the 5 x 2 m workspace
+    before = env.unwrapped.human_effort.as_dict()
+    lose_the_link_once(env.unwrapped.backend, "manual_reset")
+    _, info = env.reset()
+    delta = effort_delta(env, before)
+    # Interrupted, the reset's time is the wall clock's up to the loss (a real robot's, as the hardware backend
+    # charges it): not the sim's charge, but there, and once.
+    assert delta["manual_resets_out_of_workspace"] == 1 and delta["manual_reset_time_s"] > 0
+    assert info["reset_kind"] == "manual_reset_out_of_workspace" and delta["link_losses"] == 1
+    assert info["reset_time_s"] == pytest.approx(delta["reset_time_s"]) == pytest.approx(delta["manual_reset_time_s"] + 2.0)
