@@ -120,6 +120,13 @@ def wait_for(condition, timeout_s: float = 5.0) -> None:
         time.sleep(0.01)
 
 
+def only_late_answers(rejected) -> bool:
+    """Whether the workstation refused nothing but ``wrong_session``: states of a session it has just left, still on
+    their way (on a loaded machine the emulator's thread may be late past ``REHELLO_S``, and the control process
+    then opens a new session). Any other refusal means something it should not have received."""
+    return set(rejected) <= {"wrong_session"}
+
+
 def hardware_env(emu, **kwargs):
     """``MinitaurReal-v0`` on ``emu`` (the key: the test's, through ``$MINITAUR_LINK_KEY_FILE``); ``operator`` and
     ``connect_timeout_s`` go to the backend."""
@@ -304,7 +311,7 @@ def test_safe_sac_trains_through_the_hardware_backend(emulator):
     model.learn(120)
     assert model.num_timesteps == 120 and model.replay_buffer.size() == 120
     backend = env.unwrapped.backend
-    assert backend.timing.ticks >= 120 and backend.states.rejected.total() == 0
+    assert backend.timing.ticks >= 120 and only_late_answers(backend.states.rejected)
     env.close()
 
 
@@ -661,16 +668,22 @@ def test_an_outsider_cannot_use_the_link_while_the_controller_works(emulator, re
     wait_for(lambda: emu.commands.rejected == expected)
     assert emu.commands.rejected == expected and not emu.status & Status.ESTOP
     backend = env.unwrapped.backend
-    assert backend.states.rejected.total() == 0 and backend.poses.rejected.total() == 0
+    assert only_late_answers(backend.states.rejected) and only_late_answers(backend.poses.rejected)
 
     env.close()  # the controller leaves; the recordings go on being replayed
-    left = time.monotonic()
-    while time.monotonic() - left < 0.5:
+    rejected = emu.commands.rejected.total()
+
+    def replayed_and_relaxed() -> bool:
         for datagram in recorded:
             middle.replay(datagram)
             outsider.raw(datagram)
         time.sleep(0.02)
+        return emu.commands.rejected.total() >= rejected + 10 * len(recorded) and emu.robot.motor_model.kp == 0.0
+
+    wait_for(replayed_and_relaxed)  # replaying all along, until the robot has refused many and relaxed
+    assert emu.commands.rejected.total() >= rejected + 10 * len(recorded)
     assert emu.status & Status.WATCHDOG and emu.robot.motor_model.kp == 0.0  # relaxed, not held stiff
+    assert emu.commands.session is None  # released (the BYE), and no replay took the session again
     outsider.close()
     insider.close()
 
@@ -809,3 +822,155 @@ def test_the_timing_callback_validates_its_period():
 
     with pytest.raises(ValueError, match="every"):
         ControlTimingCallback(every=0)
+
+
+def control_socket_addresses(pid: int) -> list[str]:
+    """The local IPv4 addresses the UDP sockets of process ``pid`` are bound to (from ``/proc``, Linux)."""
+    inodes = set()
+    for fd in os.listdir(f"/proc/{pid}/fd"):
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[len("socket:[") : -1])
+    addresses = []
+    with open(f"/proc/{pid}/net/udp") as table:
+        next(table)
+        for line in table:
+            fields = line.split()
+            if fields[9] in inodes:
+                host = bytes.fromhex(fields[1].split(":")[0])[::-1]  # little-endian hex of the address
+                addresses.append(socket.inet_ntoa(host))
+    return addresses
+
+
+@pytest.mark.realtime
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="reads the sockets in /proc (Linux)")
+def test_a_default_backend_never_listens_on_every_interface(emulator):
+    backend = hardware_backend(emulator())  # no bind_address: the interface toward the robot
+    try:
+        addresses = control_socket_addresses(backend._process.pid)
+    finally:
+        backend.close()
+    assert addresses == ["127.0.0.1"]  # one socket, on loopback (toward the robot), not 0.0.0.0
+
+
+@pytest.mark.realtime
+def test_clearing_the_emergency_stop_leaves_the_robot_relaxed_until_the_next_command(emulator):
+    emu = emulator()
+    backend = hardware_backend(emu)
+    lean = np.r_[STAND[:7], 2.0]
+    backend.apply_motor_targets(lean)
+    backend.advance()
+    wait_for(lambda: emu.robot.motor_model.kp == 0.5 and np.allclose(emu.robot.motor_targets, lean, rtol=1e-6))
+    backend.emergency_stop()
+    wait_for(lambda: emu.status & Status.ESTOP)
+    applied = emu._command_sequence  # the last command the robot applied before the stop
+    backend.clear_emergency_stop()
+    assert not emu.status & Status.ESTOP
+    accepted = emu.commands.accepted
+    # Two SUBSCRIBEs (every 10 ticks) after the clearance: every tick between them has gone out, and no command
+    # among them (the emulator takes datagrams in the order they come).
+    wait_for(lambda: emu.commands.accepted >= accepted + 2 and emu.status & Status.WATCHDOG)
+    assert emu.commands.accepted >= accepted + 2
+    assert emu._command_sequence == applied  # nothing re-sent: the old leaning targets are not applied again
+    assert emu.status & Status.WATCHDOG and emu.robot.motor_model.kp == 0.0  # relaxed
+    backend.apply_motor_targets(STAND)  # the next command, and only it, stiffens the robot again
+    backend.advance()
+    wait_for(lambda: emu.robot.motor_model.kp == 0.5)
+    assert emu.robot.motor_model.kp == 0.5 and emu._command_sequence > applied
+    backend.close()
+
+
+@pytest.mark.realtime
+def test_restoring_a_lost_link_relaxes_the_robot_before_the_operator_is_asked(emulator):
+    emu = emulator()
+    relaxed_while_asked = []
+
+    def operator(request):  # a person checks the robot: it must not be held stiff under their hands
+        wait_for(lambda: emu.status & Status.WATCHDOG and emu.robot.motor_model.kp == 0.0)
+        relaxed_while_asked.append(bool(emu.status & Status.WATCHDOG) and emu.robot.motor_model.kp == 0.0)
+
+    backend = hardware_backend(emu, operator=operator)
+    backend.apply_motor_targets(STAND)
+    backend.advance()
+    wait_for(lambda: emu.robot.motor_model.kp == 0.5)
+    assert emu.robot.motor_model.kp == 0.5  # commanded: the loop sends the targets every tick
+    backend.restore_link(LinkLost("stale_pose", "motion-capture pose 0.3 s old"))  # the link is back at once
+    assert relaxed_while_asked == [True]
+    assert emu.status & Status.WATCHDOG and emu.robot.motor_model.kp == 0.0  # and stays so until the next command
+    backend.close()
+
+
+@pytest.mark.realtime
+def test_a_closed_backend_releases_the_robot_for_the_next_controller_at_once(emulator):
+    emu = emulator()  # watchdog 0.1 s, grace 1 s: without a release the next controller would wait 1.1 s
+    first = hardware_backend(emu)
+    first.apply_motor_targets(STAND)
+    first.advance()
+    first.close()  # the controller restarts: a new process, a new port
+    wait_for(lambda: emu.commands.session is None)
+    assert emu.commands.session is None and emu.status & Status.WATCHDOG  # released and relaxed at once
+    second = hardware_backend(emu, connect_timeout_s=0.5)  # well inside the watchdog plus grace
+    assert np.isfinite(second.read_state().roll)
+    second.close()
+
+
+@pytest.mark.realtime
+def test_a_robot_held_by_another_controller_is_named_as_the_likely_cause(emulator, link_key):
+    emu = emulator()
+    holder = Peer(link_key, emu.robot_address)  # another key holder binds the robot and keeps it bound
+    holder.connect()
+    holder.send(MessageType.SUBSCRIBE)
+    wait_for(lambda: emu.commands.client == holder.socket.getsockname())
+    stop = threading.Event()
+
+    def keep_bound() -> None:
+        while not stop.is_set():
+            holder.send(MessageType.SUBSCRIBE)
+            stop.wait(0.1)
+
+    keeper = threading.Thread(target=keep_bound)
+    keeper.start()
+    try:
+        with pytest.raises(ConnectionError, match="answered the handshake .*may be bound to another controller"):
+            hardware_backend(emu, connect_timeout_s=0.5)
+    finally:
+        stop.set()
+        keeper.join()
+        holder.close()
+    outsider = emulator(key=secrets.token_bytes(32))  # a robot under another key: it never answers
+    with pytest.raises(ConnectionError, match="no answer at all from the robot") as refused:
+        hardware_backend(outsider, connect_timeout_s=0.3)
+    assert "may be bound" not in str(refused.value)
+
+
+@pytest.mark.realtime
+def test_a_resumed_run_on_the_robot_recovers_a_robot_that_fell_while_the_trainer_was_down(emulator, tmp_path):
+    emu = emulator()
+    env = hardware_env(emu, episode_duration_s=1.0)
+    env.reset()
+    env.step(np.zeros(8, dtype=np.float32))
+    assert env.unwrapped.save_resume_state(tmp_path) is False  # a real robot cannot be put back by a file
+    saved = env.unwrapped.human_effort.stand_ups
+    env.close()
+    resumed = hardware_env(emu, episode_duration_s=1.0)  # the trainer comes back; the robot stood: nothing to do
+    assert resumed.unwrapped.restore_resume_state(tmp_path) is False
+    _, info = resumed.reset()
+    assert info["reset_kind"] == "resume" and info["human_effort"]["stand_ups"] == saved
+    resumed.close()
+    with emu._lock:  # meanwhile the robot falls on its side (nobody commands it)
+        sim = emu.robot._client
+        on_its_side = sim.getQuaternionFromEuler([np.pi / 2, 0, 0])
+        sim.resetBasePositionAndOrientation(emu.robot.robot_id, [0.0, 0.0, 0.12], on_its_side)
+    wait_for(lambda: abs(emu.robot.read_state().roll) > np.pi / 3)
+    assert abs(emu.robot.read_state().roll) > np.pi / 3, "the robot did not end on its side"
+    again = hardware_env(emu, episode_duration_s=1.0)
+    again.unwrapped.restore_resume_state(tmp_path)
+    _, info = again.reset()
+    assert info["reset_kind"] == "stand_up" and info["human_effort"]["stand_ups"] == saved + 1
+    assert info["reset_time_s"] > 0 and info["stand_up_attempts"] >= 1
+    state = again.unwrapped.backend.read_state()
+    assert abs(state.roll) < np.pi / 6 and abs(state.pitch) < np.pi / 12  # it starts the episode upright
+    again.close()

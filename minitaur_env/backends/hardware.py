@@ -56,6 +56,15 @@ def local_address_toward(address: tuple[str, int]) -> str:
         probe.close()
 
 
+def _stale(now: float, received: float, timeout_s: float) -> bool:
+    """Whether a reading received at ``received`` (``nan``: none yet) is older than ``timeout_s`` at ``now``."""
+    return not np.isfinite(received) or now - received > timeout_s
+
+
+def _age(now: float, received: float) -> str:
+    return "none received" if not np.isfinite(received) else f"{now - received:.3f} s old"
+
+
 class LinkLost(RuntimeError):
     """The robot's state or the motion capture's pose is stale or missing; ``reason`` says which."""
 
@@ -203,13 +212,30 @@ class HardwareBackend(RobotBackend):
                 return
             time.sleep(self.control_period_s)
         self.close()
-        missing = [name for name in ("state", "pose") if not np.isfinite(report[f"{name}_received"][0])]
-        names = {"state": "robot state", "pose": "pose"}
-        raise ConnectionError(
-            f"no {' and no '.join(names[name] for name in missing)} within {timeout_s} s from robot "
-            f"{self._robot_address}, motion capture {self._pose_address} (listening on {self.bind_address}; "
-            "a robot that holds another key stays silent)"
-        )
+        raise ConnectionError(self._no_link_message(report, timeout_s))
+
+    def _no_link_message(self, report: dict[str, np.ndarray], timeout_s: float) -> str:
+        """Why no state or pose came, as far as this side can tell: whether each peer answered the handshake."""
+        peers = {
+            "state": ("robot state", "robot", self._robot_address),
+            "pose": ("pose", "motion capture", self._pose_address),
+        }
+        causes = []
+        for name, (what, peer, where) in peers.items():
+            if np.isfinite(report[f"{name}_received"][0]):
+                continue
+            if report[f"{name}_welcomed"][0]:
+                causes.append(
+                    f"no {what} from the {peer} at {where}, though it answered the handshake (it holds the key): it may be "
+                    "bound to another controller, which it releases when that one closes or has been silent for its "
+                    "watchdog plus grace"
+                )
+            else:
+                causes.append(
+                    f"no answer at all from the {peer} at {where}: not running, not reachable from {self.bind_address}, "
+                    "or holding another key (this side cannot tell which)"
+                )
+        return f"within {timeout_s} s, " + "; ".join(causes)
 
     # --- What the control process reports --------------------------------------------------------------------------
 
@@ -288,14 +314,12 @@ class HardwareBackend(RobotBackend):
         now, report = time.monotonic(), self._link.report.snapshot()
         state_received, pose_received = report["state_received"][0], report["pose_received"][0]
         round_trip = report["round_trip"][0]
-        if not np.isfinite(state_received) or now - state_received > self.state_timeout_s:
-            age = "none received" if not np.isfinite(state_received) else f"{now - state_received:.3f} s old"
-            raise LinkLost("stale_state", f"robot state {age} (timeout {self.state_timeout_s} s)")
+        if _stale(now, state_received, self.state_timeout_s):
+            raise LinkLost("stale_state", f"robot state {_age(now, state_received)} (timeout {self.state_timeout_s} s)")
         if round_trip > self.state_timeout_s:
             raise LinkLost("stale_state", f"round trip {round_trip:.3f} s (timeout {self.state_timeout_s} s)")
-        if not np.isfinite(pose_received) or now - pose_received > self.pose_timeout_s:
-            age = "none received" if not np.isfinite(pose_received) else f"{now - pose_received:.3f} s old"
-            raise LinkLost("stale_pose", f"motion-capture pose {age} (timeout {self.pose_timeout_s} s)")
+        if _stale(now, pose_received, self.pose_timeout_s):
+            raise LinkLost("stale_pose", f"motion-capture pose {_age(now, pose_received)} (timeout {self.pose_timeout_s} s)")
         if int(report["status"][0]) & Status.ESTOP:
             raise LinkLost("estop", "the robot reports an emergency stop")
         roll, pitch, roll_rate, pitch_rate = report["imu"]
@@ -331,12 +355,14 @@ class HardwareBackend(RobotBackend):
         :meth:`clear_emergency_stop`, which only an operator's decision should call."""
         self.estopped = True
         self._targets_held = False
-        self._link.command.write(estop=1)
+        # relax as well: once the stop is cleared no old targets go out again, only the next command does
+        self._link.command.write(estop=1, relax=1)
 
     def clear_emergency_stop(self, timeout_s: float = CLEAR_TIMEOUT_S) -> None:
         """Release the emergency stop, the robot's latched one included: the deliberate act of an operator who
-        has made the robot safe (:meth:`restore_link` calls it once the operator hook returns). The robot's
-        motors stay relaxed (watchdog) until the next command.
+        has made the robot safe (:meth:`restore_link` calls it once the operator hook returns). No targets go out
+        until the next command (:meth:`emergency_stop` set ``relax``): the robot's motors stay relaxed (watchdog)
+        until then.
 
         :raises LinkLost: ``"estop"`` if the robot does not confirm within ``timeout_s``
         """
@@ -358,7 +384,8 @@ class HardwareBackend(RobotBackend):
         """Between episodes: ask the operator to restore a lost link (``lost.reason``: ``stale_state``,
         ``stale_pose``, ``control_loop_stalled``) or to make an emergency-stopped robot safe (``estop``, then
         cleared with :meth:`clear_emergency_stop`), then wait up to ``connect_timeout_s`` for a fresh reading;
-        the time it took.
+        the time it took. The control process stops sending targets before the operator is asked (the robot
+        relaxes), and sends none until the next command.
 
         :raises RuntimeError: without an operator hook, or when the control process has exited (never
             :class:`LinkLost`: a link still lost is for the caller's next read to find)
@@ -371,6 +398,11 @@ class HardwareBackend(RobotBackend):
         if not self._process.alive:
             raise RuntimeError(f"the control process has exited (code {self._process.exit_code}): make the env again")
         started = time.monotonic()
+        # No commands while a person looks at the robot, as in a manual reset: the loop would otherwise keep sending
+        # the last targets at full gain, and a link that comes back mid-prompt would hold the robot stiff under their
+        # hands. The robot stays relaxed (watchdog) until the next command.
+        self._targets_held = False
+        self._link.command.write(relax=1)
         if lost.reason == "estop":
             self.operator(f"the robot is emergency-stopped ({lost}): make it safe, then confirm to clear the emergency stop")
             try:
@@ -391,6 +423,8 @@ class HardwareBackend(RobotBackend):
         return time.monotonic() - started
 
     def close(self) -> None:
-        """Stop the control process and reap it, and release the shared memory and the pipe; the robot's watchdog
-        then relaxes it. A second call does nothing; reading the backend after it raises ``RuntimeError``."""
+        """Stop the control process and reap it, and release the shared memory and the pipe; the process says
+        ``BYE`` on its way out, so the robot relaxes and is free for the next controller at once (the watchdog
+        relaxes it if every ``BYE`` is lost). A second call does nothing; reading the backend after it raises
+        ``RuntimeError``."""
         self._finalizer()

@@ -15,11 +15,16 @@ two processes share two blocks of float64 slots:
 Every datagram is authenticated under the shared key (:mod:`minitaur_env.hardware.protocol`): the loop opens a
 session with the robot and one with the motion capture (``HELLO``/``WELCOME``), binds them with ``SUBSCRIBE``
 (repeated every :data:`SUBSCRIBE_TICKS` ticks, so that the sessions stay bound while no commands go out), and
-opens new ones when a peer has gone quiet (a restart).
+opens new ones when a peer has gone quiet (a restart). When it stops it sends ``BYE`` in both sessions, so the
+robot is released at once (relaxed, and free for the next controller: a restarted one on another port is not
+locked out for the robot's watchdog and grace).
 
 Each block has one writer and is guarded by a sequence lock (the writer makes the version odd while it
 writes, then even again; a reader retries a copy during which the version changed), so neither side ever
-waits for the other. The period error of every tick goes into a ring buffer beside them. After each tick
+waits for the other. The lock issues no memory fence (numpy has none to issue): it relies on the CPU keeping
+each core's stores in order as the other cores see them, which x86's total store order does. On a weakly
+ordered CPU (ARM, POWER) a reader may take a torn copy for a consistent one: the control process is supported
+on x86 only (a limitation, not checked). The period error of every tick goes into a ring buffer beside them. After each tick
 and each robot state, the loop drops a byte into a pipe without blocking (:attr:`SharedLink.wakeup`), so
 that the env's process sleeps until there is news instead of polling (a poll every 0.2 ms, 5000 wake-ups a
 second, took the loop's p99 from 0.1 to 2 ms on 2 cores).
@@ -70,6 +75,9 @@ SUBSCRIBE_TICKS = 10
 #: Ticks a clearance of the emergency stop is sent for before the loop gives up (the backend then reports it).
 CLEAR_TICKS = 50
 
+#: Times the loop sends ``BYE`` to each peer when it stops (UDP: one may be lost; the watchdog covers all lost).
+BYE_REPEATS = 3
+
 
 def _layout(*fields: tuple[str, int]) -> tuple[dict[str, slice], int]:
     """Slots (name -> slice) after slot 0, the block's version, and the block's size."""
@@ -106,6 +114,8 @@ REPORT_SLOTS, REPORT_SIZE = _layout(
     ("errors_written", 1),
     ("states_accepted", 1),
     ("poses_accepted", 1),
+    ("state_welcomed", 1),  # WELCOMEs accepted from the robot: it holds the key and answered the handshake
+    ("pose_welcomed", 1),
     *_REJECTS,
 )
 
@@ -369,7 +379,15 @@ class ControlLoop:
                 clear_failed=self.clear_failed,
             )
             self.link.notify()
+        self.say_bye()
         self.socket.close()
+
+    def say_bye(self) -> None:
+        """Release the robot and the motion capture at once (the robot relaxes): ``BYE`` in each bound session."""
+        for peer in (self.robot, self.mocap):
+            for _ in range(BYE_REPEATS):
+                if self.send(MessageType.BYE, peer=peer) is None:
+                    break  # no session: nothing to release
 
     def tick(self, command: dict[str, np.ndarray]) -> None:
         now = time.monotonic()
@@ -434,6 +452,7 @@ class ControlLoop:
                 # A new session (the robot may have restarted): round trips count from its commands only.
                 self.sent.clear()
                 self.answered, self.round_trip = 0, float("nan")
+                self.link.report.write(state_welcomed=self.robot.welcomed)
                 self.send(MessageType.SUBSCRIBE)  # binds the new session at once
             else:
                 self.take_state(message.body, now)
@@ -442,6 +461,7 @@ class ControlLoop:
             if message is None:
                 self.report_rejects()
             elif message.type == MessageType.WELCOME:
+                self.link.report.write(pose_welcomed=self.mocap.welcomed)
                 self.send(MessageType.SUBSCRIBE, peer=self.mocap)
             else:
                 pose = message.body
@@ -491,9 +511,10 @@ class ControlLoop:
         self.link.report.write(**counts)
 
 
-#: What the control process runs (``python -c``): it reads its start from standard input, takes the env's
-#: ``sys.path`` (so that it imports the same code, wherever the env's script lives), and imports this module, never
-#: the user's main module.
+#: What the control process runs (``python -I -c``: isolated, so that neither the working directory nor ``PYTHON*``
+#: variables nor the user's site-packages come before the standard library it imports first): it reads its start
+#: from standard input, takes the env's ``sys.path`` (so that it imports the same code, wherever the env's script
+#: lives), and imports this module, never the user's main module.
 BOOTSTRAP = (
     "import pickle, sys\n"
     "start = pickle.load(sys.stdin.buffer)\n"
@@ -520,7 +541,7 @@ def serve_control_loop(start: dict) -> None:
 class ControlProcess:
     """The control process of one backend and the :class:`SharedLink` to it.
 
-    Starts ``python -c BOOTSTRAP`` with the env's interpreter; it inherits the shared memory and the pipe's write
+    Starts ``python -I -c BOOTSTRAP`` with the env's interpreter; it inherits the shared memory and the pipe's write
     end and nothing else (``subprocess``'s ``pass_fds``), and reads its start, the config among it, from its
     standard input. :meth:`close` stops it and reaps it, and closes every descriptor and the mapping.
 
@@ -533,15 +554,19 @@ class ControlProcess:
         self.link = SharedLink.create()
         self._closed = False
         self._owner = os.getpid()
-        start = dict(
-            sys_path=list(sys.path),
-            config=pickle.dumps(config),
-            memory_fd=self.link.memory_fd,
-            notifier_fd=self.link.notifier,
-        )
         try:
+            start = pickle.dumps(
+                dict(
+                    sys_path=list(sys.path),
+                    config=pickle.dumps(config),
+                    memory_fd=self.link.memory_fd,
+                    notifier_fd=self.link.notifier,
+                )
+            )
             self._popen = subprocess.Popen(
-                [sys.executable, "-c", BOOTSTRAP], stdin=subprocess.PIPE, pass_fds=(self.link.memory_fd, self.link.notifier)
+                [sys.executable, "-I", "-c", BOOTSTRAP],
+                stdin=subprocess.PIPE,
+                pass_fds=(self.link.memory_fd, self.link.notifier),
             )
         except BaseException:
             self.link.close()
@@ -549,7 +574,7 @@ class ControlProcess:
         self.link.hand_over()
         try:
             with self._popen.stdin:  # a few hundred bytes: the pipe's buffer takes them without waiting for the child
-                self._popen.stdin.write(pickle.dumps(start))
+                self._popen.stdin.write(start)
         except BrokenPipeError:
             pass  # it died at once: alive and exit_code say so
 
