@@ -974,3 +974,24 @@ def test_a_resumed_run_on_the_robot_recovers_a_robot_that_fell_while_the_trainer
     state = again.unwrapped.backend.read_state()
     assert abs(state.roll) < np.pi / 6 and abs(state.pitch) < np.pi / 12  # it starts the episode upright
     again.close()
+
+
+@pytest.mark.realtime
+def test_the_motion_capture_may_hold_a_key_of_its_own_that_cannot_command_the_robot(emulator, link_key, tmp_path):
+    pose_key = secrets.token_bytes(32)
+    path = tmp_path / "pose.key"
+    path.write_text(pose_key.hex())
+    path.chmod(0o600)
+    emu = emulator(pose_key=pose_key)
+    with pytest.raises(ConnectionError, match="no answer at all from the motion capture") as refused:
+        hardware_backend(emu, connect_timeout_s=0.3)  # the link's key only: the motion capture does not answer
+    assert "from the robot" not in str(refused.value)  # the robot did answer
+    backend = hardware_backend(emu, pose_key_file=path)
+    assert np.isfinite(backend.read_state().position).all()
+    backend.close()
+    mocap_host = Peer(pose_key, emu.robot_address)  # the motion-capture host's key, at the robot's port
+    mocap_host.raw(encode(pose_key, MessageType.HELLO, 0, 1, 0.0, 7))
+    mocap_host.raw(encode(pose_key, MessageType.COMMAND, emu.commands.session or 1, 2, 0.0, Command(STAND, 5.0, 0.5)))
+    wait_for(lambda: emu.commands.rejected["bad_tag"] == 2)
+    assert emu.commands.rejected["bad_tag"] == 2 and emu.robot.motor_model.kp != 5.0  # it commands nothing
+    mocap_host.close()

@@ -390,3 +390,16 @@ def test_the_emulator_command_line_refuses_to_start_without_a_key():
         timeout=120,
     )
     assert done.returncode == 2 and "no key for the robot link" in done.stderr
+
+
+def test_the_motion_capture_key_is_its_own_file_or_else_the_links(tmp_path):
+    from minitaur_env.hardware.protocol import POSE_KEY_FILE_ENV, load_pose_key
+
+    link, own = secrets.token_bytes(32), secrets.token_bytes(32)
+    path = key_file(tmp_path, own.hex())
+    assert load_pose_key(link, environ={}) == link
+    assert load_pose_key(link, path, environ={}) == own
+    assert load_pose_key(link, environ={POSE_KEY_FILE_ENV: str(path)}) == own
+    path.chmod(0o640)
+    with pytest.raises(LinkKeyError, match="motion-capture key file .* readable by others"):
+        load_pose_key(link, path, environ={})

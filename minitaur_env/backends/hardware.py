@@ -13,7 +13,8 @@ timeout raises :class:`LinkLost`, which the env turns into a safe end of the epi
 between episodes, into a request to the operator: :meth:`HardwareBackend.restore_link`).
 
 Every datagram is authenticated with the shared key (:func:`~minitaur_env.hardware.protocol.load_key`: the
-``key_file`` option, or ``$MINITAUR_LINK_KEY_FILE``, or ``$MINITAUR_LINK_KEY``); there is no default key.
+``key_file`` option, or ``$MINITAUR_LINK_KEY_FILE``, or ``$MINITAUR_LINK_KEY``); there is no default key. The
+motion capture's link may have a key of its own (``pose_key_file``, ``$MINITAUR_POSE_KEY_FILE``).
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import numpy as np
 from minitaur_env._validation import address, flag, positive, real, show
 from minitaur_env.backends.base import MotorLimits, RobotBackend, RobotState
 from minitaur_env.hardware.link import ERROR_RING, ControlProcess, LoopConfig
-from minitaur_env.hardware.protocol import MAX_KD, MAX_KP, Status, load_key
+from minitaur_env.hardware.protocol import MAX_KD, MAX_KP, Status, load_key, load_pose_key
 from minitaur_env.robot import CONTROL_PERIOD_S, NUM_MOTORS, STANDING_MOTOR_ANGLE
 
 #: How long the control process may take to start (s): a fresh interpreter imports numpy and this package.
@@ -125,6 +126,8 @@ class HardwareBackend(RobotBackend):
         else ``$MINITAUR_LINK_KEY`` (:func:`~minitaur_env.hardware.protocol.load_key`)
     :param bind_address: the local address the control process listens on; ``None``: the interface that routes
         to the robot
+    :param pose_key_file: the file of the motion-capture link's own key (hex; mode 600); ``None``:
+        ``$MINITAUR_POSE_KEY_FILE``, else the link's key (:func:`~minitaur_env.hardware.protocol.load_pose_key`)
     :raises LinkKeyError: no usable key
     """
 
@@ -145,6 +148,7 @@ class HardwareBackend(RobotBackend):
         control_period_s: float = CONTROL_PERIOD_S,
         key_file: str | os.PathLike | None = None,
         bind_address: str | None = None,
+        pose_key_file: str | os.PathLike | None = None,
     ) -> None:
         super().__init__(control_period_s, motor_limits or MotorLimits())
         # Every argument is checked before a name is resolved or the control process started.
@@ -163,6 +167,7 @@ class HardwareBackend(RobotBackend):
         ).items():
             positive(name, value)  # seconds
         key = load_key(key_file)  # after the arguments, before anything is resolved or started
+        pose_key = load_pose_key(key, pose_key_file)
         self.kp, self.kd = float(kp), float(kd)
         self.operator = operator
         self.state_timeout_s, self.pose_timeout_s = float(state_timeout_s), float(pose_timeout_s)
@@ -187,6 +192,7 @@ class HardwareBackend(RobotBackend):
             realtime=bool(realtime),
             parent_pid=os.getpid(),
             key=key,
+            pose_key=pose_key,
             bind_address=self.bind_address,
         )
         # A fresh interpreter, not a fork (a fork of a process that runs torch's threads may inherit a held lock),

@@ -14,9 +14,10 @@ motors relaxed, kp = 0, and :attr:`Status.WATCHDOG` set) and the emergency stop 
 controller) at once; and it can make the network worse on purpose: latency, jitter, packet loss
 (each direction) and a disconnect after some time.
 
-Usage (the key: ``--key-file``, else ``$MINITAUR_LINK_KEY_FILE``, else ``$MINITAUR_LINK_KEY``)::
+Usage (the key: ``--key-file``, else ``$MINITAUR_LINK_KEY_FILE``, else ``$MINITAUR_LINK_KEY``; the motion capture's:
+``--pose-key-file``, else ``$MINITAUR_POSE_KEY_FILE``, else the link's)::
 
-    python -m minitaur_env.emulator [--key-file link.key] [--host 127.0.0.1] [--robot-port 9870]
+    python -m minitaur_env.emulator [--key-file link.key] [--pose-key-file pose.key] [--host 127.0.0.1] [--robot-port 9870]
                                     [--pose-port 9871] [--terrain flat] [--latency-ms 0] [--jitter-ms 0]
                                     [--loss 0] [--disconnect-after-s inf] [--watchdog-ms 100]
                                     [--session-grace-ms 1000]
@@ -46,6 +47,7 @@ from minitaur_env.hardware.protocol import (
     Status,
     check_key,
     load_key,
+    load_pose_key,
 )
 from minitaur_env.robot import CONTROL_PERIOD_S
 from minitaur_env.terrain import get_terrain
@@ -88,6 +90,8 @@ class RobotEmulator:
     :param substeps: physics steps per control period
     :param key: the link's shared key; ``None``: :func:`~minitaur_env.hardware.protocol.load_key` (the environment)
     :param session_grace_s: a bound controller silent for the watchdog plus this long may be replaced by another
+    :param pose_key: the motion-capture link's key; ``None``: :func:`~minitaur_env.hardware.protocol.load_pose_key`
+        (``$MINITAUR_POSE_KEY_FILE``, else the link's key)
     """
 
     def __init__(
@@ -102,12 +106,14 @@ class RobotEmulator:
         substeps: int = 5,
         key: bytes | None = None,
         session_grace_s: float = 1.0,
+        pose_key: bytes | None = None,
     ) -> None:
         if not watchdog_s > 0:
             raise ValueError(f"watchdog_s must be positive, got {watchdog_s!r}")
         if not (np.isfinite(session_grace_s) and session_grace_s >= 0):
             raise ValueError(f"session_grace_s must be finite and non-negative, got {session_grace_s!r}")
         key = load_key() if key is None else check_key(key)
+        pose_key = load_pose_key(key) if pose_key is None else check_key(pose_key)
         self.faults = faults or NetworkFaults()
         self.watchdog_s = float(watchdog_s)
         self.robot = PyBulletBackend(get_terrain(terrain), substeps=substeps)
@@ -122,7 +128,7 @@ class RobotEmulator:
             unbound=(MessageType.ESTOP,),  # whoever holds the key may stop the robot
             bound_only=(MessageType.CLEAR_ESTOP,),  # only the controller that holds it may release it
         )
-        self.subscriptions = SessionServer(key, accept=(MessageType.SUBSCRIBE,), idle_s=idle_s)
+        self.subscriptions = SessionServer(pose_key, accept=(MessageType.SUBSCRIBE,), idle_s=idle_s)
         self.ignored: Counter[str] = Counter()  # accepted commands not acted on: "estopped" (the stop is latched)
         self.status = Status.OK
         self.periods = 0
@@ -290,6 +296,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument(
         "--key-file", help="the link's key (hex, mode 600); default: $MINITAUR_LINK_KEY_FILE or $MINITAUR_LINK_KEY"
     )
+    parser.add_argument(
+        "--pose-key-file", help="the motion-capture link's own key; default: $MINITAUR_POSE_KEY_FILE, else the link's key"
+    )
     parser.add_argument("--host", default="127.0.0.1", help="the interface to serve on")
     parser.add_argument("--robot-port", type=int, default=9870)
     parser.add_argument("--pose-port", type=int, default=9871)
@@ -306,6 +315,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     try:
         key = load_key(args.key_file)
+        pose_key = load_pose_key(key, args.pose_key_file)
     except LinkKeyError as error:
         parser.error(str(error))
     faults = NetworkFaults(args.latency_ms / 1000, args.jitter_ms / 1000, args.loss, args.disconnect_after_s)
@@ -319,6 +329,7 @@ def main(argv: list[str] | None = None) -> None:
         args.seed,
         key=key,
         session_grace_s=args.session_grace_ms / 1000,
+        pose_key=pose_key,
     )
     robot, pose = emulator.robot_address, emulator.pose_address
     print(f"robot on udp://{robot[0]}:{robot[1]}, motion capture on udp://{pose[0]}:{pose[1]}", flush=True)

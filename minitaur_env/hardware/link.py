@@ -29,7 +29,7 @@ and each robot state, the loop drops a byte into a pipe without blocking (:attr:
 that the env's process sleeps until there is news instead of polling (a poll every 0.2 ms, 5000 wake-ups a
 second, took the loop's p99 from 0.1 to 2 ms on 2 cores).
 
-:class:`ControlProcess` starts the loop as a fresh interpreter of its own (``python -c``, importing this module
+:class:`ControlProcess` starts the loop as a fresh interpreter of its own (``python -I -c``, importing this module
 only), never through :mod:`multiprocessing`'s spawn method, which re-imports the user's main module: a script
 with no ``if __name__ == "__main__":`` guard, or code fed through standard input, then fails. The child gets
 the parent's ``sys.path`` and the pickled :class:`LoopConfig` over its standard input, and inherits exactly two
@@ -174,6 +174,7 @@ class LoopConfig:
     realtime: bool
     parent_pid: int
     key: bytes = field(repr=False)  # the link's shared key: it travels over the pipe to the process, never on a command line
+    pose_key: bytes = field(repr=False)  # the motion-capture link's key (the link's, unless it has one of its own)
     bind_address: str  # the local interface the loop's socket binds (never every interface by default)
 
 
@@ -321,7 +322,7 @@ class ControlLoop:
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.socket.bind((config.bind_address, 0))
         self.robot = SessionClient(config.key, accept=(MessageType.STATE,))
-        self.mocap = SessionClient(config.key, accept=(MessageType.POSE,))
+        self.mocap = SessionClient(config.pose_key, accept=(MessageType.POSE,))
         self.sent: dict[int, float] = {}  # command sequence -> send time, for the round trip (in sending order)
         self.round_trip = float("nan")
         self.answered = 0  # the newest command a state has echoed

@@ -23,8 +23,10 @@ type                  number  payload
 ====================  ======  ===========================================================================
 
 **Key.** Both ends hold the same secret key of at least :data:`MIN_KEY_BYTES` bytes (:func:`load_key`: a
-file or an environment variable, never a default). A datagram whose tag does not verify is never acted on;
-the key is the only thing that distinguishes the controller from anyone else on the network.
+file or an environment variable, never a default); the motion-capture link may have a key of its own
+(:func:`load_pose_key`), so that the motion-capture host cannot command the robot. A datagram whose tag does
+not verify is never acted on; the key is the only thing that distinguishes the controller from anyone else on
+the network.
 
 **Sessions.** A session id is drawn by the robot (or the motion-capture source), never by the workstation:
 the workstation sends ``HELLO`` with a fresh random nonce; the robot answers ``WELCOME`` carrying that nonce
@@ -96,6 +98,8 @@ MAX_POSITION = 100.0
 MIN_KEY_BYTES = 32
 #: Environment variables :func:`load_key` reads: the path of a key file, or the key itself (hex).
 KEY_FILE_ENV, KEY_ENV = "MINITAUR_LINK_KEY_FILE", "MINITAUR_LINK_KEY"
+#: The environment variable :func:`load_pose_key` reads: the path of the motion capture's own key file.
+POSE_KEY_FILE_ENV = "MINITAUR_POSE_KEY_FILE"
 #: Offers (sessions sent in a ``WELCOME`` and not bound) whose unbound messages' sequences (``ESTOP``) a
 #: :class:`SessionServer` remembers, so that a replayed e-stop of a key holder does not stop the robot again.
 MAX_UNBOUND = 8
@@ -205,6 +209,24 @@ def load_key(key_file: str | os.PathLike | None = None, environ: dict[str, str] 
         f"no key for the robot link: looked for a key_file argument, ${KEY_FILE_ENV} and ${KEY_ENV} "
         "(see README: 'The real robot: the hardware backend')"
     )
+
+
+def load_pose_key(
+    link_key: bytes, pose_key_file: str | os.PathLike | None = None, environ: dict[str, str] | None = None
+) -> bytes:
+    """The key of the motion-capture link: from ``pose_key_file``, else the file named by ``$MINITAUR_POSE_KEY_FILE``,
+    else ``link_key`` (the robot's). A key of its own keeps the motion-capture host, often another machine, from
+    commanding the robot: it holds that key only. The file is checked as :func:`load_key` checks the link's.
+
+    :raises LinkKeyError: a key file that is unreadable, exposed or shorter than 32 bytes
+    """
+    environ = os.environ if environ is None else environ
+    if pose_key_file is None and environ.get(POSE_KEY_FILE_ENV):
+        pose_key_file = environ[POSE_KEY_FILE_ENV]
+    if pose_key_file is None:
+        return check_key(link_key)
+    where = f"the motion-capture key file {str(Path(pose_key_file))!r}"
+    return check_key(_from_hex(_read_private(Path(pose_key_file), where), where), where)
 
 
 def _read_private(path: Path, where: str) -> str:
