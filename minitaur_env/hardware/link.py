@@ -15,7 +15,10 @@ two processes share two blocks of float64 slots:
 Every datagram is authenticated under the shared key (:mod:`minitaur_env.hardware.protocol`): the loop opens a
 session with the robot and one with the motion capture (``HELLO``/``WELCOME``), binds them with ``SUBSCRIBE``
 (repeated every :data:`SUBSCRIBE_TICKS` ticks, so that the sessions stay bound while no commands go out), and
-opens new ones when a peer has gone quiet (a restart). When it stops it sends ``BYE`` in both sessions, so the
+opens new ones when a peer has gone quiet (a restart). The handshake has a round-trip limit: a ``WELCOME`` must
+come back while its nonce is among the last :data:`~minitaur_env.hardware.protocol.MAX_NONCES` the loop sent, one
+every :data:`~minitaur_env.hardware.protocol.HELLO_INTERVAL_S` (0.4 s in all); over a slower link no session
+ever opens (the staleness checks report it). When it stops it sends ``BYE`` in both sessions, so the
 robot is released at once (relaxed, and free for the next controller: a restarted one on another port is not
 locked out for the robot's watchdog and grace).
 
