@@ -68,7 +68,7 @@ def test_same_seed_gives_same_trajectory(make_env):
 def test_the_hardware_backend_without_a_robot_fails_to_connect_naming_both_links(monkeypatch):
     monkeypatch.setenv("MINITAUR_LINK_KEY", "ab" * 32)  # a key, so that the link itself is what fails
     options = dict(robot_address=("127.0.0.1", 9), pose_address=("127.0.0.1", 9), connect_timeout_s=0.3)
-    with pytest.raises(ConnectionError, match="no robot state and no pose"):
+    with pytest.raises(ConnectionError, match="no answer at all from the robot .*; no answer at all from the motion capture"):
         gym.make("MinitaurReal-v0", backend="hardware", backend_options=options)
     with pytest.raises(ValueError, match="backend_options"):
         gym.make("MinitaurReal-v0", backend_options=options)
