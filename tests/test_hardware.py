@@ -427,6 +427,12 @@ def process_running(pid: int) -> bool:
         return False
 
 
+def shared_memory_names() -> set[str]:
+    """The named shared-memory blocks of the machine, less POSIX semaphores (``sem.*``): other processes on the
+    machine (a learner's ``multiprocessing``) make and remove those at any time, and the backend makes none."""
+    return {name for name in os.listdir("/dev/shm") if not name.startswith("sem.")}
+
+
 def open_descriptors() -> int:
     return len(os.listdir("/proc/self/fd"))
 
@@ -435,7 +441,7 @@ def open_descriptors() -> int:
 @pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="counts descriptors in /proc (Linux)")
 def test_making_and_closing_the_backend_leaves_no_descriptor_process_or_shared_memory_behind(emulator):
     emu = emulator()
-    before, shared_before = open_descriptors(), set(os.listdir("/dev/shm"))
+    before, shared_before = open_descriptors(), shared_memory_names()
     for _ in range(20):
         backend = hardware_backend(emu)
         pid = backend._process.pid
@@ -443,7 +449,7 @@ def test_making_and_closing_the_backend_leaves_no_descriptor_process_or_shared_m
         backend.close()  # a second close does nothing
         assert not os.path.exists(f"/proc/{pid}")  # stopped and reaped, not left a zombie
     assert open_descriptors() == before
-    assert set(os.listdir("/dev/shm")) == shared_before
+    assert shared_memory_names() == shared_before
     with pytest.raises(RuntimeError, match="closed"):
         backend.read_state()
 
