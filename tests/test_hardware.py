@@ -882,6 +882,7 @@ def test_clearing_the_emergency_stop_leaves_the_robot_relaxed_until_the_next_com
     assert emu.commands.accepted >= accepted + 2
     assert emu._command_sequence == applied  # nothing re-sent: the old leaning targets are not applied again
     assert emu.status & Status.WATCHDOG and emu.robot.motor_model.kp == 0.0  # relaxed
+    assert backend.motor_targets is None  # what commands it next starts from the relaxed legs, not from `lean`
     backend.apply_motor_targets(STAND)  # the next command, and only it, stiffens the robot again
     backend.advance()
     wait_for(lambda: emu.robot.motor_model.kp == 0.5)
@@ -906,6 +907,7 @@ def test_restoring_a_lost_link_relaxes_the_robot_before_the_operator_is_asked(em
     backend.restore_link(LinkLost("stale_pose", "motion-capture pose 0.3 s old"))  # the link is back at once
     assert relaxed_while_asked == [True]
     assert emu.status & Status.WATCHDOG and emu.robot.motor_model.kp == 0.0  # and stays so until the next command
+    assert backend.motor_targets is None  # the env's filter starts from the relaxed legs, not the old targets
     backend.close()
 
 

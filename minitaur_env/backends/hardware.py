@@ -347,22 +347,28 @@ class HardwareBackend(RobotBackend):
         if self.operator is None:
             raise RuntimeError("a manual reset needs a person: make the backend with an operator hook")
         started = time.monotonic()
-        self._targets_held = False  # no commands while a person handles the robot: the watchdog relaxes the motors
-        self._link.command.write(relax=1)
+        self._relax()  # no commands while a person handles the robot: the watchdog relaxes the motors
         self.operator(
             f"put the robot upright at x={position[0]:.2f} m, y={position[1]:.2f} m, facing {np.rad2deg(yaw):.0f} deg"
         )
         self.apply_motor_targets(np.full(NUM_MOTORS, STANDING_MOTOR_ANGLE))  # the person lets go: it stands
         return time.monotonic() - started
 
+    def _relax(self, **flags: int) -> None:
+        """Send no targets until the next command, so that the robot's watchdog relaxes its motors (``flags``: more
+        command-block flags, written with it). The backend then holds no targets: what commands the robot next (the
+        env's action filter, the stand-up controller) starts from the measured angles of the relaxed legs, not from
+        targets held before, which the robot would jump back to."""
+        self._targets_held = False
+        self._motor_targets = None
+        self._link.command.write(relax=1, **flags)
+
     def emergency_stop(self) -> None:
         """Stop commanding and tell the robot to relax its motors (the control process sends an authenticated
         ``ESTOP`` within 2 ms, three times, then at every tick). The robot latches it: it refuses commands until
         :meth:`clear_emergency_stop`, which only an operator's decision should call."""
         self.estopped = True
-        self._targets_held = False
-        # relax as well: once the stop is cleared no old targets go out again, only the next command does
-        self._link.command.write(estop=1, relax=1)
+        self._relax(estop=1)  # relax as well: once the stop is cleared no old targets go out again, only the next command
 
     def clear_emergency_stop(self, timeout_s: float = CLEAR_TIMEOUT_S) -> None:
         """Release the emergency stop, the robot's latched one included: the deliberate act of an operator who
@@ -407,8 +413,7 @@ class HardwareBackend(RobotBackend):
         # No commands while a person looks at the robot, as in a manual reset: the loop would otherwise keep sending
         # the last targets at full gain, and a link that comes back mid-prompt would hold the robot stiff under their
         # hands. The robot stays relaxed (watchdog) until the next command.
-        self._targets_held = False
-        self._link.command.write(relax=1)
+        self._relax()
         if lost.reason == "estop":
             self.operator(f"the robot is emergency-stopped ({lost}): make it safe, then confirm to clear the emergency stop")
             try:
