@@ -21,6 +21,7 @@ import pandas as pd  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
 from minitaur_env.workspace import workspace_size  # noqa: E402
+from sb3_safe.common.callbacks import ended  # noqa: E402
 
 #: One colour per task, the same in every figure.
 TASK_COLOURS = {"forward": "tab:blue", "backward": "tab:orange", "left": "tab:green", "right": "tab:red"}
@@ -48,9 +49,10 @@ def _rolling_per_step(values: pd.Series, steps: pd.Series, window_steps: int = 1
 
 
 def plot_learning_curves(episodes: pd.DataFrame, path: Path) -> Path:
-    """Return and speed along the task direction (turns: yaw rate) per task against control steps."""
+    """Return and speed along the task direction (turns: yaw rate) per task against control steps, of the episodes
+    the env ended (not the part of one that a stop or a resume cut short)."""
     fig, (ax_return, ax_speed) = plt.subplots(1, 2, figsize=(11, 4))
-    for task, rows in episodes.groupby("task"):
+    for task, rows in ended(episodes).groupby("task"):
         colour = TASK_COLOURS.get(task)
         turning = task in ("left", "right")
         speed = rows["yaw_rate_rad_s"] * (1 if task == "left" else -1) if turning else rows["speed_m_s"]
@@ -67,7 +69,8 @@ def plot_learning_curves(episodes: pd.DataFrame, path: Path) -> Path:
     )
     for ax in (ax_return, ax_speed):
         ax.grid(alpha=0.3)
-        ax.legend()
+        if ax.get_legend_handles_labels()[0]:  # none while no episode has ended
+            ax.legend()
     return _save(fig, path)
 
 

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_safe.common.io import write_atomic
 
 #: The env's human-effort counters (``info["human_effort"]``), counted per episode.
 EFFORT_COUNTERS = [
@@ -46,13 +47,6 @@ EPISODE_COLUMNS = [
 PATH_COLUMNS = ["timestep", "episode", "x", "y", "task"]
 
 
-def _write_csv(frame: pd.DataFrame, path: Path) -> None:
-    """Write atomically: a killed run leaves the previous file, never half of one."""
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    frame.to_csv(tmp, index=False)
-    os.replace(tmp, path)
-
-
 #: What :class:`HumanEffortCallback` needs in every step's ``info`` (``MinitaurReal-v0`` gives them).
 REQUIRED_INFO_KEYS = ("x", "y", "task")
 #: ``end`` of the row of an episode still under way: while training goes on (a checkpoint), after it stopped, and
@@ -60,6 +54,14 @@ REQUIRED_INFO_KEYS = ("x", "y", "task")
 IN_PROGRESS, UNFINISHED, INTERRUPTED = "in_progress", "unfinished", "interrupted"
 #: The ``end`` of the rows of episodes that the env did not end (their returns are of part of an episode).
 CUT_SHORT = (IN_PROGRESS, UNFINISHED, INTERRUPTED)
+#: The columns of :meth:`HumanEffortCallback.summary`: sums of the rows, the episodes the env ended, the rows cut short.
+SUMMARY_COLUMNS = ["steps", *EFFORT_COUNTERS, "episodes", "cut_short"]
+
+
+def ended(episodes: pd.DataFrame) -> pd.DataFrame:
+    """The rows of the episodes the env ended: without those under way when a run stopped or was resumed (their
+    return, length and speed are of a part of an episode; their effort counters are real and stay in the sums)."""
+    return episodes[~episodes["end"].isin(CUT_SHORT)]
 
 
 class HumanEffortCallback(BaseCallback):
@@ -81,7 +83,8 @@ class HumanEffortCallback(BaseCallback):
     once it stopped, and ``interrupted`` (reset kind ``resume``) when a resumed run took over from a checkpoint
     (:meth:`state_dict`, :meth:`load_state_dict`).
 
-    :meth:`summary` sums the rows per task and in total; the sums go to SB3's logger as ``effort/<counter>`` and
+    :meth:`summary` sums the rows per task and in total (``episodes``: those the env ended; ``cut_short``: the rows
+    of :data:`CUT_SHORT`); the sums go to SB3's logger as ``effort/<counter>`` and
     ``effort/<task>/<counter>`` at every episode end and, with ``log_dir``, to ``episodes.csv`` and ``path.csv``
     (the torso's x, y and task every ``path_every`` steps).
 
@@ -107,6 +110,7 @@ class HumanEffortCallback(BaseCallback):
         self._interrupted: dict[int, dict[str, Any]] = {}  # episodes under way at a checkpoint, closed on resume
         self._training = False
         self._info_checked = False
+        self._sums: dict[str, dict[str, float]] = {}  # per task: the finished rows' sums (summary() stays cheap)
 
     def _on_training_start(self) -> None:
         if self.log_dir is not None:
@@ -203,6 +207,7 @@ class HumanEffortCallback(BaseCallback):
         row = self._row(run, before, after, end, reset_kind, len(self.episodes), timestep)
         self._effort[env_index] = after
         self.episodes.append(row)
+        self._add_to_sums(self._sums, row)
         summary = self.summary()
         for name, value in summary.loc["total"].items():
             self.logger.record(f"effort/{name}", value)
@@ -240,12 +245,25 @@ class HumanEffortCallback(BaseCallback):
         return pd.DataFrame(self.episodes + self.running_rows(), columns=EPISODE_COLUMNS)
 
     def summary(self) -> pd.DataFrame:
-        """Counters per task (rows) and in total (row ``total``), the episodes under way included."""
-        counters = self.table()[["task", "steps", *EFFORT_COUNTERS]].assign(episodes=1)
-        counters = counters.astype({name: float for name in ["steps", *EFFORT_COUNTERS]})  # numeric even when empty
-        per_task = counters.groupby("task").sum(numeric_only=True)
+        """Sums per task (rows) and in total (row ``total``) of the rows' ``steps`` and effort counters, the episodes
+        under way included, so that ``steps`` adds up to the steps taken; ``episodes`` counts the episodes the env
+        ended, ``cut_short`` the rows of those a stop or a resume cut (:data:`CUT_SHORT`). Running sums: cheap at
+        every episode end."""
+        sums = {task: dict(values) for task, values in self._sums.items()}
+        for row in self.running_rows():
+            self._add_to_sums(sums, row)
+        per_task = pd.DataFrame.from_dict(sums, orient="index", columns=SUMMARY_COLUMNS, dtype=float)
+        per_task.index.name = "task"
+        per_task = per_task.sort_index()
         per_task.loc["total"] = per_task.sum()
         return per_task
+
+    @staticmethod
+    def _add_to_sums(sums: dict[str, dict[str, float]], row: dict[str, Any]) -> None:
+        values = sums.setdefault(row["task"], dict.fromkeys(SUMMARY_COLUMNS, 0.0))
+        for name in ("steps", *EFFORT_COUNTERS):
+            values[name] += float(row[name])
+        values["cut_short" if row["end"] in CUT_SHORT else "episodes"] += 1.0
 
     def save(self, folder: str | Path | None = None) -> None:
         """Write ``episodes.csv`` (:meth:`table`) and ``path.csv`` to ``folder`` (default: ``log_dir``)."""
@@ -253,8 +271,8 @@ class HumanEffortCallback(BaseCallback):
         if folder is None:
             raise ValueError("HumanEffortCallback has no log_dir to save to")
         folder.mkdir(parents=True, exist_ok=True)
-        _write_csv(self.table(), folder / "episodes.csv")
-        _write_csv(pd.DataFrame(self.path, columns=PATH_COLUMNS), folder / "path.csv")
+        write_atomic(folder / "episodes.csv", self.table().to_csv(index=False))
+        write_atomic(folder / "path.csv", pd.DataFrame(self.path, columns=PATH_COLUMNS).to_csv(index=False))
 
     def state_dict(self) -> dict[str, Any]:
         """What a resumed run needs beyond the tables: the episodes under way and the counters they started from
@@ -276,7 +294,12 @@ class HumanEffortCallback(BaseCallback):
             raise ValueError(f"the tables' columns are not {EPISODE_COLUMNS} and {PATH_COLUMNS}")
         if len(episodes) != finished + len(running):
             raise ValueError(f"{len(episodes)} episode rows, expected {finished} finished and {len(running)} under way")
-        self.episodes = episodes.iloc[:finished].to_dict("records")
+        # pandas reads an empty cell as NaN: the text columns' empty values ("" reset kinds) come back as "".
+        text = {name: "" for name in ("task", "end", "reset_kind")}
+        self.episodes = episodes.iloc[:finished].fillna(text).to_dict("records")
+        self._sums = {}
+        for row in self.episodes:
+            self._add_to_sums(self._sums, row)
         self.path = list(path.itertuples(index=False, name=None))
         self._interrupted = {int(i): dict(run) for i, run in running.items()}
         self._effort = {int(i): dict(e) for i, e in state["effort"].items()}
