@@ -8,6 +8,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_safe import HumanEffortCallback, MultiTaskSafeSAC, SafeSAC
+from sb3_safe.common.callbacks import EPISODE_COLUMNS, PATH_COLUMNS
 
 LEARNER = dict(learning_starts=20, batch_size=16, policy_kwargs=dict(net_arch=[16, 16]))
 
@@ -185,3 +186,67 @@ def test_four_tasks_with_a_progress_bar():
     model = MultiTaskSafeSAC("MlpPolicy", env, seed=0, learner_kwargs=LEARNER)
     model.learn(60, progress_bar=True)
     assert set(model.learners) == {"forward", "backward", "left", "right"} and model.num_timesteps == 60
+
+
+def test_another_env_gets_told_what_the_multi_task_learner_needs():
+    with pytest.raises(ValueError, match=r"needs a scheduled env: one with a 'tasks' attribute.*Pendulum-v1 has no 'tasks'"):
+        MultiTaskSafeSAC("MlpPolicy", gym.make("Pendulum-v1"), learner_kwargs=LEARNER)
+    model = MultiTaskSafeSAC("MlpPolicy", gym.make("Pendulum-v1"), tasks=("forward",), learner_kwargs=LEARNER)
+    with pytest.raises(ValueError, match=r"reset info\['task'\].*lacks it"):
+        model.learn(5)
+
+
+def test_load_refuses_a_set_whose_saved_replay_buffer_is_missing(tmp_path):
+    model = MultiTaskSafeSAC("MlpPolicy", make_env(), seed=0, learner_kwargs=LEARNER)
+    model.learn(30)
+    model.save(tmp_path / "with")
+    model.save(tmp_path / "without", include_replay_buffers=False)
+    (tmp_path / "with" / "backward_buffer.pkl").unlink()
+    with pytest.raises(FileNotFoundError, match="backward_buffer.pkl not found: .*multitask.json says the replay buffers"):
+        MultiTaskSafeSAC.load(tmp_path / "with", env=make_env())
+    loaded = MultiTaskSafeSAC.load(tmp_path / "without", env=make_env())  # none saved: empty buffers, as recorded
+    assert all(learner.replay_buffer.size() == 0 for learner in loaded.learners.values())
+
+
+def test_each_learners_total_is_the_sets_after_a_save_and_load(tmp_path):
+    def switching_env():  # carried across the edge at step 15: the backward task comes next
+        return Perturb(make_env(), teleport_at={15: (0.8, 0.0)})
+
+    unbroken = MultiTaskSafeSAC("MlpPolicy", switching_env(), seed=0, learner_kwargs=LEARNER)
+    unbroken.learn(100)
+    first = MultiTaskSafeSAC("MlpPolicy", switching_env(), seed=0, learner_kwargs=LEARNER)
+    first.learn(60)
+    first.save(tmp_path / "set")
+    resumed = MultiTaskSafeSAC.load(tmp_path / "set", env=make_env())
+    assert min(learner.num_timesteps for learner in resumed.learners.values()) > 0  # a precondition: both learned
+    before = {task: learner.num_timesteps for task, learner in resumed.learners.items()}
+    resumed.learn(40)
+    acted = [task for task, learner in resumed.learners.items() if learner.num_timesteps > before[task]]
+    assert acted  # a precondition
+    for task, learner in resumed.learners.items():
+        assert learner._total_timesteps == unbroken.learners[task]._total_timesteps == 100
+    for task in acted:  # SB3 updates a learner's progress when it steps
+        learner = resumed.learners[task]
+        assert learner._current_progress_remaining == pytest.approx(1 - learner.num_timesteps / 100)
+
+
+def test_the_summary_counts_the_episodes_the_env_ended_and_the_rows_cut_short(tmp_path):
+    model = MultiTaskSafeSAC("MlpPolicy", make_env(), seed=0, learner_kwargs=LEARNER)
+    effort = HumanEffortCallback()
+    model.learn(50, callback=effort)  # 20-step episodes: two ended, one under way
+    table, summary = effort.table(), effort.summary()
+    assert table["end"].tolist()[-1] == "unfinished" and len(table) == 3
+    assert summary.loc["total", "episodes"] == 2 and summary.loc["total", "cut_short"] == 1
+    assert summary.loc["total", "steps"] == 50
+    sums = table.groupby("task")[["steps", "falls", "reset_time_s"]].sum()
+    pd.testing.assert_frame_equal(summary.drop(index="total")[sums.columns], sums.astype(float), check_names=False)
+
+
+def test_a_table_read_back_from_csv_keeps_its_empty_reset_kinds(tmp_path):
+    row = {name: 0 for name in EPISODE_COLUMNS} | dict(task="forward", end="terminated", reset_kind="", steps=3)
+    pd.DataFrame([row], columns=EPISODE_COLUMNS).to_csv(tmp_path / "episodes.csv", index=False)
+    effort = HumanEffortCallback()
+    state = dict(finished_episodes=1, running={}, effort={})
+    effort.load_state_dict(state, pd.read_csv(tmp_path / "episodes.csv"), pd.DataFrame(columns=PATH_COLUMNS))
+    assert effort.episodes[0]["reset_kind"] == "" and effort.table()["reset_kind"].tolist() == [""]
+    assert effort.summary().loc["total", "steps"] == 3

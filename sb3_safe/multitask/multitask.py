@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback, CallbackList, ConvertCallback, ProgressBarCallback
-from stable_baselines3.common.logger import Logger, configure
+from stable_baselines3.common.logger import Logger, configure, make_output_format
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, TrainFreq, TrainFrequencyUnit
 from stable_baselines3.common.vec_env import VecEnv
 
@@ -64,7 +64,16 @@ class MultiTaskSafeSAC:
         if self.env.num_envs != 1:
             raise ValueError(f"one robot: the multi-task learner drives a single env, got {self.env.num_envs}")
         if tasks is None:
-            tasks = self.env.get_attr("tasks")[0]
+            try:
+                tasks = self.env.get_attr("tasks")[0]
+            except AttributeError:
+                spec = self.env.get_attr("spec")[0]
+                name = spec.id if spec is not None else type(self.env.get_attr("unwrapped")[0]).__name__
+                raise ValueError(
+                    f"MultiTaskSafeSAC needs a scheduled env: one with a 'tasks' attribute (the task names, as "
+                    f"MinitaurReal-v0 with tasks=2 or 4 has) and the scheduled task in every reset info['task']; "
+                    f"{name} has no 'tasks' (pass tasks= for an env that names its task in its reset info)"
+                ) from None
         if not tasks:
             raise ValueError("no tasks: make the env with tasks=2 or 4, or pass tasks=")
         self.tasks = tuple(tasks)
@@ -89,7 +98,9 @@ class MultiTaskSafeSAC:
 
     def _make_logger(self, folder: Path | None) -> Logger:
         formats = ["stdout"] if self.verbose else []
-        return configure(None if folder is None else str(folder), formats + (["csv"] if folder is not None else []))
+        if folder is None:  # SB3's configure() would make a folder in the temporary directory for nothing
+            return Logger(None, [make_output_format(name, "") for name in formats])
+        return configure(str(folder), [*formats, "csv"])
 
     def _configure_learner_loggers(self) -> None:
         # Once per learner, not per learn() call: SB3's CSV writer truncates its file when it is opened.
@@ -136,11 +147,14 @@ class MultiTaskSafeSAC:
         callback = self._init_callback(callback, progress_bar)
         if self._last_obs is None:
             self._last_obs = self.env.reset()
-            self._task = self.env.reset_infos[0]["task"]
+            self._task = self._scheduled_task()
         for task, learner in self.learners.items():
             learner._last_obs = self._last_obs  # noqa: SLF001 (SB3's rollout state, set as SB3's learn would)
             # reset_num_timesteps=False and a last observation: SB3 sets up the learner without resetting the robot.
-            learner._setup_learn(total_timesteps, None, reset_num_timesteps=False, tb_log_name=task)  # noqa: SLF001
+            # SB3 adds the learner's own steps to what it is given: each learner's total is the set's (as in an
+            # unbroken run), so its progress_remaining and learning-rate schedule do not depend on a resume.
+            remaining = total_timesteps - learner.num_timesteps
+            learner._setup_learn(remaining, None, reset_num_timesteps=False, tb_log_name=task)  # noqa: SLF001
         callback.on_training_start(locals(), globals())
         every_step = TrainFreq(1, TrainFrequencyUnit.STEP)
         episodes = 0
@@ -162,7 +176,7 @@ class MultiTaskSafeSAC:
             if learner.num_timesteps > learner.learning_starts:
                 learner.train(gradient_steps=self.gradient_steps, batch_size=learner.batch_size)
             if rollout.n_episodes:
-                self._task = self.env.reset_infos[0]["task"]  # the scheduler's choice for the next episode
+                self._task = self._scheduled_task()  # the scheduler's choice for the next episode
                 episodes += 1
                 if log_interval and episodes % log_interval == 0:
                     self._dump_set_logs()  # what callbacks recorded at the set's level
@@ -170,6 +184,18 @@ class MultiTaskSafeSAC:
         self._dump_learner_logs()
         self._dump_set_logs()
         return self
+
+    def _scheduled_task(self) -> str:
+        """The task that the env's latest reset scheduled, checked: the env must name one of the learners' tasks."""
+        info = self.env.reset_infos[0]
+        if "task" not in info:
+            raise ValueError(
+                f"MultiTaskSafeSAC needs the scheduled task in the env's reset info['task'], as MinitaurReal-v0 "
+                f"gives it; this env's reset info lacks it (it has {sorted(info)})"
+            )
+        if info["task"] not in self.learners:
+            raise ValueError(f"the env scheduled task {info['task']!r}; this learner has {self.tasks}")
+        return info["task"]
 
     def dump_logs(self) -> None:
         """Write what is pending in every learner's log and the set's (a checkpoint does, as :meth:`learn` does at
@@ -208,7 +234,8 @@ class MultiTaskSafeSAC:
     # --- Save and load ---------------------------------------------------------------------------------------------
 
     def save(self, path: str | Path, include_replay_buffers: bool = True) -> None:
-        """Save every learner (``<task>.zip``), its replay buffer (``<task>_buffer.pkl``) and the set's description."""
+        """Save every learner (``<task>.zip``), its replay buffer (``<task>_buffer.pkl``) and the set's description
+        (``multitask.json``: the tasks, the steps of each learner, whether the replay buffers were saved)."""
         path = Path(path)
         path.mkdir(parents=True, exist_ok=True)
         for task, learner in self.learners.items():
@@ -221,6 +248,7 @@ class MultiTaskSafeSAC:
             gradient_steps=self.gradient_steps,
             seed=self.seed,
             num_timesteps={task: learner.num_timesteps for task, learner in self.learners.items()},
+            replay_buffers=include_replay_buffers,
         )
         (path / "multitask.json").write_text(json.dumps(meta, indent=2))
 
@@ -235,7 +263,9 @@ class MultiTaskSafeSAC:
     ) -> MultiTaskSafeSAC:
         """Load a saved set onto ``env``, replay buffers included where they were saved.
 
-        :param log_dir: where to write the SB3 CSV logs from now on (a new folder: SB3's CSV writer starts its files afresh)
+        :param log_dir: where to write the SB3 CSV logs from now on (a new folder: SB3's CSV writer starts its files
+            afresh); ``None``: no files (:meth:`set_log_dir` later)
+        :raises FileNotFoundError: if the set's description, or a replay buffer it says was saved, is missing
         """
         path = Path(path)
         meta_file = path / "multitask.json"
@@ -255,10 +285,32 @@ class MultiTaskSafeSAC:
             log_dir=log_dir,
             _init_learners=False,
         )
+        with_buffers = meta.get("replay_buffers")  # None: a set saved before it was recorded; load what is there
+        for task in model.tasks:
+            buffer = path / f"{task}_buffer.pkl"
+            if with_buffers and not buffer.exists():
+                raise FileNotFoundError(f"{buffer} not found: {meta_file} says the replay buffers were saved")
         for task in model.tasks:
             model.learners[task] = learner_class.load(path / f"{task}.zip", env=model.env)
             buffer = path / f"{task}_buffer.pkl"
-            if buffer.exists():
+            if with_buffers or (with_buffers is None and buffer.exists()):
                 model.learners[task].load_replay_buffer(buffer)
         model._configure_learner_loggers()
         return model
+
+    def set_log_dir(self, log_dir: str | Path | None) -> None:
+        """Write the SB3 CSV logs to ``log_dir`` from now on (``<task>/progress.csv`` and ``progress.csv``; SB3's CSV
+        writer starts its files afresh: a new folder); ``None``: no files. The loggers before are closed."""
+        self.close_logs()
+        self.log_dir = None if log_dir is None else Path(log_dir)
+        self._logger = self._make_logger(self.log_dir)
+        self._configure_learner_loggers()
+
+    def close_logs(self) -> None:
+        """Close the CSV files of the set's and the learners' loggers (their pending values are written first)."""
+        self.dump_logs()
+        for learner in self.learners.values():
+            logger = getattr(learner, "_logger", None)
+            if logger is not None:
+                logger.close()
+        self._logger.close()
