@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import errno
+import hashlib
 import json
+import pickle
 import shutil
 from pathlib import Path
 
@@ -13,8 +16,9 @@ import pytest
 import torch as th
 from stable_baselines3.common.save_util import load_from_pkl
 
+import train.train as train_module
 from minitaur_env.backends.base import MotorLimits, RobotBackend
-from train.train import LATEST, NEW, PREVIOUS, CheckpointError, TrainConfig, TrainingRun, main
+from train.train import LATEST, NEW, PREVIOUS, CheckpointError, TrainConfig, TrainingRun, checkpoint_due, main
 
 TINY = dict(learning_starts=30, net_arch=(8,), batch_size=8, episode_s=0.7, threads=1)  # 35-step episodes
 TINY_ARGS = ["--learning-starts", "30", "--net-arch", "8", "--batch-size", "8", "--episode-s", "0.7", "--no-progress-bar"]
@@ -128,9 +132,63 @@ def test_a_run_resumed_at_an_episode_end_is_indistinguishable_from_an_unbroken_o
     )
 
 
+class Killed(Exception):
+    """Stands for a kill right after a checkpoint."""
+
+
+def test_a_run_resumed_from_a_periodic_checkpoint_goes_on_exactly_as_the_unbroken_one(tmp_path, monkeypatch):
+    # 35-step episodes; checkpoint_every=40: the periodic checkpoints come at the episode ends 70 and 105.
+    config = TrainConfig(steps=140, checkpoint_every=40, **TINY)
+    unbroken = TrainingRun(config, out=tmp_path / "unbroken").learn(progress_bar=False)
+    unbroken.close()
+    checkpoint = TrainingRun.checkpoint
+
+    def checkpoint_then_kill(run: TrainingRun) -> bool:
+        written = checkpoint(run)
+        if run.model.num_timesteps == 70:
+            raise Killed
+        return written
+
+    monkeypatch.setattr(TrainingRun, "checkpoint", checkpoint_then_kill)
+    killed = TrainingRun(config, out=tmp_path / "broken")
+    with pytest.raises(Killed):
+        killed.learn(progress_bar=False)
+    killed.close()
+    monkeypatch.undo()
+    assert json.loads((killed.folder / LATEST / "state.json").read_text())["num_timesteps"] == 70
+    assert set(pd.read_csv(killed.folder / LATEST / "episodes.csv")["end"]) == {"time_limit"}  # nothing under way
+    resumed = TrainingRun(config, out=tmp_path / "broken", resume=True)
+    assert resumed.resumed_from == 70
+    resumed.learn(progress_bar=False)
+    resumed.close()
+    expected, got = buffers_and_parameters(unbroken), buffers_and_parameters(resumed)
+    for task in expected:
+        assert got[task][0] == expected[task][0]
+        for a, b in zip(got[task][1], expected[task][1]):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(got[task][2], expected[task][2])
+        # Each learner's total is the run's: progress_remaining (learning-rate schedules) as in the unbroken run.
+        learner, reference = resumed.model.learners[task], unbroken.model.learners[task]
+        assert learner._total_timesteps == reference._total_timesteps == 140
+        assert learner._current_progress_remaining == reference._current_progress_remaining
+    for name in ("episodes.csv", "path.csv"):  # every column: no interrupted episode, no counter that differs
+        pd.testing.assert_frame_equal(pd.read_csv(resumed.folder / name), pd.read_csv(unbroken.folder / name))
+    assert json.loads((resumed.folder / PREVIOUS / "state.json").read_text())["num_timesteps"] == 105
+
+
+def test_checkpoints_come_at_episode_ends_or_an_episode_limit_late():
+    # due at 100 (the multiple after the last checkpoint at 60), 35-step episodes
+    assert not checkpoint_due(99, 60, 50, 35, episode_ended=True)
+    assert checkpoint_due(100, 60, 50, 35, episode_ended=True) and checkpoint_due(120, 60, 50, 35, episode_ended=True)
+    assert not checkpoint_due(120, 60, 50, 35, episode_ended=False)  # mid-episode: wait for its end
+    assert checkpoint_due(135, 60, 50, 35, episode_ended=False)  # an episode that never ends: taken anyway
+    assert not checkpoint_due(140, 120, 50, 35, episode_ended=True)  # taken at 120: the next is due at 150
+
+
 @pytest.fixture(scope="module")
 def checkpointed_run(tmp_path_factory) -> Path:
-    """A run of 120 steps with checkpoints at 60 (the previous one) and 120 (the latest), both mid-episode."""
+    """A run of 120 steps with checkpoints at 70 (the previous one: the first episode end after step 60) and 120
+    (the latest: the end of the run, mid-episode)."""
     config = TrainConfig(steps=120, checkpoint_every=60, **TINY)
     run = TrainingRun(config, out=tmp_path_factory.mktemp("runs")).learn(progress_bar=False)
     run.close()
@@ -147,15 +205,17 @@ def resume(folder: Path, steps: int = 150) -> TrainingRun:
 
 
 def test_the_checkpoints_hold_every_step_and_the_episode_under_way(checkpointed_run):
-    for name, step in ((LATEST, 120), (PREVIOUS, 60)):
+    for name, step in ((LATEST, 120), (PREVIOUS, 70)):
         folder = checkpointed_run / name
         assert json.loads((folder / "state.json").read_text())["num_timesteps"] == step
         meta = json.loads((folder / "multitask.json").read_text())
         for task, steps in meta["num_timesteps"].items():  # no transition lost at the checkpoint
             assert load_from_pkl(folder / f"{task}_buffer.pkl").size() == steps
-        episodes = pd.read_csv(folder / "episodes.csv")
-        assert episodes["steps"].sum() == step and episodes["end"].iloc[-1] in ("in_progress", "unfinished")
-    assert pd.read_csv(checkpointed_run / "checkpoint.prev" / "episodes.csv")["end"].iloc[-1] == "in_progress"
+        assert pd.read_csv(folder / "episodes.csv")["steps"].sum() == step
+    # The periodic one is taken at an episode end: no episode under way; only the end of the run holds one.
+    assert set(pd.read_csv(checkpointed_run / PREVIOUS / "episodes.csv")["end"]) == {"time_limit"}
+    assert pd.read_csv(checkpointed_run / LATEST / "episodes.csv")["end"].iloc[-1] == "unfinished"
+    assert not (checkpointed_run / "final.new").exists() and (checkpointed_run / "final" / "forward.zip").is_file()
 
 
 def test_a_resumed_run_closes_the_interrupted_episode_and_accounts_for_every_step(checkpointed_run, tmp_path):
@@ -177,41 +237,101 @@ def test_a_resumed_run_closes_the_interrupted_episode_and_accounts_for_every_ste
     assert interrupted["timestep"].tolist() == [120] and interrupted["manual_resets"].tolist() == [0]
     assert episodes["episode"].tolist() == list(range(len(episodes)))
     assert (folder / "logs" / "segment1").is_dir()
+    # The summary counts the episodes the env ended, and the cut-short rows apart (no phantom episode per resume).
+    total = run.effort.summary().loc["total"]
+    cut_short = episodes["end"].isin(["interrupted", "unfinished"])
+    assert total["episodes"] == (~cut_short).sum() and total["cut_short"] == cut_short.sum() == 2
+    assert total["steps"] == 150
+
+
+def test_a_resume_takes_up_the_next_log_segment_after_the_highest(checkpointed_run, tmp_path):
+    folder = copy_run(checkpointed_run, tmp_path)
+    (folder / "logs" / "segment0").rename(folder / "logs" / "segment4")  # a count would give segment1
+    run = resume(folder)
+    run.close()
+    assert (folder / "logs" / "segment5" / "progress.csv").is_file() and not (folder / "logs" / "segment1").exists()
 
 
 def damage_truncate(path: Path) -> None:
     path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
 
 
+def damage_drop_a_column(path: Path) -> None:
+    pd.read_csv(path).drop(columns="reset_kind").to_csv(path, index=False)
+
+
+def damage_garbage(path: Path) -> None:
+    path.write_bytes(b"\x80\x04not a pickle" * 10)
+
+
+def damage_foreign_rng(path: Path) -> None:
+    """A pickle that loads but is not a state these versions restore (as one from other torch/NumPy versions)."""
+    state = pickle.loads(path.read_bytes())
+    path.write_bytes(pickle.dumps({**state, "numpy": ("MT19937", "not a state"), "torch": th.zeros(3)}))
+
+
+def rewrite_manifest(folder: Path) -> None:
+    """Record the files as they are now in state.json: the damage passes the size and SHA-256 checks, so that the
+    parsing checks behind them (zip, JSON, pickle, CSV, the RNG restore) must catch it."""
+    state = json.loads((folder / "state.json").read_text())
+    for relative in state["files"]:
+        data = (folder / relative).read_bytes()
+        state["files"][relative] = dict(bytes=len(data), sha256=hashlib.sha256(data).hexdigest())
+    (folder / "state.json").write_text(json.dumps(state))
+
+
 @pytest.mark.parametrize(
-    ("damage", "file"),
+    ("damage", "file", "manifest_rewritten"),
     [
-        (damage_truncate, "forward.zip"),
-        (damage_truncate, "backward_buffer.pkl"),
-        (damage_truncate, "multitask.json"),
-        (damage_truncate, "state.json"),
-        (damage_truncate, "episodes.csv"),
-        (damage_truncate, "env/robot.bullet"),
-        (Path.unlink, "forward_buffer.pkl"),
+        (damage_truncate, "forward.zip", False),
+        (damage_truncate, "backward_buffer.pkl", False),
+        (damage_truncate, "multitask.json", False),
+        (damage_truncate, "state.json", False),
+        (damage_truncate, "episodes.csv", False),
+        (damage_truncate, "env/robot.bullet", False),
+        (Path.unlink, "forward_buffer.pkl", False),
+        # Damage that the manifest vouches for: the zip, JSON, pickle, CSV and RNG checks must catch it.
+        (damage_truncate, "forward.zip", True),
+        (damage_truncate, "multitask.json", True),
+        (damage_garbage, "rng.pkl", True),
+        (damage_drop_a_column, "episodes.csv", True),
+        (damage_foreign_rng, "rng.pkl", True),
     ],
 )
-def test_a_damaged_latest_checkpoint_falls_back_to_the_previous_one(checkpointed_run, tmp_path, capsys, damage, file):
+def test_a_damaged_latest_checkpoint_falls_back_to_the_previous_one(
+    checkpointed_run, tmp_path, capsys, damage, file, manifest_rewritten
+):
     folder = copy_run(checkpointed_run, tmp_path)
     damage(folder / LATEST / file)
+    if manifest_rewritten:
+        rewrite_manifest(folder / LATEST)
     run = resume(folder)
     warning = capsys.readouterr().err.strip().splitlines()
     assert len(warning) == 1 and warning[0].startswith("warning: checkpoint: ") and file.split("/")[-1] in warning[0]
-    assert "resuming from checkpoint.prev at step 60" in warning[0]
-    assert run.resumed_from == 60
+    assert "resuming from checkpoint.prev at step 70" in warning[0]
+    assert run.resumed_from == 70
     for learner in run.model.learners.values():
         assert learner.replay_buffer.size() == learner.num_timesteps
     assert (folder / "checkpoint.damaged").is_dir() and not (folder / LATEST).exists()  # kept out of the rotation
+    assert sorted(p.name for p in (folder / "logs").iterdir()) == ["segment0", "segment1"]  # one new segment
     run.learn(progress_bar=False)
     run.close()
-    # 60 was resumed from, 120 written on the way: the damaged one never came back into the rotation.
-    assert json.loads((folder / PREVIOUS / "state.json").read_text())["num_timesteps"] == 120
+    # 70 was resumed from, 140 (the episode end after 120) written on the way: the damaged one stayed out.
+    assert json.loads((folder / PREVIOUS / "state.json").read_text())["num_timesteps"] == 140
     assert json.loads((folder / LATEST / "state.json").read_text())["num_timesteps"] == 150
     assert pd.read_csv(folder / "episodes.csv")["steps"].sum() == 150
+
+
+def test_checkpoints_that_pass_their_checks_but_do_not_load_write_nothing(checkpointed_run, tmp_path):
+    folder = copy_run(checkpointed_run, tmp_path)
+    for name in (LATEST, PREVIOUS):
+        damage_foreign_rng(folder / name / "rng.pkl")
+        rewrite_manifest(folder / name)
+    before = {str(p): p.stat().st_mtime_ns for p in folder.rglob("*")}
+    with pytest.raises(CheckpointError, match=r"checkpoint: rng.pkl does not restore.*checkpoint.prev: rng.pkl") as error:
+        resume(folder)
+    assert "\n" not in str(error.value)
+    assert {str(p): p.stat().st_mtime_ns for p in folder.rglob("*")} == before  # no log segment, nothing renamed
 
 
 def test_with_both_checkpoints_damaged_the_resume_stops_with_a_one_line_error(checkpointed_run, tmp_path, capsys):
@@ -265,3 +385,71 @@ def test_run_files_without_a_configuration_are_not_written_over(tmp_path):
     assert "holds run files (episodes.csv) but no config.json" in str(stopped.value.code)
     assert (folder / "episodes.csv").read_text() == "precious\n"
     assert sorted(p.name for p in folder.iterdir()) == ["episodes.csv"]
+
+
+def test_a_resume_without_steps_keeps_the_runs_length(checkpointed_run, tmp_path, monkeypatch):
+    folder = copy_run(checkpointed_run, tmp_path)
+    shutil.rmtree(folder / LATEST)  # killed after the checkpoint at 70 of its 120 steps
+    lengths = []
+    monkeypatch.setattr(TrainingRun, "learn", lambda run, progress_bar=True: lengths.append(run.config.steps) or run)
+    main(["--out", str(tmp_path), "--resume", *TINY_ARGS])  # no --steps: not the default 60000
+    assert lengths == [120] and json.loads((folder / "config.json").read_text())["steps"] == 120
+    main(["--out", str(tmp_path), "--resume", "--steps", "150", *TINY_ARGS])  # given: the run is made longer
+    assert lengths == [120, 150] and json.loads((folder / "config.json").read_text())["steps"] == 150
+
+
+def test_a_checkpoint_that_cannot_be_written_is_skipped_in_one_line_and_training_goes_on(tmp_path, monkeypatch, capsys):
+    real_save = train_module.save_model
+
+    def save_model(model, folder: Path, include_replay_buffers: bool) -> None:
+        if folder.name == NEW and model.num_timesteps == 70:
+            folder.mkdir()
+            (folder / "forward.zip").write_bytes(b"half")  # what the disk took before it was full
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real_save(model, folder, include_replay_buffers)
+
+    monkeypatch.setattr(train_module, "save_model", save_model)
+    # 35-step episodes, checkpoint_every=30: checkpoints due at the episode ends 35, 70 (fails), then 105, and 120.
+    run = TrainingRun(TrainConfig(steps=120, checkpoint_every=30, **TINY), out=tmp_path).learn(progress_bar=False)
+    run.close()
+    warning = capsys.readouterr().err.strip().splitlines()
+    assert warning == [
+        "warning: checkpoint at step 70 not written (OSError: [Errno 28] No space left on device); "
+        "the latest checkpoint stays at step 35"
+    ]
+    assert not (run.folder / NEW).exists() and run.model.num_timesteps == 120
+    assert json.loads((run.folder / PREVIOUS / "state.json").read_text())["num_timesteps"] == 105
+    assert json.loads((run.folder / LATEST / "state.json").read_text())["num_timesteps"] == 120
+    assert not list(run.folder.rglob("*.tmp"))
+
+
+def test_a_hardware_run_without_its_key_is_not_called_damaged(tmp_path, monkeypatch):
+    config = TrainConfig(steps=40, checkpoint_every=1000, **TINY)
+    TrainingRun(config, out=tmp_path).close()
+    config_file = tmp_path / config.run_name / "config.json"
+    config_file.write_text(json.dumps({**json.loads(config_file.read_text()), "backend": "hardware"}))
+    for name in ("MINITAUR_LINK_KEY_FILE", "MINITAUR_LINK_KEY"):
+        monkeypatch.delenv(name, raising=False)
+    with pytest.raises(SystemExit) as stopped:
+        main(["--out", str(tmp_path), "--resume", *TINY_ARGS])
+    message = str(stopped.value.code)
+    assert message.startswith("error: cannot resume") and "key" in message and "damaged" not in message
+
+
+def test_the_gpus_random_states_are_saved_and_restored_where_cuda_is_there(monkeypatch, tmp_path):
+    # No GPU here: torch's CUDA calls are stood in for, to check what is saved and what is restored.
+    run = TrainingRun(TrainConfig(steps=10, checkpoint_every=1000, **TINY), out=tmp_path)  # on the CPU
+    restored = []
+    monkeypatch.setattr(th.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(th.cuda, "device_count", lambda: 2)
+    monkeypatch.setattr(th.cuda, "get_rng_state_all", lambda: [th.full((4,), 1, dtype=th.uint8), th.zeros(4, dtype=th.uint8)])
+    monkeypatch.setattr(th.cuda, "set_rng_state_all", restored.append)
+    state = pickle.loads(pickle.dumps(train_module.rng_state(run.model)))
+    assert [t.tolist() for t in state["cuda"]] == [[1, 1, 1, 1], [0, 0, 0, 0]]
+    train_module.set_rng_state(run.model, state)
+    assert len(restored) == 1 and [t.tolist() for t in restored[0]] == [[1, 1, 1, 1], [0, 0, 0, 0]]
+    monkeypatch.setattr(th.cuda, "device_count", lambda: 1)  # another machine: not restored, the run goes on
+    train_module.set_rng_state(run.model, state)
+    assert len(restored) == 1
+    monkeypatch.undo()
+    run.close()

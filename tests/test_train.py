@@ -16,7 +16,9 @@ import pandas as pd
 import pytest
 from stable_baselines3.common.save_util import load_from_pkl
 
-from sb3_safe.common.callbacks import EPISODE_COLUMNS
+from sb3_safe.common.callbacks import CUT_SHORT, EPISODE_COLUMNS
+from train import plots
+from train.analysis import run_one
 from train.navigate import DirectionalController, choose_gait
 from train.train import EVAL_COLUMNS, TrainConfig, TrainingRun, parse_args
 
@@ -55,9 +57,10 @@ def test_the_script_writes_its_configuration_logs_models_and_plots(tmp_path):
     assert len(pd.read_csv(run / "episodes.csv")) == len(episodes)
 
 
-def check_resumed_run(run: Path, steps: int, resumes: int) -> None:
-    """What a run resumed after a kill must hold: every step in a replay buffer and in an episode row, the
-    episode that each resume cut short closed as ``interrupted``, the episodes numbered on."""
+def check_resumed_run(run: Path, steps: int, resumes: int, resumed_from: int) -> None:
+    """What a run resumed after a kill from a periodic checkpoint must hold: every step in a replay buffer and in an
+    episode row, the episodes numbered on, and no episode cut short by the resume (a periodic checkpoint is taken at
+    an episode end: one ended at ``resumed_from``)."""
     checkpoint = run / "checkpoint"
     assert json.loads((checkpoint / "state.json").read_text())["num_timesteps"] == steps
     meta = json.loads((checkpoint / "multitask.json").read_text())
@@ -68,36 +71,52 @@ def check_resumed_run(run: Path, steps: int, resumes: int) -> None:
     assert episodes["steps"].sum() == steps  # the interrupted episodes and the unfinished last one included
     assert list(episodes["episode"]) == list(range(len(episodes)))
     assert episodes["timestep"].is_monotonic_increasing and episodes["timestep"].iloc[-1] == steps
-    interrupted = episodes[episodes["end"] == "interrupted"]
-    assert len(interrupted) <= resumes and set(interrupted["reset_kind"]) <= {"resume"}
-    assert "fall" not in set(interrupted["end"]) and (episodes["manual_resets"] >= 0).all()
+    assert episodes["end"].iloc[-1] == "unfinished" and not episodes["end"].iloc[:-1].isin(CUT_SHORT).any()
+    assert resumed_from in set(episodes["timestep"]) and (episodes["manual_resets"] >= 0).all()
     assert (run / "logs" / f"segment{resumes}").is_dir() and (run / "logs" / "segment0" / "forward" / "progress.csv").exists()
 
 
+def logged_steps(progress: Path) -> int:
+    """The set's latest ``time/total_timesteps`` in its SB3 log (0 while none, or a row is half written)."""
+    try:
+        return int(pd.read_csv(progress)["time/total_timesteps"].iloc[-1])
+    except (FileNotFoundError, pd.errors.EmptyDataError, pd.errors.ParserError, KeyError, IndexError, ValueError):
+        return 0
+
+
 @pytest.mark.subprocess
-def test_a_run_killed_at_a_random_moment_resumes_from_its_checkpoint_losing_nothing(tmp_path):
-    command = train_command(tmp_path, "--steps", "5000", "--checkpoint-every", "300")
+@pytest.mark.parametrize("seed", [13, 14])
+def test_a_run_killed_at_a_random_moment_resumes_from_its_checkpoint_losing_nothing(tmp_path, seed):
+    # 35-step episodes; the set's log gets a row every 4 episodes (140 steps), the checkpoints come every 300 steps.
+    command = train_command(tmp_path, "--steps", "5000", "--checkpoint-every", "300", "--episode-s", "0.7")
     process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     run = tmp_path / TrainConfig().run_name
-    state = run / "checkpoint" / "state.json"
+    state, progress = run / "checkpoint" / "state.json", run / "logs" / "segment0" / "progress.csv"
+    # The kill comes once the log has seen a chosen step past the checkpoint after step 600 (the next checkpoint
+    # included: 0-599 steps later), plus a random moment within the next log rows' steps.
+    kill_at = 600 + random.Random(seed).randrange(600)
     deadline = time.monotonic() + 240
-    while not (state.exists() and json.loads(state.read_text())["num_timesteps"] >= 600):
-        assert process.poll() is None and time.monotonic() < deadline, "no checkpoint at step 600"
-        time.sleep(0.2)
-    time.sleep(random.Random(13).uniform(0.0, 3.0))  # anywhere in the steps after it, or in the next checkpoint
+    while logged_steps(progress) < kill_at:
+        assert process.poll() is None and time.monotonic() < deadline, f"step {kill_at} never logged"
+        time.sleep(0.05)
+    time.sleep(random.Random(seed).uniform(0.0, 0.5))
     os.kill(process.pid, signal.SIGKILL)
     process.wait()
+    checkpoint_step = json.loads(state.read_text())["num_timesteps"]
     resumed = subprocess.run(
-        train_command(tmp_path, "--steps", "1200", "--resume"), cwd=ROOT, capture_output=True, text=True, timeout=300
+        train_command(tmp_path, "--steps", "1200", "--resume", "--episode-s", "0.7"),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
     )
     assert resumed.returncode == 0, resumed.stderr
     started = int(resumed.stdout.split("(from step ")[1].split(")")[0])
-    assert started >= 600 and started % 300 == 0
-    check_resumed_run(run, 1200, resumes=1)
+    assert 600 <= started <= kill_at + 300 and started >= checkpoint_step  # (a whole checkpoint.new may be newer)
+    check_resumed_run(run, 1200, resumes=1, resumed_from=started)
     saved_episodes = pd.read_csv(run / "checkpoint.prev" / "episodes.csv")  # the checkpoint before the last, whole
     episodes = pd.read_csv(run / "episodes.csv")
-    finished = saved_episodes[~saved_episodes["end"].isin(["in_progress", "unfinished"])]
-    pd.testing.assert_frame_equal(episodes.iloc[: len(finished)], finished, check_dtype=False)
+    pd.testing.assert_frame_equal(episodes.iloc[: len(saved_episodes)], saved_episodes, check_dtype=False)
 
 
 # The training script with one of its checkpoint's steps held until the test kills it: the second checkpoint's
@@ -131,11 +150,12 @@ tt.main(argv)
 
 
 @pytest.mark.subprocess
-@pytest.mark.parametrize(("point", "resumed_from"), [("files_written", 100), ("before_swap", 200), ("between_renames", 200)])
+@pytest.mark.parametrize(("point", "resumed_from"), [("files_written", 105), ("before_swap", 210), ("between_renames", 210)])
 def test_a_run_killed_while_a_checkpoint_is_written_resumes_from_a_whole_one(tmp_path, point, resumed_from):
+    # 35-step episodes: the checkpoints come at the episode ends 105 and 210 (the second one stalls), and 300.
     marker = tmp_path / "stalled"
     command = [sys.executable, "-c", STALLED_TRAINING, point, str(marker), *train_command(tmp_path, "--steps", "300")[3:]]
-    command += ["--checkpoint-every", "100"]
+    command += ["--checkpoint-every", "100", "--episode-s", "0.7"]
     with (tmp_path / "stderr.txt").open("w") as stderr:  # a file, not a pipe: a full pipe would block the child
         process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=stderr)
     deadline = time.monotonic() + 240
@@ -145,21 +165,19 @@ def test_a_run_killed_while_a_checkpoint_is_written_resumes_from_a_whole_one(tmp
         time.sleep(0.1)
     os.kill(process.pid, signal.SIGKILL)
     process.wait()
-    resumed = subprocess.run(
-        train_command(tmp_path, "--steps", "300", "--resume"), cwd=ROOT, capture_output=True, text=True, timeout=300
-    )
+    resumed = subprocess.run(train_command(tmp_path, "--resume"), cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
     assert f"(from step {resumed_from})" in resumed.stdout
     assert "Traceback" not in resumed.stderr and "warning" not in resumed.stderr  # nothing damaged: a kill is no damage
     run = tmp_path / TrainConfig().run_name
-    check_resumed_run(run, 300, resumes=1)
-    assert json.loads((run / "checkpoint.prev" / "state.json").read_text())["num_timesteps"] == 200
+    check_resumed_run(run, 300, resumes=1, resumed_from=resumed_from)  # 300 steps: the saved length, no --steps
+    assert json.loads((run / "checkpoint.prev" / "state.json").read_text())["num_timesteps"] == 210
 
 
 @pytest.mark.parametrize(("algo", "weight", "tasks"), [("sac", 1.0, 2), ("td3", 0.0, 2), ("ppo", 100.0, 1)])
 def test_the_stock_baselines_train_with_a_fixed_safety_weight(tmp_path, algo, weight, tasks):
     argv = ["--algo", algo, "--safety-weight", str(weight), "--tasks", str(tasks), "--steps", "300", "--rollout-steps", "128"]
-    config, _, _, _ = parse_args([*argv, *TINY, "--checkpoint-every", "1000"])
+    config, _, _, _, _ = parse_args([*argv, *TINY, "--checkpoint-every", "1000"])
     run = TrainingRun(config, out=tmp_path).learn(progress_bar=False)
     run.close()
     assert run.model.num_timesteps >= 300
@@ -271,3 +289,41 @@ def test_the_analysis_scripts_run_in_a_tiny_configuration(tmp_path, experiment, 
     assert set(columns) <= set(table.columns) and len(table) == 6  # six variants, one seed
     curves = pd.read_csv(out / files[1].replace(".csv", "_curves.csv"))
     assert curves["timestep"].max() == 260 and curves["seed"].unique().tolist() == [0]
+
+
+ANALYSIS_RUN = dict(steps=40, checkpoint_every=1000, learning_starts=10, net_arch=(8,), batch_size=8, episode_s=0.7)
+
+
+@pytest.mark.parametrize("killed", ["before_its_first_checkpoint", "with_its_state_json_damaged"])
+def test_the_analysis_completes_a_run_that_has_no_checkpoint_to_resume_from(tmp_path, capsys, killed):
+    config = TrainConfig(tasks=1, **ANALYSIS_RUN)
+    if killed == "before_its_first_checkpoint":
+        TrainingRun(config, out=tmp_path).close()  # config.json written, killed before step 40
+    else:
+        TrainingRun(config, out=tmp_path).learn(progress_bar=False).close()
+        state = tmp_path / config.run_name / "checkpoint" / "state.json"
+        state.write_text(state.read_text()[:20])
+    folder = run_one(config, tmp_path)
+    assert "starting it again" in capsys.readouterr().err
+    assert json.loads((folder / "checkpoint" / "state.json").read_text())["num_timesteps"] == 40
+    episodes = pd.read_csv(folder / "episodes.csv")
+    assert episodes["steps"].sum() == 40 and not (folder / "checkpoint.damaged").exists()
+    assert sorted(p.name for p in (folder / "logs").iterdir()) == ["segment0"]  # started afresh in a cleared folder
+    finished = (folder / "final" / "forward.zip").stat().st_mtime_ns
+    assert run_one(config, tmp_path) == folder and (folder / "final" / "forward.zip").stat().st_mtime_ns == finished
+
+
+def test_the_learning_curves_leave_out_the_rows_of_episodes_cut_short(tmp_path, monkeypatch):
+    rows = [
+        dict(task="forward", timestep=35, steps=35, end="time_limit", ret=1.0),
+        dict(task="forward", timestep=40, steps=5, end="interrupted", ret=100.0),
+        dict(task="forward", timestep=75, steps=35, end="fall", ret=3.0),
+        dict(task="forward", timestep=80, steps=5, end="unfinished", ret=200.0),
+    ]
+    episodes = pd.DataFrame([{name: 0.0 for name in EPISODE_COLUMNS} | row for row in rows], columns=EPISODE_COLUMNS)
+    episodes["return"] = [row["ret"] for row in rows]
+    figures = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: figures.append(fig) or path)
+    plots.plot_learning_curves(episodes, tmp_path / "curves.png")
+    (returns,) = figures[0].axes[0].lines
+    assert returns.get_xdata().tolist() == [35, 75] and returns.get_ydata().tolist() == [1.0, 2.0]  # mean of 10

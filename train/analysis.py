@@ -26,8 +26,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import multiprocessing
+import shutil
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Callable
@@ -39,8 +40,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from sb3_safe.common.callbacks import CUT_SHORT  # noqa: E402
-from train.train import TrainConfig, TrainingRun  # noqa: E402
+from sb3_safe.common.callbacks import ended  # noqa: E402
+from train.train import LATEST, CheckpointError, TrainConfig, TrainingRun, verify_checkpoint  # noqa: E402
 
 #: variant label -> TrainConfig fields
 WORKSPACE_VARIANTS: dict[str, dict[str, Any]] = {
@@ -60,15 +61,34 @@ SMALL = dict(steps=1500, net_arch=(32, 32), learning_starts=200, batch_size=64, 
 
 
 def run_one(config: TrainConfig, out: Path) -> Path:
-    """Train one run to its steps; a finished run is left as it is, a killed one resumes."""
+    """Train one run to its steps: a finished run is left as it is, a killed one resumes from its latest whole
+    checkpoint, and one with none to resume from (killed before its first checkpoint, or its checkpoints damaged)
+    starts again in a cleared folder (the analysis owns the run folders under ``out``), saying so in one line."""
     folder = out / config.run_name
-    state = folder / "checkpoint" / "state.json"
-    if state.exists() and json.loads(state.read_text())["num_timesteps"] >= config.steps:
+    if _finished(config, folder):
         return folder
-    run = TrainingRun(config, out=out, resume=(folder / "config.json").exists())
+    run = None
+    if (folder / "config.json").exists():
+        try:
+            run = TrainingRun(config, out=out, resume=True)
+        except (FileNotFoundError, CheckpointError) as error:
+            print(f"{folder}: {error}: starting it again", file=sys.stderr, flush=True)
+    if run is None:
+        shutil.rmtree(folder, ignore_errors=True)
+        run = TrainingRun(config, out=out)
     run.learn(progress_bar=False)
     run.close()
     return folder
+
+
+def _finished(config: TrainConfig, folder: Path) -> bool:
+    """Whether the run's final models and a whole latest checkpoint at (or past) its steps are there."""
+    if not (folder / "final").is_dir():
+        return False
+    try:
+        return verify_checkpoint(folder / LATEST, config).num_timesteps >= config.steps
+    except CheckpointError:
+        return False
 
 
 def run_all(configs: list[TrainConfig], out: Path, jobs: int) -> list[Path]:
@@ -89,11 +109,6 @@ def curve(episodes: pd.DataFrame, column: str, grid: np.ndarray, cumulative: boo
     result = values.to_numpy(dtype=float)[np.clip(index, 0, None)]
     result[index < 0] = 0.0 if cumulative else np.nan
     return result
-
-
-def ended(episodes: pd.DataFrame) -> pd.DataFrame:
-    """The episodes the env ended, without the rows of those under way when the run stopped or was resumed."""
-    return episodes[~episodes["end"].isin(CUT_SHORT)]
 
 
 def band(ax: plt.Axes, grid: np.ndarray, runs: np.ndarray, label: str) -> None:

@@ -51,12 +51,14 @@ from stable_baselines3.common.logger import configure
 
 import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
 from minitaur_env.backends.hardware import terminal_operator
-from minitaur_env.hardware.protocol import load_key
+from minitaur_env.hardware.protocol import LinkKeyError, load_key
+from minitaur_env.robot import CONTROL_PERIOD_S
 from minitaur_env.scheduler import task_set
 from minitaur_env.terrain import TERRAINS
 from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace
 from sb3_safe import HumanEffortCallback, MultiTaskSafeSAC, SafeSAC, SafetyPenaltyWrapper
 from sb3_safe.common.callbacks import EPISODE_COLUMNS, PATH_COLUMNS, ControlTimingCallback
+from sb3_safe.common.io import fsync_dir, fsync_tree, write_atomic
 
 ALGOS: dict[str, type[BaseAlgorithm]] = {"safe_sac": SafeSAC, "sac": SAC, "td3": TD3, "ppo": PPO}
 OFF_POLICY = ("safe_sac", "sac", "td3")
@@ -188,7 +190,12 @@ class TrainConfig:
         )
 
     def save(self, path: Path) -> None:
-        _write_atomic(path, json.dumps(dataclasses.asdict(self), indent=2))
+        write_atomic(path, json.dumps(dataclasses.asdict(self), indent=2))
+
+    @property
+    def episode_steps(self) -> int:
+        """The control steps of an episode that reaches the time limit."""
+        return int(round(self.episode_s / CONTROL_PERIOD_S))
 
     @classmethod
     def load(cls, path: Path) -> TrainConfig:
@@ -200,12 +207,6 @@ def _address(text: str, name: str) -> tuple[str, int]:
     if not (host and port.isdigit() and 0 < int(port) < 65536):
         raise ValueError(f"{name} must be host:port, got {text!r}")
     return host, int(port)
-
-
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def make_env(config: TrainConfig, **overrides: Any) -> gym.Env:
@@ -271,14 +272,30 @@ def grow_replay_buffer(learner: BaseAlgorithm, size: int) -> None:
     buffer.buffer_size = learner.buffer_size = size
 
 
-def load_model(config: TrainConfig, env: gym.Env, folder: Path, log_dir: Path) -> MultiTaskSafeSAC | BaseAlgorithm:
-    """A model saved by :func:`save_model`, replay buffers included."""
+def load_model(config: TrainConfig, env: gym.Env, folder: Path) -> MultiTaskSafeSAC | BaseAlgorithm:
+    """A model saved by :func:`save_model`, replay buffers included; its logs go nowhere until :func:`set_log_dir`
+    (a checkpoint that fails its checks after loading leaves no log files behind)."""
     if config.algo == "ppo":
         model = PPO.load(folder / "forward.zip", env=env)
-        model.set_logger(configure(str(log_dir / "forward"), ["csv"]))
         model._last_obs = None  # noqa: SLF001 (SB3 then resets the new env, which takes up the saved robot)
         return model
-    return MultiTaskSafeSAC.load(folder, env=env, learner_class=ALGOS[config.algo], log_dir=log_dir)
+    return MultiTaskSafeSAC.load(folder, env=env, learner_class=ALGOS[config.algo])
+
+
+def set_log_dir(model: MultiTaskSafeSAC | BaseAlgorithm, log_dir: Path) -> None:
+    """Send a model's SB3 CSV logs to ``log_dir`` (``<task>/progress.csv``, and the set's ``progress.csv``)."""
+    if isinstance(model, MultiTaskSafeSAC):
+        model.set_log_dir(log_dir)
+    else:
+        model.set_logger(configure(str(log_dir / "forward"), ["csv"]))
+
+
+def close_logs(model: MultiTaskSafeSAC | BaseAlgorithm) -> None:
+    """Close a model's CSV log files."""
+    if isinstance(model, MultiTaskSafeSAC):
+        model.close_logs()
+    elif getattr(model, "_logger", None) is not None:
+        model.logger.close()
 
 
 def save_model(model: MultiTaskSafeSAC | BaseAlgorithm, folder: Path, include_replay_buffers: bool) -> None:
@@ -319,29 +336,50 @@ def evaluate(policy, env: gym.Env, task: str, seed: int) -> dict[str, Any]:
     return dict(steps=steps, fell=bool(terminated), speed_m_s=speed / steps, yaw_rate_rad_s=yaw_rate / steps, drift_m=drift)
 
 
+def checkpoint_due(step: int, last: int, every: int, episode_steps: int, episode_ended: bool) -> bool:
+    """Whether a periodic checkpoint is taken now, at a rollout start: at the first episode end at or after the
+    multiple of ``every`` that follows ``last`` (the step of the last checkpoint, or of the last try), so that a
+    resumed run starts where the unbroken one starts a new episode; failing that (PPO, whose rollouts rarely end
+    with an episode; an env whose episodes never end) once ``episode_steps`` more steps have gone by, mid-episode.
+
+    :param step: the steps taken
+    :param last: the step of the last checkpoint (or of the last failed try)
+    :param every: ``checkpoint_every``
+    :param episode_steps: the steps of an episode that reaches the time limit
+    :param episode_ended: whether the last step ended an episode
+    """
+    due = (last // every + 1) * every
+    return step >= due and (episode_ended or step >= due + episode_steps)
+
+
 class CheckpointAndEvalCallback(BaseCallback):
-    """Every ``checkpoint_every`` control steps, a checkpoint that a killed run resumes from; every
-    ``eval_every`` steps, one deterministic episode per task on a separate evaluation env.
+    """A checkpoint that a killed run resumes from at the first episode end after every ``checkpoint_every`` control
+    steps (:func:`checkpoint_due`); every ``eval_every`` steps, one deterministic episode per task on a separate
+    evaluation env.
 
     The checkpoint is taken at the start of a rollout: with the multi-task learner every control step is a rollout,
     so the previous step's transition is in its replay buffer and its gradient steps are taken (SB3's ``on_step``
-    comes before the transition is stored). PPO's rollouts are ``rollout_steps`` long: its checkpoint comes at the
-    first rollout start after each multiple of ``checkpoint_every``, when its rollout buffer is empty.
+    comes before the transition is stored). Taken right after an episode ended (the env reset already), it holds no
+    episode under way: a resumed run goes on exactly as the unbroken one. PPO's rollouts are ``rollout_steps`` long:
+    its checkpoint comes at a rollout start, when its rollout buffer is empty, mostly mid-episode.
     """
 
     def __init__(self, run: TrainingRun) -> None:
         super().__init__()
         self.run = run
+        self._episode_ended = False
 
     def _on_step(self) -> bool:
         config, step = self.run.config, self.run.model.num_timesteps
+        self._episode_ended = bool(np.any(self.locals["dones"]))
         if config.eval_every and step % config.eval_every == 0:
             self.run.evaluate()
         return True
 
     def _on_rollout_start(self) -> None:
-        every, step = self.run.config.checkpoint_every, self.run.model.num_timesteps
-        if step // every > self.run.checkpointed_at // every:
+        config, step = self.run.config, self.run.model.num_timesteps
+        last = max(self.run.checkpointed_at, self.run.checkpoint_tried_at)
+        if checkpoint_due(step, last, config.checkpoint_every, config.episode_steps, self._episode_ended):
             self.run.checkpoint()
 
 
@@ -364,20 +402,30 @@ def _action_space(model: MultiTaskSafeSAC | BaseAlgorithm):
 
 def rng_state(model: MultiTaskSafeSAC | BaseAlgorithm) -> dict[str, Any]:
     """The random generators a run draws from: Python's, NumPy's (replay sampling), torch's (the policies'
-    sampling) and the action space's (the warm-up's random actions)."""
+    sampling, on the CPU and, where CUDA is available, on every GPU: SB3's device "auto" puts the networks there)
+    and the action space's (the warm-up's random actions)."""
     return dict(
         python=random.getstate(),
         numpy=np.random.get_state(),
         torch=th.get_rng_state(),
+        cuda=th.cuda.get_rng_state_all() if th.cuda.is_available() else None,
         action_space=_action_space(model).np_random.bit_generator.state,
     )
 
 
 def set_rng_state(model: MultiTaskSafeSAC | BaseAlgorithm, state: dict[str, Any]) -> None:
-    """Restore :func:`rng_state` (after loading: SB3's load seeds the generators afresh)."""
+    """Restore :func:`rng_state` (after loading: SB3's load seeds the generators afresh). The GPUs' states are
+    restored where the run goes on with as many GPUs as it was saved with; elsewhere (no CUDA, another count) the
+    run goes on, but is not the unbroken run's bit for bit.
+
+    :raises ValueError: if a state is not one these versions of Python, NumPy and torch restore
+    """
     random.setstate(state["python"])
     np.random.set_state(state["numpy"])
     th.set_rng_state(state["torch"])
+    cuda = state.get("cuda")
+    if cuda is not None and th.cuda.is_available() and len(cuda) == th.cuda.device_count():
+        th.cuda.set_rng_state_all(cuda)
     space = _action_space(model)
     if isinstance(model, MultiTaskSafeSAC):
         for learner in model.learners.values():  # SB3's load gives each learner its own copy of the space
@@ -445,8 +493,13 @@ def verify_checkpoint(folder: Path, config: TrainConfig) -> _Checkpoint:
             if path.suffix == ".zip":
                 with zipfile.ZipFile(path) as archive:
                     bad = archive.testzip()  # reads every member, checking its CRC
+                    members = set(archive.namelist())
                 if bad is not None:
                     raise ValueError(f"member {bad} is damaged")
+                # A cut file can end inside a stored member that is a zip itself (torch's .pth): zipfile then reads
+                # that one, whole. An SB3 model's own members say which it is.
+                if not {"data", "policy.pth"} <= members:
+                    raise ValueError(f"not an SB3 model: its members are {sorted(members)}")
             elif path.suffix == ".json":
                 json.loads(path.read_text())
         except (zipfile.BadZipFile, json.JSONDecodeError, OSError, ValueError) as error:
@@ -491,24 +544,24 @@ class TrainingRun:
 
     :param config: the run's configuration
     :param out: the folder that holds the run folders
-    :param resume: continue the run in ``out/<config.run_name>`` from its checkpoint
+    :param resume: continue the run in ``out/<config.run_name>`` from its checkpoint; the saved configuration is
+        the run's, ``config.steps`` its new length (``keep_steps``: the saved length)
+    :param keep_steps: with ``resume``, keep the saved run's steps (``--resume`` without ``--steps``)
     :raises FileExistsError: without ``resume``, if the folder holds a run or run files already
     :raises FileNotFoundError: with ``resume``, if there is no configuration or no checkpoint
-    :raises CheckpointError: with ``resume``, if no checkpoint is whole
+    :raises CheckpointError: with ``resume``, if no checkpoint is whole, or the saved configuration is damaged
+        or cannot be taken up (a hardware run without its link key)
     """
 
-    def __init__(self, config: TrainConfig, out: str | Path = "runs", resume: bool = False) -> None:
+    def __init__(self, config: TrainConfig, out: str | Path = "runs", resume: bool = False, keep_steps: bool = False) -> None:
         self.folder = Path(out) / config.run_name
         config_file = self.folder / "config.json"
         if resume:
             if not config_file.exists():
                 raise FileNotFoundError(f"nothing to resume: {config_file} does not exist")
-            try:
-                saved = TrainConfig.load(config_file)
-            except (json.JSONDecodeError, TypeError, ValueError) as error:
-                raise CheckpointError(f"{config_file} is damaged ({_one_line(error)})") from None
+            saved = self._saved_config(config_file)
             # The run is what it was; only its length may change on resume.
-            config = dataclasses.replace(saved, steps=config.steps)
+            config = saved if keep_steps else dataclasses.replace(saved, steps=config.steps)
             candidates = self._checkpoints(saved)
         elif config_file.exists():
             raise FileExistsError(f"{self.folder} holds a run already: pass --resume to continue it, or another --out")
@@ -521,8 +574,7 @@ class TrainingRun:
                 )
         self.config = config
         th.set_num_threads(config.threads)
-        segment = len(list((self.folder / "logs").glob("segment*"))) if (self.folder / "logs").exists() else 0
-        log_dir = self.folder / "logs" / f"segment{segment}"  # SB3's CSV writer truncates: a new folder per (re)start
+        log_dir = self.folder / "logs" / f"segment{_next_segment(self.folder / 'logs')}"  # SB3's CSV writer truncates
         self.env = make_env(config)
         self.effort = HumanEffortCallback(log_dir=self.folder)
         self.eval_rows: list[dict[str, Any]] = []
@@ -534,8 +586,22 @@ class TrainingRun:
             raise
         self.resumed_from = self.model.num_timesteps
         self.checkpointed_at = self.resumed_from
+        self.checkpoint_tried_at = self.resumed_from  # the step of the last checkpoint, or of the last that failed
         self.folder.mkdir(parents=True, exist_ok=True)
         config.save(config_file)
+
+    @staticmethod
+    def _saved_config(config_file: Path) -> TrainConfig:
+        """The configuration a run saved, or a one-line error saying why it cannot be taken up."""
+        try:
+            fields = json.loads(config_file.read_text())
+            if not isinstance(fields, dict):
+                raise TypeError(f"not a JSON object: {type(fields).__name__}")
+            return TrainConfig(**fields)
+        except LinkKeyError as error:  # the file is whole: the hardware run's key is missing on this machine
+            raise CheckpointError(f"cannot resume {config_file.parent}: {_one_line(error)}") from None
+        except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError) as error:
+            raise CheckpointError(f"{config_file} is damaged ({_one_line(error)})") from None
 
     def _checkpoints(self, config: TrainConfig) -> list[_Checkpoint | CheckpointError]:
         """The run's checkpoint folders, verified: the whole ones newest first, then what is wrong with the others."""
@@ -559,10 +625,11 @@ class TrainingRun:
         bad = [c for c in candidates if isinstance(c, CheckpointError)]
         for checkpoint in (c for c in candidates if isinstance(c, _Checkpoint)):
             try:
-                model = self._load_checkpoint(checkpoint, log_dir)
+                model = self._load_checkpoint(checkpoint)
             except CheckpointError as error:
                 bad.append(error)
                 continue
+            set_log_dir(model, log_dir)  # only now: a checkpoint that fails leaves no log folder behind
             if bad:
                 problems = "; ".join(map(str, bad))
                 where = f"resuming from {checkpoint.folder.name} at step {checkpoint.num_timesteps}"
@@ -571,11 +638,12 @@ class TrainingRun:
             return model
         raise CheckpointError(f"cannot resume {self.folder}: {'; '.join(map(str, bad))}")
 
-    def _load_checkpoint(self, checkpoint: _Checkpoint, log_dir: Path) -> MultiTaskSafeSAC | BaseAlgorithm:
-        """Load a verified checkpoint and take it up: models, buffers, tables, env and robot, random generators."""
+    def _load_checkpoint(self, checkpoint: _Checkpoint) -> MultiTaskSafeSAC | BaseAlgorithm:
+        """Load a verified checkpoint and take it up: models, buffers, tables, env and robot, random generators.
+        Nothing is written: a checkpoint that fails here leaves the run folder as it was."""
         folder, name = checkpoint.folder, checkpoint.folder.name
         try:
-            model = load_model(self.config, self.env, folder, log_dir)
+            model = load_model(self.config, self.env, folder)
         except Exception as error:  # noqa: BLE001 (a damaged pickle can raise almost anything: name it, in one line)
             raise CheckpointError(f"{name}: the models do not load ({_one_line(error)})", folder) from None
         if isinstance(model, MultiTaskSafeSAC):
@@ -595,12 +663,15 @@ class TrainingRun:
             message = f"forward.zip took {model.num_timesteps} steps, state.json says {checkpoint.num_timesteps}"
             raise CheckpointError(f"{name}: {message}", folder)
         try:
+            set_rng_state(model, checkpoint.rng)
+        except Exception as error:  # noqa: BLE001 (a state of other versions of Python, NumPy, torch: name it)
+            raise CheckpointError(f"{name}: rng.pkl does not restore ({_one_line(error)})", folder) from None
+        try:
             self.effort.load_state_dict(checkpoint.effort, checkpoint.episodes, checkpoint.path)
             self.env.unwrapped.restore_resume_state(folder / "env")
         except (FileNotFoundError, ValueError, KeyError, TypeError) as error:
             raise CheckpointError(f"{name}: the saved env state does not load ({_one_line(error)})", folder) from None
         self.eval_rows = checkpoint.eval_rows.to_dict("records")
-        set_rng_state(model, checkpoint.rng)
         return model
 
     def _set_aside(self, bad: list[CheckpointError], chosen: _Checkpoint) -> None:
@@ -625,42 +696,70 @@ class TrainingRun:
                 self.model.learn(remaining, callback=callbacks, progress_bar=progress_bar, reset_num_timesteps=False)
         self.effort.save()
         self._save_eval()
-        save_model(self.model, self.folder / "final", include_replay_buffers=False)
+        self._save_final()
         if self.model.num_timesteps != self.checkpointed_at or not (self.folder / LATEST).exists():
             self.checkpoint()
         self.plot()
         return self
 
-    def checkpoint(self) -> None:
+    def _save_final(self) -> None:
+        """The final models, written beside the ones before (``final.new``) and swapped in: never half a set."""
+        final, new, old = (self.folder / name for name in ("final", "final.new", "final.old"))
+        shutil.rmtree(new, ignore_errors=True)
+        save_model(self.model, new, include_replay_buffers=False)
+        fsync_tree(new)
+        if final.exists():
+            shutil.rmtree(old, ignore_errors=True)
+            os.replace(final, old)
+        os.replace(new, final)
+        shutil.rmtree(old, ignore_errors=True)
+        fsync_dir(self.folder)
+
+    def checkpoint(self) -> bool:
         """Write a checkpoint, beside the latest one, then swap it in by renames; the latest becomes the previous.
 
-        It holds the models and replay buffers, the tables (with the episode under way), the callback's and env's
-        state (counters, task, the simulated robot's physical state), the random generators' states, and last
-        ``state.json``: the step and each file's size and SHA-256, which :func:`verify_checkpoint` checks. A kill at
-        any moment leaves the latest or the previous checkpoint whole.
+        It holds the models and replay buffers, the tables (with the episode under way, if any), the callback's and
+        env's state (counters, task, the simulated robot's physical state), the random generators' states, and last
+        ``state.json``: the step and each file's size and SHA-256, which :func:`verify_checkpoint` checks. Every file
+        and folder is flushed to disk before the renames. A kill at any moment leaves the latest or the previous
+        checkpoint whole. A write that fails (``OSError``: a full disk) removes ``checkpoint.new``, says so in one
+        line on stderr, and training goes on, the checkpoints before kept; the next one is tried
+        ``checkpoint_every`` steps later.
+
+        :return: whether the checkpoint was written
         """
-        new = self.folder / NEW
-        shutil.rmtree(new, ignore_errors=True)
-        if isinstance(self.model, MultiTaskSafeSAC):
-            self.model.dump_logs()  # the SB3 logs' last rows, before the state they describe is saved
-        save_model(self.model, new, include_replay_buffers=True)
-        self.effort.save(new)
-        pd.DataFrame(self.eval_rows, columns=EVAL_COLUMNS).to_csv(new / "eval.csv", index=False)
-        (new / "effort.json").write_text(json.dumps(self.effort.state_dict()))
-        (new / "env").mkdir()
-        self.env.unwrapped.save_resume_state(new / "env")
-        (new / "rng.pkl").write_bytes(pickle.dumps(rng_state(self.model)))
-        files = {
-            str(path.relative_to(new)): dict(bytes=path.stat().st_size, sha256=_sha256(path))
-            for path in sorted(new.rglob("*"))
-            if path.is_file()
-        }
-        state = dict(num_timesteps=self.model.num_timesteps, time=time.time(), files=files)
-        (new / "state.json").write_text(json.dumps(state, indent=1))
+        new, step = self.folder / NEW, self.model.num_timesteps
+        self.checkpoint_tried_at = step
+        try:
+            shutil.rmtree(new, ignore_errors=True)
+            if isinstance(self.model, MultiTaskSafeSAC):
+                self.model.dump_logs()  # the SB3 logs' last rows, before the state they describe is saved
+            save_model(self.model, new, include_replay_buffers=True)
+            self.effort.save(new)
+            write_atomic(new / "eval.csv", pd.DataFrame(self.eval_rows, columns=EVAL_COLUMNS).to_csv(index=False))
+            write_atomic(new / "effort.json", json.dumps(self.effort.state_dict()))
+            (new / "env").mkdir()
+            self.env.unwrapped.save_resume_state(new / "env")
+            write_atomic(new / "rng.pkl", pickle.dumps(rng_state(self.model)))
+            files = {
+                str(path.relative_to(new)): dict(bytes=path.stat().st_size, sha256=_sha256(path))
+                for path in sorted(new.rglob("*"))
+                if path.is_file()
+            }
+            state = dict(num_timesteps=step, time=time.time(), files=files)
+            write_atomic(new / "state.json", json.dumps(state, indent=1))
+            fsync_tree(new)
+        except OSError as error:
+            shutil.rmtree(new, ignore_errors=True)
+            latest = self.folder / LATEST
+            kept = f"the latest checkpoint stays at step {self.checkpointed_at}" if latest.exists() else "no checkpoint yet"
+            print(f"warning: checkpoint at step {step} not written ({_one_line(error)}); {kept}", file=sys.stderr, flush=True)
+            return False
         self._rotate()
-        self.checkpointed_at = self.model.num_timesteps
+        self.checkpointed_at = step
         self.effort.save()
         self._save_eval()
+        return True
 
     def _rotate(self) -> None:
         """checkpoint.new becomes the latest, the latest the previous; the previous one before goes."""
@@ -673,6 +772,7 @@ class TrainingRun:
                 shutil.rmtree(trash)
             os.replace(latest, previous)
         os.replace(new, latest)
+        fsync_dir(self.folder)
 
     def evaluate(self) -> list[dict[str, Any]]:
         """One deterministic episode per task, appended to ``eval.csv``."""
@@ -690,7 +790,7 @@ class TrainingRun:
 
     def _save_eval(self) -> None:
         if self.eval_rows:
-            _write_atomic(self.folder / "eval.csv", pd.DataFrame(self.eval_rows, columns=EVAL_COLUMNS).to_csv(index=False))
+            write_atomic(self.folder / "eval.csv", pd.DataFrame(self.eval_rows, columns=EVAL_COLUMNS).to_csv(index=False))
 
     def plot(self) -> list[Path]:
         from train.plots import plot_run
@@ -698,12 +798,22 @@ class TrainingRun:
         return plot_run(self.folder)
 
     def close(self) -> None:
+        """Close the envs and the SB3 CSV logs."""
+        close_logs(self.model)
         self.env.close()
         for env in self._eval_envs.values():
             env.close()
 
 
-def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, bool]:
+def _next_segment(logs: Path) -> int:
+    """The index of a new log segment: one past the highest there (a removed segment is never reused)."""
+    indices = [int(path.name[len("segment") :]) for path in logs.glob("segment*") if path.name[len("segment") :].isdigit()]
+    return max(indices, default=-1) + 1
+
+
+def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, bool, bool]:
+    """The configuration, ``--out``, ``--resume``, whether to show the progress bar, and whether ``--steps`` was
+    given (on resume, without it the run keeps its saved length)."""
     defaults = TrainConfig()
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add = parser.add_argument
@@ -713,7 +823,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
     add("--terrain", choices=sorted(TERRAINS), default=defaults.terrain)
     add("--workspace", choices=sorted(WORKSPACE_PRESETS), default=defaults.workspace)
     add("--seed", type=int, default=defaults.seed)
-    add("--steps", type=int, default=defaults.steps, help="control steps in all (all tasks together)")
+    add("--steps", type=int, help=f"control steps in all (all tasks together); default {defaults.steps}, on resume the run's")
     add("--reward-scale", type=float, default=defaults.reward_scale)
     add("--drift-weight", type=float, default=defaults.drift_weight, help="cost per m of sideways drift")
     add("--boundary-margin", type=float, default=defaults.boundary_margin, help="m")
@@ -741,17 +851,20 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
     args = vars(parser.parse_args(argv))
     out, resume, no_bar = args.pop("out"), args.pop("resume"), args.pop("no_progress_bar")
     args["net_arch"] = tuple(args["net_arch"])
+    steps_given = args["steps"] is not None
+    if not steps_given:
+        args["steps"] = defaults.steps
     try:
         config = TrainConfig(**args)
     except ValueError as error:
         parser.error(str(error))
-    return config, out, resume, not no_bar
+    return config, out, resume, not no_bar, steps_given
 
 
 def main(argv: list[str] | None = None) -> None:
-    config, out, resume, progress_bar = parse_args(argv)
+    config, out, resume, progress_bar, steps_given = parse_args(argv)
     try:
-        run = TrainingRun(config, out=out, resume=resume)
+        run = TrainingRun(config, out=out, resume=resume, keep_steps=not steps_given)
     except (FileExistsError, FileNotFoundError, CheckpointError) as error:
         raise SystemExit(f"error: {error}") from None
     started = time.perf_counter()
