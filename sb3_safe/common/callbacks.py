@@ -296,7 +296,8 @@ class HumanEffortCallback(BaseCallback):
             raise ValueError(f"{len(episodes)} episode rows, expected {finished} finished and {len(running)} under way")
         # pandas reads an empty cell as NaN: the text columns' empty values ("" reset kinds) come back as "".
         text = {name: "" for name in ("task", "end", "reset_kind")}
-        self.episodes = episodes.iloc[:finished].fillna(text).to_dict("records")
+        rows = episodes.iloc[:finished].astype(dict.fromkeys(text, object))  # an all-empty column was read as float
+        self.episodes = rows.fillna(text).to_dict("records")
         self._sums = {}
         for row in self.episodes:
             self._add_to_sums(self._sums, row)
