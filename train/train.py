@@ -51,7 +51,7 @@ from stable_baselines3.common.logger import configure
 
 import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
 from minitaur_env.backends.hardware import terminal_operator
-from minitaur_env.hardware.protocol import LinkKeyError, load_key
+from minitaur_env.hardware.protocol import LinkKeyError, load_key, load_pose_key
 from minitaur_env.robot import CONTROL_PERIOD_S
 from minitaur_env.scheduler import task_set
 from minitaur_env.terrain import TERRAINS
@@ -89,7 +89,9 @@ class TrainConfig:
     by a long side.
 
     ``key_file`` (hardware) names the file of the link's shared key; ``None``: ``$MINITAUR_LINK_KEY_FILE`` or
-    ``$MINITAUR_LINK_KEY`` (the README's hardware section). The key itself is never stored in ``config.json``.
+    ``$MINITAUR_LINK_KEY`` (the README's hardware section). ``pose_key_file``, the motion capture's own key;
+    ``None``: ``$MINITAUR_POSE_KEY_FILE``, else the link's key. The keys themselves are never stored in
+    ``config.json``.
     """
 
     algo: str = "safe_sac"
@@ -116,6 +118,7 @@ class TrainConfig:
     robot_address: str = "127.0.0.1:9870"
     pose_address: str = "127.0.0.1:9871"
     key_file: str | None = None
+    pose_key_file: str | None = None
 
     def __post_init__(self) -> None:
         self.net_arch = tuple(self.net_arch)
@@ -151,7 +154,8 @@ class TrainConfig:
         for name in ("robot_address", "pose_address"):
             _address(getattr(self, name), name)
         if self.backend == "hardware":
-            load_key(self.key_file)  # no key, an unreadable or a short one: say so now, not after the setup
+            # no key, an unreadable or a short one: say so now, not after the setup
+            load_pose_key(load_key(self.key_file), self.pose_key_file)
         if not self.net_arch or min(self.net_arch) < 1:
             raise ValueError(f"net_arch must be positive layer sizes, got {self.net_arch!r}")
 
@@ -174,6 +178,7 @@ class TrainConfig:
                     pose_address=_address(self.pose_address, "pose_address"),
                     operator=terminal_operator,  # manual resets, lost links: a prompt in this terminal
                     key_file=self.key_file,
+                    pose_key_file=self.pose_key_file,
                 ),
             )
         return dict(
@@ -844,6 +849,11 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
         "--key-file",
         default=defaults.key_file,
         help="the link's key (hardware); default: $MINITAUR_LINK_KEY_FILE or $MINITAUR_LINK_KEY",
+    )
+    add(
+        "--pose-key-file",
+        default=defaults.pose_key_file,
+        help="the motion capture's own key (hardware); default: $MINITAUR_POSE_KEY_FILE, else the link's key",
     )
     add("--out", type=Path, default=Path("runs"), help="folder of the run folders")
     add("--resume", action="store_true", help="continue the run from its checkpoint")
