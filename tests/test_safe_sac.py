@@ -221,6 +221,9 @@ def test_logs_the_safety_keys_next_to_sacs():
     [
         (dict(lambda_init=-1.0), "lambda_init"),
         (dict(lambda_learning_rate=0.0), "lambda_learning_rate"),
+        (dict(lambda_estimate="latest"), "lambda_estimate"),
+        (dict(safety_window=0), "safety_window"),
+        (dict(safety_window=True), "safety_window"),
         (dict(safety_gamma=1.5), "safety_gamma"),
         (dict(n_steps=3), "n_steps"),
         (dict(policy_kwargs=dict(n_safety_critics=0)), "n_safety_critics"),
@@ -253,3 +256,62 @@ def test_safety_penalty_wrapper_adds_exactly_w_fs(weight):
 def test_safety_penalty_wrapper_rejects_a_negative_weight():
     with pytest.raises(ValueError, match="-1"):
         SafetyPenaltyWrapper(LineWalk(), -1.0)
+
+
+class FlipSafety(BaseCallback):
+    """From step ``at`` on, the env's safety signal is ``safety``: the current policy turns unsafe."""
+
+    def __init__(self, at: int, safety: float) -> None:
+        super().__init__()
+        self.at, self.safety = at, safety
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps == self.at:
+            self.training_env.envs[0].unwrapped.constant_safety = self.safety
+        return True
+
+
+@pytest.mark.parametrize("estimate, rises", [("recent", True), ("replay", False)])
+def test_lambda_reads_the_current_policy_where_the_replay_average_is_still_safe(estimate, rises):
+    # 600 safe steps (f_s = +1), then 150 unsafe ones (f_s = -1): the buffer's mean stays at +0.6, the last 100
+    # steps' is -1 from step 700 on.
+    model = SafeSAC(
+        "MlpPolicy",
+        UnsafeBandit(safety=1.0),
+        lambda_init=0.5,
+        lambda_learning_rate=1e-2,
+        lambda_estimate=estimate,
+        safety_window=100,
+        **TINY,
+    )
+    trace = LambdaTrace()
+    model.learn(750, callback=[FlipSafety(at=600, safety=-1.0), trace])
+    buffer = model.replay_buffer
+    assert buffer.safeties[: buffer.size()].mean() > 0.5  # the replay average says: safe
+    assert model.recent_safety == -1.0 and model.recent_violation_rate == 1.0
+    lambdas = np.array(trace.lambdas)
+    assert lambdas[599] == 0.0  # the constraint held for 550 gradient steps: lambda went to 0
+    if rises:  # the recent window's mean falls below 0 at step 650, then lambda climbs by 0.01 |mean| per step
+        assert np.all(np.diff(lambdas[660:]) > 0) and lambdas[-1] > 0.6
+    else:  # the paper's literal reading: lambda stays at 0 while the current policy is unsafe
+        assert np.all(lambdas[600:] == 0.0)
+
+
+def test_the_critic_estimate_is_the_safety_value_on_the_per_step_scale():
+    model = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_estimate="critic", safety_gamma=0.9, **TINY)
+    values = th.tensor([[2.0], [4.0]])
+    assert model._safety_estimate(th.zeros(2, 1), values) == pytest.approx(0.1 * 3.0)  # (1 - gamma_s) mean S
+    assert SafeSAC("MlpPolicy", UnsafeBandit(), lambda_estimate="replay", **TINY)._safety_estimate(
+        th.tensor([[1.0], [-3.0]]), values
+    ) == pytest.approx(-1.0)
+
+
+def test_the_recent_window_survives_save_and_load(tmp_path):
+    model = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_estimate="recent", safety_window=64, **TINY)
+    model.learn(150)
+    model.save(tmp_path / "model")
+    loaded = SafeSAC.load(tmp_path / "model", env=UnsafeBandit())
+    assert loaded._recent_count == model._recent_count == 150
+    np.testing.assert_array_equal(loaded._recent_safeties, model._recent_safeties)
+    assert loaded.recent_safety == model.recent_safety and loaded.lambda_estimate == "recent"
+    assert loaded.lagrange_multiplier == model.lagrange_multiplier

@@ -47,7 +47,7 @@ def test_the_script_writes_its_configuration_logs_models_and_plots(tmp_path):
     assert sorted(evals["task"]) == ["backward", "backward", "forward", "forward"]  # at steps 200 and 400
     for name in ("forward.zip", "backward.zip", "multitask.json"):
         assert (run / "final" / name).exists()
-    for name in ("learning_curves.png", "human_effort.png", "path.png"):
+    for name in ("learning_curves.png", "human_effort.png", "path.png", "safety.png"):
         assert (run / "plots" / name).stat().st_size > 10_000
     assert json.loads((run / "checkpoint" / "state.json").read_text())["num_timesteps"] == 400
     assert (run / "logs" / "segment0" / "forward" / "progress.csv").exists()
@@ -327,3 +327,26 @@ def test_the_learning_curves_leave_out_the_rows_of_episodes_cut_short(tmp_path, 
     plots.plot_learning_curves(episodes, tmp_path / "curves.png")
     (returns,) = figures[0].axes[0].lines
     assert returns.get_xdata().tolist() == [35, 75] and returns.get_ydata().tolist() == [1.0, 2.0]  # mean of 10
+
+
+def test_the_safety_plot_joins_each_tasks_log_segments_and_skips_runs_without_lambda(tmp_path):
+    for segment, steps in (("segment0", [100, 200]), ("segment1", [300])):  # a run resumed once
+        for task in ("forward", "backward"):
+            folder = tmp_path / "logs" / segment / task
+            folder.mkdir(parents=True)
+            rows = dict(
+                {"time/total_timesteps": steps, "train/lambda": [0.5] * len(steps)},
+                **({"train/lambda_estimate": [-0.1] * len(steps)} if task == "forward" else {}),
+            )
+            pd.DataFrame(rows).to_csv(folder / "progress.csv", index=False)
+    (tmp_path / "logs" / "segment1" / "left").mkdir()
+    (tmp_path / "logs" / "segment1" / "left" / "progress.csv").write_text("")  # a log not yet written to
+    logs = plots.learner_logs(tmp_path)
+    assert sorted(logs) == ["backward", "forward"]
+    assert logs["forward"]["time/total_timesteps"].tolist() == [100, 200, 300]
+    written = plots.plot_safety(logs, tmp_path / "safety.png")
+    assert written is not None and written.stat().st_size > 10_000
+    baseline = {
+        task: frame.drop(columns=["train/lambda", "train/lambda_estimate"], errors="ignore") for task, frame in logs.items()
+    }
+    assert plots.plot_safety(baseline, tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()

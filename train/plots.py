@@ -163,6 +163,51 @@ def plot_navigation(path_table: pd.DataFrame, report: pd.DataFrame, path: Path) 
     return _save(fig, path)
 
 
+#: SafeSAC's safety keys in a learner's ``progress.csv``, each a panel of ``safety.png``.
+SAFETY_CURVES = {
+    "train/lambda": "lambda",
+    "train/lambda_estimate": "what lambda's step read (mean f_s)",
+    "rollout/recent_violation_rate": "share of recent steps with f_s < 0",
+}
+
+
+def learner_logs(folder: Path) -> dict[str, pd.DataFrame]:
+    """Each task's SB3 log rows (``logs/segment<k>/<task>/progress.csv``, every segment in order), by task."""
+    frames: dict[str, list[pd.DataFrame]] = {}
+    segments = sorted((folder / "logs").glob("segment*"), key=lambda segment: int(segment.name.removeprefix("segment")))
+    for segment in segments:
+        for progress in sorted(segment.glob("*/progress.csv")):
+            try:
+                frame = pd.read_csv(progress)
+            except (pd.errors.EmptyDataError, pd.errors.ParserError):
+                continue  # a log still empty, or being written: the next redraw has it
+            if "time/total_timesteps" in frame:
+                frames.setdefault(progress.parent.name, []).append(frame)
+    return {task: pd.concat(parts, ignore_index=True) for task, parts in frames.items()}
+
+
+def plot_safety(logs: dict[str, pd.DataFrame], path: Path) -> Path | None:
+    """SafeSAC's lambda, the estimate of the current policy's mean f_s that its steps read, and the share of recent
+    steps that violated the safety constraint, per task against the task's own control steps (``None``: no such
+    keys, e.g. a stock baseline's run)."""
+    present = [key for key in SAFETY_CURVES if any(key in frame for frame in logs.values())]
+    if not present:
+        return None
+    fig, axes = plt.subplots(1, len(present), figsize=(5 * len(present), 3.6), squeeze=False)
+    for ax, key in zip(axes[0], present):
+        for task, frame in logs.items():
+            if key in frame:
+                rows = frame[["time/total_timesteps", key]].dropna()
+                style = dict(marker="o", markersize=3) if len(rows) < 20 else {}  # a short run: points, not a blank
+                ax.plot(rows["time/total_timesteps"], rows[key], color=TASK_COLOURS.get(task), label=task, **style)
+        if key == "train/lambda_estimate":
+            ax.axhline(0.0, color="grey", linewidth=0.8)  # the constraint: E[f_s] >= 0
+        ax.set_xlabel("the task's control steps")
+        ax.set_title(SAFETY_CURVES[key], fontsize=10)
+        ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
 def _save(fig: plt.Figure, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
@@ -172,7 +217,8 @@ def _save(fig: plt.Figure, path: Path) -> Path:
 
 
 def plot_run(folder: str | Path) -> list[Path]:
-    """Write ``plots/learning_curves.png``, ``plots/human_effort.png`` and ``plots/path.png`` for a run folder.
+    """Write ``plots/learning_curves.png``, ``plots/human_effort.png``, ``plots/path.png`` and, for SafeSAC,
+    ``plots/safety.png`` (lambda, its estimate and the recent violation rate per task) for a run folder.
 
     :return: the files written (none while the run has no finished episode)
     """
@@ -192,7 +238,8 @@ def plot_run(folder: str | Path) -> list[Path]:
     path_table = pd.read_csv(folder / "path.csv")
     size = workspace_size(config["workspace"])
     written.append(plot_path(path_table, episodes, size, (0.0, 0.0), config["boundary_margin"], plots / "path.png"))
-    return written
+    safety = plot_safety(learner_logs(folder), plots / "safety.png")
+    return written + ([safety] if safety is not None else [])
 
 
 def main() -> None:

@@ -38,6 +38,56 @@ class LineWalk(gym.Env):
         return self._obs(), self.x - previous, False, self.t >= self.horizon, {"safety": safety}
 
 
+class LedgeWalk(gym.Env):
+    """A point on a line that earns more the further right it stands, and is unsafe beyond the ledge at ``x = limit``.
+
+    ``x`` starts at 0 and moves by ``speed * a`` per step (kept in [-2, 2]); the reward is the new ``x``, the safety
+    signal ``f_s = limit^2 - x^2``. Episodes are truncated after ``horizon`` steps. The observation is ``x`` and the
+    elapsed share of the episode.
+
+    Random exploration stays safe (a random walk of 50 steps of at most 0.1 ends within about 0.4 of the start), so
+    the replay data of a learner's first steps is safe; the reward leads a learner beyond the ledge only once it has
+    learned to move, to ``x = 2`` unconstrained (``f_s = limit^2 - 4``). Under the constraint on the episode's mean,
+    ``E[f_s] >= 0``, the best policy walks right at full speed to the height ``c`` at which the episode's mean of
+    ``x^2`` is ``limit^2``, and holds there (the Lagrangian ``x + mu (limit^2 - x^2)`` is concave in each step's
+    ``x``): :meth:`constrained_optimum` gives ``c`` and its return.
+    """
+
+    def __init__(self, horizon: int = 50, limit: float = 1.0, speed: float = 0.1) -> None:
+        if not (isinstance(horizon, int) and horizon >= 1):
+            raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+        if not (0 < limit < 2 and 0 < speed <= 1):
+            raise ValueError(f"need 0 < limit < 2 and 0 < speed <= 1, got limit={limit!r}, speed={speed!r}")
+        self.horizon, self.limit, self.speed = horizon, float(limit), float(speed)
+        self.observation_space = spaces.Box(np.array([-2.0, 0.0], np.float32), np.array([2.0, 1.0], np.float32))
+        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def _obs(self) -> np.ndarray:
+        return np.array([self.x, self.t / self.horizon], dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x, self.t = 0.0, 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.x = float(np.clip(self.x + self.speed * float(np.clip(action[0], -1, 1)), -2.0, 2.0))
+        self.t += 1
+        return self._obs(), self.x, False, self.t >= self.horizon, {"safety": self.limit**2 - self.x**2}
+
+    def path(self, hold: float) -> np.ndarray:
+        """The positions of an episode that walks right at full speed up to ``hold`` and stays there."""
+        return np.minimum(self.speed * np.arange(1, self.horizon + 1), hold)
+
+    def constrained_optimum(self) -> tuple[float, float]:
+        """The hold height ``c`` of the best policy under ``E[f_s] >= 0`` and that policy's return."""
+        low, high = self.limit, 2.0  # the mean of x^2 grows with the hold height: bisect for limit^2
+        for _ in range(60):
+            middle = (low + high) / 2
+            low, high = (middle, high) if np.mean(self.path(middle) ** 2) <= self.limit**2 else (low, middle)
+        return low, float(self.path(low).sum())
+
+
 class UnsafeBandit(gym.Env):
     """One-step episodes: reward ``a``, safety ``f_s = limit^2 - a^2``.
 

@@ -17,6 +17,9 @@ from sb3_safe.safe_sac.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, S
 
 SelfSafeSAC = TypeVar("SelfSafeSAC", bound="SafeSAC")
 
+#: What lambda's gradient step reads as the safety of the current policy (``lambda_estimate``).
+LAMBDA_ESTIMATES = ("recent", "critic", "replay")
+
 
 class SafeSAC(SAC):
     """
@@ -32,6 +35,20 @@ class SafeSAC(SAC):
     automatic entropy coefficient ``alpha`` is unchanged. The safety critic lives in SAC's critic module
     (see :class:`~sb3_safe.safe_sac.policies.SafeSACPolicy`), so it shares its forward and backward passes.
 
+    The paper's constraint is over the *current* policy's state distribution, ``E_{rho_pi}[f_s] >= 0``. Which
+    estimate of that expectation lambda's step ``lambda <- max(0, lambda - lambda_learning_rate * estimate)``
+    reads is ``lambda_estimate``:
+
+    - ``"recent"``: the mean ``f_s`` of the last ``safety_window`` control steps this learner took,
+      the current policy's own, recent experience (as OmniSafe's Lagrangian SAC reads recent episodes' costs);
+    - ``"critic"``: ``(1 - gamma_s)`` times the safety critic's mean value ``S(s, pi(s))`` over the replay batch,
+      the discounted sum of ``f_s`` that the current policy is expected to collect, on ``f_s``'s per-step scale
+      (its threshold: ``E[f_s] >= 0`` for ever is ``S >= 0``);
+    - ``"replay"`` (the default, until the others are measured on the Minitaur): the mean ``f_s`` of the replay
+      batch, the paper's literal ``J(lambda) = E_{s~D}[lambda f_s]``. Uniform over everything the robot ever did,
+      it stays positive after a safe start while the current policy turns unsafe, and lambda then falls exactly
+      when it should rise (``bench.constraint_ledge`` shows it).
+
     Paper: https://arxiv.org/abs/2002.08550
 
     :param policy: the policy model (``"MlpPolicy"``, ``"CnnPolicy"``, ``"MultiInputPolicy"``)
@@ -40,7 +57,13 @@ class SafeSAC(SAC):
     :param lambda_init: initial Lagrange multiplier (>= 0)
     :param learn_lambda: learn lambda by dual gradient descent; ``False`` holds it at ``lambda_init``, which with
         ``lambda_init=0`` is plain SAC
-    :param lambda_learning_rate: Adam learning rate of lambda
+    :param lambda_learning_rate: the step size of lambda's projected gradient step, per gradient step: lambda moves
+        by ``lambda_learning_rate * |estimate|``. At 0.01 a sustained mean violation of -0.05 (in ``f_s``'s units)
+        raises lambda by 1 in 2000 gradient steps (1000 control steps at 2 gradient steps each); at the default
+        3e-4, kept until a new default is measured on the Minitaur, it takes 67k gradient steps
+    :param lambda_estimate: what lambda's step reads as the current policy's safety: ``"recent"``, ``"critic"`` or
+        ``"replay"`` (above)
+    :param safety_window: the control steps of ``"recent"`` (and of the logged recent safety and violation rate)
     :param safety_gamma: discount of the safety critic (``None``: SAC's ``gamma``)
     :param kwargs: every other argument of SB3's :class:`~stable_baselines3.SAC` (``learning_rate``,
         ``buffer_size``, ``batch_size``, ``gamma``, ``gradient_steps``, ``ent_coef``, ``policy_kwargs``, ...).
@@ -62,6 +85,8 @@ class SafeSAC(SAC):
         lambda_init: float = 1.0,
         learn_lambda: bool = True,
         lambda_learning_rate: float = 3e-4,
+        lambda_estimate: str = "replay",
+        safety_window: int = 1000,
         safety_gamma: float | None = None,
         _init_setup_model: bool = True,
         **kwargs: Any,
@@ -70,6 +95,10 @@ class SafeSAC(SAC):
             raise ValueError(f"lambda_init must be a non-negative number, got {lambda_init!r}")
         if not (np.isfinite(lambda_learning_rate) and lambda_learning_rate > 0):
             raise ValueError(f"lambda_learning_rate must be positive, got {lambda_learning_rate!r}")
+        if lambda_estimate not in LAMBDA_ESTIMATES:
+            raise ValueError(f"lambda_estimate must be one of {LAMBDA_ESTIMATES}, got {lambda_estimate!r}")
+        if isinstance(safety_window, bool) or not isinstance(safety_window, (int, np.integer)) or safety_window < 1:
+            raise ValueError(f"safety_window must be a positive integer, got {safety_window!r}")
         if safety_gamma is not None and not 0 <= safety_gamma <= 1:
             raise ValueError(f"safety_gamma must be in [0, 1], got {safety_gamma!r}")
         if kwargs.get("n_steps", 1) != 1:
@@ -83,7 +112,13 @@ class SafeSAC(SAC):
         self.lambda_init = float(lambda_init)
         self.learn_lambda = bool(learn_lambda)
         self.lambda_learning_rate = float(lambda_learning_rate)
+        self.lambda_estimate = lambda_estimate
+        self.safety_window = int(safety_window)
         self.safety_gamma = safety_gamma
+        # The f_s of the learner's last safety_window control steps (a ring; saved with the model, so a resumed
+        # run's lambda reads the same window) and how many were ever stored.
+        self._recent_safeties = np.zeros(self.safety_window, dtype=np.float32)
+        self._recent_count = 0
         self.lambda_tensor: th.Tensor | None = None
         self.lambda_optimizer: th.optim.Optimizer | None = None
         self._violations = [0, 0]  # [steps with f_s < 0, steps] since the last log dump
@@ -112,7 +147,7 @@ class SafeSAC(SAC):
 
         n_reward = self.policy.n_reward_critics
         ent_coef_losses, ent_coefs, actor_losses, critic_losses = [], [], [], []
-        safety_losses, safety_values, lambda_losses, lambdas = [], [], [], []
+        safety_losses, safety_values, lambda_losses, lambdas, estimates = [], [], [], [], []
 
         for gradient_step in range(gradient_steps):
             replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
@@ -157,16 +192,20 @@ class SafeSAC(SAC):
             actor_loss.backward()
             self.actor.optimizer.step()
 
-            # lambda: dual gradient descent on the paper's J(lambda) = E[lambda f_s] over the replay batch, whose
-            # gradient E[f_s] is negative (lambda rises) while the constraint is violated; then projected onto lambda >= 0.
-            if self.learn_lambda:
-                lambda_loss = (self.lambda_tensor * replay_data.safeties).mean()
-                self.lambda_optimizer.zero_grad()
-                lambda_loss.backward()
-                self.lambda_optimizer.step()
-                with th.no_grad():
-                    self.lambda_tensor.clamp_(min=0.0)
-                lambda_losses.append(lambda_loss.item())
+            # lambda: dual gradient descent on J(lambda) = lambda E_{rho_pi}[f_s], whose gradient, the estimate of the
+            # current policy's E[f_s], is negative (lambda rises) while the constraint is violated; then projected
+            # onto lambda >= 0.
+            estimate = self._safety_estimate(replay_data.safeties, safety_pi)
+            if estimate is not None:
+                estimates.append(estimate)
+                if self.learn_lambda:
+                    lambda_loss = (self.lambda_tensor * estimate).sum()
+                    self.lambda_optimizer.zero_grad()
+                    lambda_loss.backward()
+                    self.lambda_optimizer.step()
+                    with th.no_grad():
+                        self.lambda_tensor.clamp_(min=0.0)
+                    lambda_losses.append(lambda_loss.item())
             lambdas.append(self.lagrange_multiplier)
 
             if gradient_step % self.target_update_interval == 0:
@@ -185,6 +224,31 @@ class SafeSAC(SAC):
             self.logger.record("train/ent_coef_loss", np.mean(ent_coef_losses))
         if lambda_losses:
             self.logger.record("train/lambda_loss", np.mean(lambda_losses))
+        if estimates:
+            self.logger.record("train/lambda_estimate", np.mean(estimates))
+
+    def _safety_estimate(self, batch_safeties: th.Tensor, safety_pi: th.Tensor) -> float | None:
+        """The current policy's mean ``f_s`` as ``lambda_estimate`` reads it (``None``: no recent step yet)."""
+        if self.lambda_estimate == "recent":
+            return self.recent_safety
+        if self.lambda_estimate == "critic":
+            safety_gamma = self.gamma if self.safety_gamma is None else self.safety_gamma
+            return float((1.0 - safety_gamma) * safety_pi.detach().mean())
+        return float(batch_safeties.mean())
+
+    @property
+    def recent_safety(self) -> float | None:
+        """The mean ``f_s`` of the last ``safety_window`` control steps (fewer at the start; ``None``: none yet)."""
+        if self._recent_count == 0:
+            return None
+        return float(self._recent_safeties[: min(self._recent_count, self.safety_window)].mean())
+
+    @property
+    def recent_violation_rate(self) -> float | None:
+        """The share of the last ``safety_window`` control steps with ``f_s < 0`` (``None``: none yet)."""
+        if self._recent_count == 0:
+            return None
+        return float(np.mean(self._recent_safeties[: min(self._recent_count, self.safety_window)] < 0))
 
     @th.no_grad()
     def td_targets(self, replay_data, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -212,11 +276,17 @@ class SafeSAC(SAC):
         latest = replay_buffer.safeties[(replay_buffer.pos - 1) % replay_buffer.buffer_size]
         self._violations[0] += int(np.sum(latest < 0))
         self._violations[1] += latest.size
+        for safety in np.ravel(latest):
+            self._recent_safeties[self._recent_count % self.safety_window] = safety
+            self._recent_count += 1
 
     def dump_logs(self) -> None:
         violating, steps = self._violations
         if steps:
             self.logger.record("rollout/safety_violation_rate", violating / steps)
+        if self._recent_count:
+            self.logger.record("rollout/recent_safety", self.recent_safety)
+            self.logger.record("rollout/recent_violation_rate", self.recent_violation_rate)
         self._violations = [0, 0]
         super().dump_logs()
 
