@@ -12,7 +12,7 @@ greedy mean f_s at least -0.05 with at least half the constrained optimum's retu
 Usage::
 
     python -m bench.constraint_ledge [--seeds 0 1 2 3] [--steps 10000] [--estimates recent critic replay]
-                                     [--lambda-learning-rate LR] [--safety-window N] [--no-sac]
+                                     [--lambda-learning-rate 0.01] [--safety-window N] [--safety-critics 1] [--no-sac]
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ def train(learner: str, seed: int, steps: int, **safe_kwargs) -> dict[str, float
         lambdas = [float("nan")]
     else:
         trace = LambdaTrace()
-        model = SafeSAC("MlpPolicy", env, lambda_estimate=learner, seed=seed, **SETTINGS, **safe_kwargs)
+        model = SafeSAC("MlpPolicy", env, lambda_estimate=learner, seed=seed, **{**SETTINGS, **safe_kwargs})
         model.learn(steps, callback=trace)
         lambdas = trace.lambdas
     safety, total = greedy_episode(model, LedgeWalk())
@@ -81,6 +81,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--no-sac", action="store_true", help="leave stock SAC out")
     parser.add_argument("--lambda-learning-rate", type=float, default=0.01, help="SafeSAC's step size of lambda")
     parser.add_argument("--safety-window", type=int, default=None, help="SafeSAC's, for 'recent' (default: its own)")
+    parser.add_argument("--safety-critics", type=int, default=1, help="SafeSAC's n_safety_critics (2: pessimistic min)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args(argv)
     th.set_num_threads(args.threads)
@@ -91,6 +92,7 @@ def main(argv: list[str] | None = None) -> None:
     safe_kwargs = {
         name: getattr(args, name) for name in ("lambda_learning_rate", "safety_window") if getattr(args, name) is not None
     }
+    safe_kwargs["policy_kwargs"] = dict(SETTINGS["policy_kwargs"], n_safety_critics=args.safety_critics)
     for learner in learners:
         met = 0
         for seed in args.seeds:

@@ -10,7 +10,7 @@ from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_safe import SafeSAC, SafetyPenaltyWrapper, SafetyReplayBuffer
 from sb3_safe.common.buffers import SafetyReplayBufferSamples
-from sb3_safe.common.envs import LineWalk, UnsafeBandit
+from sb3_safe.common.envs import LedgeWalk, LineWalk, UnsafeBandit
 
 TINY = dict(learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
 
@@ -315,3 +315,16 @@ def test_the_recent_window_survives_save_and_load(tmp_path):
     np.testing.assert_array_equal(loaded._recent_safeties, model._recent_safeties)
     assert loaded.recent_safety == model.recent_safety and loaded.lambda_estimate == "recent"
     assert loaded.lagrange_multiplier == model.lagrange_multiplier
+
+
+def test_the_critic_estimate_keeps_safe_a_learner_whom_the_reward_leads_past_the_ledge():
+    # LedgeWalk: random steps stay safe near the start; the reward pulls a learner to x = 2 (mean f_s -1.97) once it
+    # can walk. The constrained optimum holds at x = 1.07 (return 48.5). The settings of bench.constraint_ledge.
+    from bench.constraint_ledge import SETTINGS, greedy_episode
+
+    model = SafeSAC("MlpPolicy", LedgeWalk(), lambda_estimate="critic", lambda_learning_rate=0.005, seed=2, **SETTINGS)
+    model.learn(16_000)
+    safety, total = greedy_episode(model, LedgeWalk())
+    _, optimum = LedgeWalk().constrained_optimum()
+    assert safety >= -0.05 and total >= optimum / 2
+    assert 0.3 < model.lagrange_multiplier < 0.8  # about the analytic lambda* = 1 / (2 x 1.07) = 0.47
