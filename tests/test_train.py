@@ -191,7 +191,16 @@ def test_the_stock_baselines_train_with_a_fixed_safety_weight(tmp_path, algo, we
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("algo", "dqn"), ("tasks", 3), ("terrain", "ice"), ("workspace", "huge"), ("steps", 0), ("safety_weight", -1.0)],
+    [
+        ("algo", "dqn"),
+        ("tasks", 3),
+        ("terrain", "ice"),
+        ("workspace", "huge"),
+        ("steps", 0),
+        ("safety_weight", -1.0),
+        ("lambda_estimate", "latest"),
+        ("lambda_learning_rate", 0.0),
+    ],
 )
 def test_bad_configurations_are_refused_naming_the_value(field, value):
     kwargs = {field: value}
@@ -350,3 +359,16 @@ def test_the_safety_plot_joins_each_tasks_log_segments_and_skips_runs_without_la
         task: frame.drop(columns=["train/lambda", "train/lambda_estimate"], errors="ignore") for task, frame in logs.items()
     }
     assert plots.plot_safety(baseline, tmp_path / "none.png") is None and not (tmp_path / "none.png").exists()
+
+
+def test_the_runs_lambda_settings_reach_every_safe_sac_learner_and_no_baseline(tmp_path):
+    config = TrainConfig(steps=100, lambda_estimate="critic", lambda_learning_rate=0.005, net_arch=(8,), batch_size=16)
+    run = TrainingRun(config, out=tmp_path)
+    try:
+        for learner in run.model.learners.values():
+            assert (learner.lambda_estimate, learner.lambda_learning_rate) == ("critic", 0.005)
+    finally:
+        run.close()
+    assert parse_args(["--lambda-estimate", "recent", "--lambda-learning-rate", "0.01"])[0].lambda_estimate == "recent"
+    with pytest.raises(ValueError, match="SafeSAC's"):
+        TrainConfig(algo="sac", lambda_estimate="critic")

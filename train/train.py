@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import hashlib
+import inspect
 import json
 import os
 import pickle
@@ -59,9 +60,12 @@ from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace
 from sb3_safe import HumanEffortCallback, MultiTaskSafeSAC, SafeSAC, SafetyPenaltyWrapper
 from sb3_safe.common.callbacks import EPISODE_COLUMNS, PATH_COLUMNS, ControlTimingCallback
 from sb3_safe.common.io import fsync_dir, fsync_tree, write_atomic
+from sb3_safe.safe_sac.safe_sac import LAMBDA_ESTIMATES
 
 ALGOS: dict[str, type[BaseAlgorithm]] = {"safe_sac": SafeSAC, "sac": SAC, "td3": TD3, "ppo": PPO}
 OFF_POLICY = ("safe_sac", "sac", "td3")
+#: SafeSAC's own defaults, which the run's SafeSAC settings start from (one place for each).
+SAFE_SAC_DEFAULTS = {name: parameter.default for name, parameter in inspect.signature(SafeSAC.__init__).parameters.items()}
 EVAL_COLUMNS = ["timestep", "task", "task_timesteps", "steps", "fell", "speed_m_s", "yaw_rate_rad_s", "drift_m"]
 #: The checkpoint folders of a run: the latest, one being written, the one before.
 LATEST, NEW, PREVIOUS = "checkpoint", "checkpoint.new", "checkpoint.prev"
@@ -96,6 +100,8 @@ class TrainConfig:
 
     algo: str = "safe_sac"
     safety_weight: float = 0.0
+    lambda_estimate: str = SAFE_SAC_DEFAULTS["lambda_estimate"]
+    lambda_learning_rate: float = SAFE_SAC_DEFAULTS["lambda_learning_rate"]
     tasks: int = 2
     terrain: str = "flat"
     workspace: str = "large"
@@ -133,6 +139,13 @@ class TrainConfig:
             )
         if self.algo == "safe_sac" and self.safety_weight != 0:
             raise ValueError(f"safety_weight is for the stock baselines; SafeSAC learns its own, got {self.safety_weight!r}")
+        if self.lambda_estimate not in LAMBDA_ESTIMATES:
+            raise ValueError(f"lambda_estimate must be one of {LAMBDA_ESTIMATES}, got {self.lambda_estimate!r}")
+        if not (np.isfinite(self.lambda_learning_rate) and self.lambda_learning_rate > 0):
+            raise ValueError(f"lambda_learning_rate must be positive, got {self.lambda_learning_rate!r}")
+        lambda_settings = dict(lambda_estimate=self.lambda_estimate, lambda_learning_rate=self.lambda_learning_rate)
+        if self.algo != "safe_sac" and any(value != SAFE_SAC_DEFAULTS[name] for name, value in lambda_settings.items()):
+            raise ValueError(f"lambda_estimate and lambda_learning_rate are SafeSAC's, not {self.algo!r}'s")
         if self.terrain not in TERRAINS:
             raise ValueError(f"unknown terrain {self.terrain!r}; choose one of {sorted(TERRAINS)}")
         if self.workspace not in WORKSPACE_PRESETS:
@@ -237,6 +250,8 @@ def make_model(config: TrainConfig, env: gym.Env, log_dir: Path) -> MultiTaskSaf
         model.set_logger(configure(str(log_dir / "forward"), ["csv"]))
         return model
     kwargs.update(learning_starts=config.learning_starts, batch_size=config.batch_size, buffer_size=buffer_size(config))
+    if config.algo == "safe_sac":
+        kwargs.update(lambda_estimate=config.lambda_estimate, lambda_learning_rate=config.lambda_learning_rate)
     return MultiTaskSafeSAC(
         "MlpPolicy",
         env,
@@ -834,6 +849,13 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
     add("--boundary-margin", type=float, default=defaults.boundary_margin, help="m")
     add("--boundary-stopping-s", type=float, default=defaults.boundary_stopping_s, help="band widening, s of outward speed")
     add("--episode-s", type=float, default=defaults.episode_s, help="episode time limit, s")
+    add(
+        "--lambda-estimate",
+        choices=LAMBDA_ESTIMATES,
+        default=defaults.lambda_estimate,
+        help="what SafeSAC's lambda reads as the current policy's safety (README)",
+    )
+    add("--lambda-learning-rate", type=float, default=defaults.lambda_learning_rate, help="SafeSAC's step of lambda")
     add("--gradient-steps", type=int, default=defaults.gradient_steps, help="per control step")
     add("--learning-starts", type=int, default=defaults.learning_starts, help="random steps per learner first")
     add("--batch-size", type=int, default=defaults.batch_size)
