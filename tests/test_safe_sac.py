@@ -224,6 +224,7 @@ def test_logs_the_safety_keys_next_to_sacs():
         (dict(lambda_estimate="latest"), "lambda_estimate"),
         (dict(safety_window=0), "safety_window"),
         (dict(safety_window=True), "safety_window"),
+        (dict(lambda_estimate="critic", safety_gamma=1.0), "discount"),
         (dict(safety_gamma=1.5), "safety_gamma"),
         (dict(n_steps=3), "n_steps"),
         (dict(policy_kwargs=dict(n_safety_critics=0)), "n_safety_critics"),

@@ -115,6 +115,11 @@ class SafeSAC(SAC):
         self.lambda_estimate = lambda_estimate
         self.safety_window = int(safety_window)
         self.safety_gamma = safety_gamma
+        if lambda_estimate == "critic" and (self.gamma if safety_gamma is None else safety_gamma) >= 1:
+            raise ValueError(
+                "lambda_estimate='critic' scales the safety value by (1 - safety discount), which is 0 at a discount "
+                f"of 1: use a discount below 1, got safety_gamma={safety_gamma!r}, gamma={self.gamma!r}"
+            )
         # The f_s of the learner's last safety_window control steps (a ring; saved with the model, so a resumed
         # run's lambda reads the same window) and how many were ever stored.
         self._recent_safeties = np.zeros(self.safety_window, dtype=np.float32)
