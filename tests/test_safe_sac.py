@@ -207,6 +207,9 @@ def test_logs_the_safety_keys_next_to_sacs():
         "train/safety_critic_loss",
         "train/safety_value",
         "rollout/safety_violation_rate",
+        "rollout/recent_safety",
+        "rollout/recent_violation_rate",
+        "train/lambda_estimate",
         "train/critic_loss",
         "train/actor_loss",
         "train/ent_coef",
@@ -318,6 +321,7 @@ def test_the_recent_window_survives_save_and_load(tmp_path):
     assert loaded.lagrange_multiplier == model.lagrange_multiplier
 
 
+@pytest.mark.slow
 def test_the_critic_estimate_keeps_safe_a_learner_whom_the_reward_leads_past_the_ledge():
     # LedgeWalk: random steps stay safe near the start; the reward pulls a learner to x = 2 (mean f_s -1.97) once it
     # can walk. The constrained optimum holds at x = 1.07 (return 48.5). The settings of bench.constraint_ledge.
@@ -328,4 +332,6 @@ def test_the_critic_estimate_keeps_safe_a_learner_whom_the_reward_leads_past_the
     safety, total = greedy_episode(model, LedgeWalk())
     _, optimum = LedgeWalk().constrained_optimum()
     assert safety >= -0.05 and total >= optimum / 2
-    assert 0.3 < model.lagrange_multiplier < 0.8  # about the analytic lambda* = 1 / (2 x 1.07) = 0.47
+    # About the episode-mean constraint's lambda* = 1 / (2 x 1.07) = 0.47, a little above it: the critic estimate is
+    # the stricter, discounted mean from each replay state on.
+    assert 0.3 < model.lagrange_multiplier < 0.8

@@ -339,7 +339,8 @@ def test_the_learning_curves_leave_out_the_rows_of_episodes_cut_short(tmp_path, 
 
 
 def test_the_safety_plot_joins_each_tasks_log_segments_and_skips_runs_without_lambda(tmp_path):
-    for segment, steps in (("segment0", [100, 200]), ("segment1", [300])):  # a run resumed once
+    # A run killed at step 300 and resumed from its checkpoint at 200: segment 0's row at 300 is an abandoned branch.
+    for segment, steps in (("segment0", [100, 200, 300]), ("segment1", [200, 300, 400])):
         for task in ("forward", "backward"):
             folder = tmp_path / "logs" / segment / task
             folder.mkdir(parents=True)
@@ -352,7 +353,9 @@ def test_the_safety_plot_joins_each_tasks_log_segments_and_skips_runs_without_la
     (tmp_path / "logs" / "segment1" / "left" / "progress.csv").write_text("")  # a log not yet written to
     logs = plots.learner_logs(tmp_path)
     assert sorted(logs) == ["backward", "forward"]
-    assert logs["forward"]["time/total_timesteps"].tolist() == [100, 200, 300]
+    assert logs["forward"]["time/total_timesteps"].tolist() == [100, 200, 300, 400]
+    (tmp_path / "logs" / "segment_old").mkdir()  # not a segment of the run's: ignored, not a crash
+    assert plots.learner_logs(tmp_path)["forward"]["time/total_timesteps"].tolist() == [100, 200, 300, 400]
     written = plots.plot_safety(logs, tmp_path / "safety.png")
     assert written is not None and written.stat().st_size > 10_000
     baseline = {

@@ -174,8 +174,8 @@ SAFETY_CURVES = {
 def learner_logs(folder: Path) -> dict[str, pd.DataFrame]:
     """Each task's SB3 log rows (``logs/segment<k>/<task>/progress.csv``, every segment in order), by task."""
     frames: dict[str, list[pd.DataFrame]] = {}
-    segments = sorted((folder / "logs").glob("segment*"), key=lambda segment: int(segment.name.removeprefix("segment")))
-    for segment in segments:
+    numbered = [path for path in (folder / "logs").glob("segment*") if path.name.removeprefix("segment").isdigit()]
+    for segment in sorted(numbered, key=lambda path: int(path.name.removeprefix("segment"))):
         for progress in sorted(segment.glob("*/progress.csv")):
             try:
                 frame = pd.read_csv(progress)
@@ -183,7 +183,18 @@ def learner_logs(folder: Path) -> dict[str, pd.DataFrame]:
                 continue  # a log still empty, or being written: the next redraw has it
             if "time/total_timesteps" in frame:
                 frames.setdefault(progress.parent.name, []).append(frame)
-    return {task: pd.concat(parts, ignore_index=True) for task, parts in frames.items()}
+    return {task: _resumed_history(parts) for task, parts in frames.items()}
+
+
+def _resumed_history(segments: list[pd.DataFrame]) -> pd.DataFrame:
+    """One task's log rows over its segments: a resumed segment starts again at its checkpoint's step, so the
+    rows a killed segment logged after that step (a branch the run abandoned) are left out."""
+    kept = []
+    for segment, following in zip(segments, [*segments[1:], None]):
+        if following is not None and len(following):
+            segment = segment[segment["time/total_timesteps"] < following["time/total_timesteps"].iloc[0]]
+        kept.append(segment)
+    return pd.concat(kept, ignore_index=True)
 
 
 def plot_safety(logs: dict[str, pd.DataFrame], path: Path) -> Path | None:

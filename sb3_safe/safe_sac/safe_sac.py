@@ -39,11 +39,15 @@ class SafeSAC(SAC):
     estimate of that expectation lambda's step ``lambda <- max(0, lambda - lambda_learning_rate * estimate)``
     reads is ``lambda_estimate``:
 
-    - ``"recent"``: the mean ``f_s`` of the last ``safety_window`` control steps this learner took,
-      the current policy's own, recent experience (as OmniSafe's Lagrangian SAC reads recent episodes' costs);
-    - ``"critic"``: ``(1 - gamma_s)`` times the safety critic's mean value ``S(s, pi(s))`` over the replay batch,
-      the discounted sum of ``f_s`` that the current policy is expected to collect, on ``f_s``'s per-step scale
-      (its threshold: ``E[f_s] >= 0`` for ever is ``S >= 0``);
+    - ``"recent"``: the mean ``f_s`` of the last ``safety_window`` transitions this learner stored (its random
+      steps before ``learning_starts`` among them), the current policy's own, recent experience (as OmniSafe's
+      Lagrangian SAC reads recent episodes' costs); one value for all the gradient steps of a ``train`` call;
+    - ``"critic"``: ``(1 - gamma_s)`` times the safety critic's mean value ``S(s, pi(s))`` over the replay batch:
+      the discounted mean ``f_s`` that the current policy is expected to collect from the replay states on, on
+      ``f_s``'s per-step scale. It is not the episode mean: a truncation bootstraps, so a state near an episode's
+      end counts as if the policy went on from it (on ``LedgeWalk``, a hold beyond the ledge weighs as a hold for
+      ever), and a fall ends the sum (``f_s`` counts as 0 after it). It is stricter than the episode mean where the
+      policy's later states are its unsafe ones;
     - ``"replay"`` (the default, until the others are measured on the Minitaur): the mean ``f_s`` of the replay
       batch, the paper's literal ``J(lambda) = E_{s~D}[lambda f_s]``. Uniform over everything the robot ever did,
       it stays positive after a safe start while the current policy turns unsafe, and lambda then falls exactly
@@ -63,7 +67,7 @@ class SafeSAC(SAC):
         3e-4, kept until a new default is measured on the Minitaur, it takes 67k gradient steps
     :param lambda_estimate: what lambda's step reads as the current policy's safety: ``"recent"``, ``"critic"`` or
         ``"replay"`` (above)
-    :param safety_window: the control steps of ``"recent"`` (and of the logged recent safety and violation rate)
+    :param safety_window: the transitions of ``"recent"`` (and of the logged recent safety and violation rate)
     :param safety_gamma: discount of the safety critic (``None``: SAC's ``gamma``)
     :param kwargs: every other argument of SB3's :class:`~stable_baselines3.SAC` (``learning_rate``,
         ``buffer_size``, ``batch_size``, ``gamma``, ``gradient_steps``, ``ent_coef``, ``policy_kwargs``, ...).
@@ -246,14 +250,18 @@ class SafeSAC(SAC):
         """The mean ``f_s`` of the last ``safety_window`` control steps (fewer at the start; ``None``: none yet)."""
         if self._recent_count == 0:
             return None
-        return float(self._recent_safeties[: min(self._recent_count, self.safety_window)].mean())
+        return float(self._recent_window().mean())
 
     @property
     def recent_violation_rate(self) -> float | None:
         """The share of the last ``safety_window`` control steps with ``f_s < 0`` (``None``: none yet)."""
         if self._recent_count == 0:
             return None
-        return float(np.mean(self._recent_safeties[: min(self._recent_count, self.safety_window)] < 0))
+        return float(np.mean(self._recent_window() < 0))
+
+    def _recent_window(self) -> np.ndarray:
+        # The ring's own length, not safety_window: a model loaded with another safety_window keeps its saved ring.
+        return self._recent_safeties[: min(self._recent_count, self._recent_safeties.size)]
 
     @th.no_grad()
     def td_targets(self, replay_data, ent_coef: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
@@ -282,7 +290,7 @@ class SafeSAC(SAC):
         self._violations[0] += int(np.sum(latest < 0))
         self._violations[1] += latest.size
         for safety in np.ravel(latest):
-            self._recent_safeties[self._recent_count % self.safety_window] = safety
+            self._recent_safeties[self._recent_count % self._recent_safeties.size] = safety
             self._recent_count += 1
 
     def dump_logs(self) -> None:
