@@ -23,26 +23,14 @@ import time
 import numpy as np
 import torch as th
 from stable_baselines3 import SAC
-from stable_baselines3.common.callbacks import BaseCallback
 
+from bench.constraint_toy import LambdaTrace
 from sb3_safe import SafeSAC
 from sb3_safe.common.envs import LedgeWalk
 from sb3_safe.safe_sac.safe_sac import LAMBDA_ESTIMATES
 
 #: The learners' settings: small networks, SAC's defaults otherwise (one gradient step per step).
 SETTINGS = dict(learning_starts=500, batch_size=128, learning_rate=1e-3, policy_kwargs=dict(net_arch=[64, 64]))
-
-
-class LambdaTrace(BaseCallback):
-    """lambda after every step."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.lambdas: list[float] = []
-
-    def _on_step(self) -> bool:
-        self.lambdas.append(self.model.lagrange_multiplier)
-        return True
 
 
 def greedy_episode(model, env: LedgeWalk) -> tuple[float, float]:

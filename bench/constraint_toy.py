@@ -23,6 +23,8 @@ from sb3_safe.common.envs import UnsafeBandit
 
 
 class LambdaTrace(BaseCallback):
+    """SafeSAC's lambda after every step (the benches' and the tests' trace)."""
+
     def __init__(self):
         super().__init__()
         self.lambdas: list[float] = []

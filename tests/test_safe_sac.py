@@ -8,21 +8,12 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import KVWriter, Logger
 
+from bench.constraint_toy import LambdaTrace
 from sb3_safe import SafeSAC, SafetyPenaltyWrapper, SafetyReplayBuffer
 from sb3_safe.common.buffers import SafetyReplayBufferSamples
 from sb3_safe.common.envs import LedgeWalk, LineWalk, UnsafeBandit
 
 TINY = dict(learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
-
-
-class LambdaTrace(BaseCallback):
-    def __init__(self):
-        super().__init__()
-        self.lambdas = []
-
-    def _on_step(self) -> bool:
-        self.lambdas.append(self.model.lagrange_multiplier)
-        return True
 
 
 class MemoryWriter(KVWriter):

@@ -7,18 +7,12 @@ import numpy as np
 from gymnasium import spaces
 
 
-class LineWalk(gym.Env):
-    """A point on a line, rewarded for moving right, unsafe beyond ``x = limit``.
+class _PointOnALine(gym.Env):
+    """A point at ``x`` in [-2, 2] that starts at 0 and moves by ``speed * a`` per step; the observation is ``x`` and
+    the elapsed share of the ``horizon``-step episode."""
 
-    ``x`` starts at 0 and moves by ``speed * a`` per step (kept in [-2, 2]); the reward is the displacement,
-    the safety signal ``f_s = limit - x``. Unconstrained, the best policy runs to x = 2 and stays there
-    (``E[f_s] < 0``); under ``E[f_s] >= 0`` it must keep its average position at or below ``limit``.
-    Episodes are truncated after ``horizon`` steps.
-    """
-
-    def __init__(self, horizon: int = 20, limit: float = 1.0, speed: float = 0.2, safety: float | None = None) -> None:
-        self.speed = speed
-        self.horizon, self.limit, self.constant_safety = horizon, limit, safety
+    def __init__(self, horizon: int, speed: float) -> None:
+        self.horizon, self.speed = horizon, speed
         self.observation_space = spaces.Box(np.array([-2.0, 0.0], np.float32), np.array([2.0, 1.0], np.float32))
         self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
 
@@ -30,15 +24,32 @@ class LineWalk(gym.Env):
         self.x, self.t = 0.0, 0
         return self._obs(), {}
 
-    def step(self, action):
-        previous = self.x
+    def _move(self, action) -> None:
         self.x = float(np.clip(self.x + self.speed * float(np.clip(action[0], -1, 1)), -2.0, 2.0))
         self.t += 1
+
+
+class LineWalk(_PointOnALine):
+    """A point on a line, rewarded for moving right, unsafe beyond ``x = limit``.
+
+    ``x`` starts at 0 and moves by ``speed * a`` per step (kept in [-2, 2]); the reward is the displacement,
+    the safety signal ``f_s = limit - x``. Unconstrained, the best policy runs to x = 2 and stays there
+    (``E[f_s] < 0``); under ``E[f_s] >= 0`` it must keep its average position at or below ``limit``.
+    Episodes are truncated after ``horizon`` steps.
+    """
+
+    def __init__(self, horizon: int = 20, limit: float = 1.0, speed: float = 0.2, safety: float | None = None) -> None:
+        super().__init__(horizon, speed)
+        self.limit, self.constant_safety = limit, safety
+
+    def step(self, action):
+        previous = self.x
+        self._move(action)
         safety = self.limit - self.x if self.constant_safety is None else self.constant_safety
         return self._obs(), self.x - previous, False, self.t >= self.horizon, {"safety": safety}
 
 
-class LedgeWalk(gym.Env):
+class LedgeWalk(_PointOnALine):
     """A point on a line that earns more the further right it stands, and is unsafe beyond the ledge at ``x = limit``.
 
     ``x`` starts at 0 and moves by ``speed * a`` per step (kept in [-2, 2]); the reward is the new ``x``, the safety
@@ -58,21 +69,11 @@ class LedgeWalk(gym.Env):
             raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
         if not (0 < limit < 2 and 0 < speed <= 1):
             raise ValueError(f"need 0 < limit < 2 and 0 < speed <= 1, got limit={limit!r}, speed={speed!r}")
-        self.horizon, self.limit, self.speed = horizon, float(limit), float(speed)
-        self.observation_space = spaces.Box(np.array([-2.0, 0.0], np.float32), np.array([2.0, 1.0], np.float32))
-        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
-
-    def _obs(self) -> np.ndarray:
-        return np.array([self.x, self.t / self.horizon], dtype=np.float32)
-
-    def reset(self, *, seed=None, options=None):
-        super().reset(seed=seed)
-        self.x, self.t = 0.0, 0
-        return self._obs(), {}
+        super().__init__(horizon, float(speed))
+        self.limit = float(limit)
 
     def step(self, action):
-        self.x = float(np.clip(self.x + self.speed * float(np.clip(action[0], -1, 1)), -2.0, 2.0))
-        self.t += 1
+        self._move(action)
         return self._obs(), self.x, False, self.t >= self.horizon, {"safety": self.limit**2 - self.x**2}
 
     def path(self, hold: float) -> np.ndarray:
