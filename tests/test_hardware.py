@@ -38,6 +38,7 @@ from minitaur_env.hardware.protocol import (
     decode,
     encode,
 )
+from minitaur_env.robot import torso_tilt
 
 STAND = np.full(8, np.pi / 2)
 #: The key of the tests that need no emulator (each emulator test gets its own: the ``link_key`` fixture).
@@ -968,12 +969,17 @@ def test_a_resumed_run_on_the_robot_recovers_a_robot_that_fell_while_the_trainer
     _, info = resumed.reset()
     assert info["reset_kind"] == "resume" and info["human_effort"]["stand_ups"] == saved
     resumed.close()
-    with emu._lock:  # meanwhile the robot falls on its side (nobody commands it)
+    with emu._lock:  # meanwhile the robot falls on its back (nobody commands it)
         sim = emu.robot._client
-        on_its_side = sim.getQuaternionFromEuler([np.pi / 2, 0, 0])
-        sim.resetBasePositionAndOrientation(emu.robot.robot_id, [0.0, 0.0, 0.12], on_its_side)
-    wait_for(lambda: abs(emu.robot.read_state().roll) > np.pi / 3)
-    assert abs(emu.robot.read_state().roll) > np.pi / 3, "the robot did not end on its side"
+        on_its_back = sim.getQuaternionFromEuler([np.pi, 0, 0])
+        sim.resetBasePositionAndOrientation(emu.robot.robot_id, [0.0, 0.0, 0.12], on_its_back)
+
+    def at_rest_on_its_back() -> bool:  # not still rolling: which way a moving body settles depends on timing
+        state = emu.robot.read_state()
+        return torso_tilt(state.roll, state.pitch) > 2 * np.pi / 3 and abs(state.roll_rate) + abs(state.pitch_rate) < 0.05
+
+    wait_for(at_rest_on_its_back)
+    assert at_rest_on_its_back(), "the robot did not come to rest on its back"
     again = hardware_env(emu, episode_duration_s=1.0)
     again.unwrapped.restore_resume_state(tmp_path)
     _, info = again.reset()
