@@ -216,6 +216,9 @@ def test_logs_the_safety_keys_next_to_sacs():
         (dict(lambda_init=-1.0), "lambda_init"),
         (dict(lambda_learning_rate=0.0), "lambda_learning_rate"),
         (dict(lambda_estimate="latest"), "lambda_estimate"),
+        (dict(violation_tolerance=1.0), "violation_tolerance"),
+        (dict(violation_tolerance=-0.01), "violation_tolerance"),
+        (dict(violation_tolerance=True), "violation_tolerance"),
         (dict(safety_window=0), "safety_window"),
         (dict(safety_window=True), "safety_window"),
         (dict(lambda_estimate="critic", safety_gamma=1.0), "discount"),
@@ -301,14 +304,64 @@ def test_the_critic_estimate_is_the_safety_value_on_the_per_step_scale():
     ) == pytest.approx(-1.0)
 
 
+class RareViolations(BaseCallback):
+    """Every ``every``-th step is unsafe (``f_s = -0.1``), the others safe (``+0.2``): the mean stays positive."""
+
+    def __init__(self, every: int) -> None:
+        super().__init__()
+        self.every = every
+
+    def _on_step(self) -> bool:  # the safety of the next step
+        unsafe = (self.num_timesteps + 1) % self.every == 0
+        self.training_env.envs[0].unwrapped.constant_safety = -0.1 if unsafe else 0.2
+        return True
+
+
+@pytest.mark.parametrize("tolerance, rises", [(0.01, True), (0.1, False), (None, False)])
+def test_the_chance_constraint_binds_while_more_steps_violate_than_it_tolerates(tolerance, rises):
+    # One step in 20 violates: the mean f_s is +0.185, so the expectation constraint holds and lambda falls to 0;
+    # 5 % of the steps break P(f_s < 0) <= 0.01, whose lower 1 % quantile is -0.1 (lambda rises), and keep
+    # P(f_s < 0) <= 0.1, whose 10 % quantile is +0.2.
+    env = UnsafeBandit(safety=0.2)
+    model = SafeSAC(
+        "MlpPolicy",
+        env,
+        lambda_init=0.5,
+        lambda_learning_rate=1e-2,
+        lambda_estimate="recent",
+        violation_tolerance=tolerance,
+        safety_window=200,
+        **TINY,
+    )
+    trace = LambdaTrace()
+    model.learn(400, callback=[RareViolations(every=20), trace])
+    assert model.recent_violation_rate == pytest.approx(0.05) and model.recent_safety > 0.15
+    lambdas = np.array(trace.lambdas[TINY["learning_starts"] :])
+    if rises:  # by 0.01 x 0.1 per gradient step, from the first step on
+        assert np.all(np.diff(lambdas) > 0) and lambdas[-1] == pytest.approx(0.5 + 1e-3 * len(lambdas), rel=0.02)
+    else:
+        assert lambdas[-1] == 0.0
+
+
+def test_the_chance_constraint_reads_the_lower_quantile_of_each_estimates_samples():
+    values = th.tensor([[0.2]] * 97 + [[-0.3]] * 3)  # 3 % of the samples violate
+    replay = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_estimate="replay", violation_tolerance=0.02, **TINY)
+    assert replay._safety_estimate(values, th.zeros(100, 1)) == pytest.approx(-0.3)
+    critic = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_estimate="critic", violation_tolerance=0.05, safety_gamma=0.9, **TINY)
+    assert critic._safety_estimate(th.zeros(100, 1), values / 0.1) == pytest.approx(0.2)  # 5 % tolerated: safe
+    every_step = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_estimate="replay", violation_tolerance=0.0, **TINY)
+    assert every_step._safety_estimate(values, th.zeros(100, 1)) == pytest.approx(-0.3)  # 0: the worst sample
+
+
 def test_the_recent_window_survives_save_and_load(tmp_path):
-    model = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_estimate="recent", safety_window=64, **TINY)
+    model = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_estimate="recent", violation_tolerance=0.05, safety_window=64, **TINY)
     model.learn(150)
     model.save(tmp_path / "model")
     loaded = SafeSAC.load(tmp_path / "model", env=UnsafeBandit())
     assert loaded._recent_count == model._recent_count == 150
     np.testing.assert_array_equal(loaded._recent_safeties, model._recent_safeties)
     assert loaded.recent_safety == model.recent_safety and loaded.lambda_estimate == "recent"
+    assert loaded.violation_tolerance == 0.05
     assert loaded.lagrange_multiplier == model.lagrange_multiplier
 
 

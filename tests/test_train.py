@@ -20,7 +20,7 @@ from sb3_safe.common.callbacks import CUT_SHORT, EPISODE_COLUMNS
 from train import plots
 from train.analysis import run_one
 from train.navigate import DirectionalController, choose_gait
-from train.train import EVAL_COLUMNS, TrainConfig, TrainingRun, parse_args
+from train.train import EVAL_COLUMNS, LAMBDA_SETTINGS, SETTINGS_BEFORE_THEIR_FLAGS, TrainConfig, TrainingRun, parse_args
 
 TINY = ["--learning-starts", "50", "--net-arch", "8", "--batch-size", "16", "--no-progress-bar"]
 ROOT = Path(__file__).resolve().parents[1]
@@ -365,13 +365,40 @@ def test_the_safety_plot_joins_each_tasks_log_segments_and_skips_runs_without_la
 
 
 def test_the_runs_lambda_settings_reach_every_safe_sac_learner_and_no_baseline(tmp_path):
-    config = TrainConfig(steps=100, lambda_estimate="critic", lambda_learning_rate=0.005, net_arch=(8,), batch_size=16)
+    config = TrainConfig(
+        steps=100, lambda_estimate="critic", lambda_learning_rate=0.005, violation_tolerance=0.02, net_arch=(8,), batch_size=16
+    )
     run = TrainingRun(config, out=tmp_path)
     try:
         for learner in run.model.learners.values():
-            assert (learner.lambda_estimate, learner.lambda_learning_rate) == ("critic", 0.005)
+            assert (learner.lambda_estimate, learner.lambda_learning_rate, learner.violation_tolerance) == (
+                "critic",
+                0.005,
+                0.02,
+            )
     finally:
         run.close()
-    assert parse_args(["--lambda-estimate", "recent", "--lambda-learning-rate", "0.01"])[0].lambda_estimate == "recent"
-    with pytest.raises(ValueError, match="SafeSAC's"):
-        TrainConfig(algo="sac", lambda_estimate="critic")
+    parsed = parse_args(["--lambda-estimate", "recent", "--lambda-learning-rate", "0.01", "--violation-tolerance", "0.03"])[0]
+    assert (parsed.lambda_estimate, parsed.violation_tolerance) == ("recent", 0.03)
+    assert parse_args(["--violation-tolerance", "none"])[0].violation_tolerance is None
+    with pytest.raises(ValueError, match="violation_tolerance"):
+        TrainConfig(violation_tolerance=1.5)
+    for setting in (dict(lambda_estimate="critic"), dict(violation_tolerance=0.01)):
+        with pytest.raises(ValueError, match="SafeSAC's"):
+            TrainConfig(algo="sac", **setting)
+
+
+def test_a_saved_configuration_without_a_later_setting_resumes_with_what_its_run_ran_with(tmp_path):
+    config = TrainConfig(lambda_estimate="critic", violation_tolerance=0.02)
+    config_file = tmp_path / "config.json"
+    config.save(config_file)
+    fields = json.loads(config_file.read_text())
+    for name in LAMBDA_SETTINGS:
+        del fields[name]  # as a run of the code before these settings wrote it
+    config_file.write_text(json.dumps(fields))
+    saved = TrainingRun._saved_config(config_file)
+    assert (
+        saved.lambda_settings
+        == SETTINGS_BEFORE_THEIR_FLAGS
+        == dict(lambda_estimate="replay", lambda_learning_rate=3e-4, violation_tolerance=None)
+    )

@@ -166,7 +166,7 @@ def plot_navigation(path_table: pd.DataFrame, report: pd.DataFrame, path: Path) 
 #: SafeSAC's safety keys in a learner's ``progress.csv``, each a panel of ``safety.png``.
 SAFETY_CURVES = {
     "train/lambda": "lambda",
-    "train/lambda_estimate": "what lambda's step read (mean f_s)",
+    "train/lambda_estimate": "what lambda's step read (f_s: mean or quantile)",
     "rollout/recent_violation_rate": "share of recent steps with f_s < 0",
 }
 
@@ -198,7 +198,7 @@ def _resumed_history(segments: list[pd.DataFrame]) -> pd.DataFrame:
 
 
 def plot_safety(logs: dict[str, pd.DataFrame], path: Path) -> Path | None:
-    """SafeSAC's lambda, the estimate of the current policy's mean f_s that its steps read, and the share of recent
+    """SafeSAC's lambda, the estimate of the current policy's safety that its steps read, and the share of recent
     steps that violated the safety constraint, per task against the task's own control steps (``None``: no such
     keys, e.g. a stock baseline's run)."""
     present = [key for key in SAFETY_CURVES if any(key in frame for frame in logs.values())]
@@ -212,7 +212,7 @@ def plot_safety(logs: dict[str, pd.DataFrame], path: Path) -> Path | None:
                 style = dict(marker="o", markersize=3) if len(rows) < 20 else {}  # a short run: points, not a blank
                 ax.plot(rows["time/total_timesteps"], rows[key], color=TASK_COLOURS.get(task), label=task, **style)
         if key == "train/lambda_estimate":
-            ax.axhline(0.0, color="grey", linewidth=0.8)  # the constraint: E[f_s] >= 0
+            ax.axhline(0.0, color="grey", linewidth=0.8)  # the constraint: the estimate >= 0
         ax.set_xlabel("the task's control steps")
         ax.set_title(SAFETY_CURVES[key], fontsize=10)
         ax.legend(fontsize=8)

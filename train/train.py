@@ -66,6 +66,11 @@ ALGOS: dict[str, type[BaseAlgorithm]] = {"safe_sac": SafeSAC, "sac": SAC, "td3":
 OFF_POLICY = ("safe_sac", "sac", "td3")
 #: SafeSAC's own defaults, which the run's SafeSAC settings start from (one place for each).
 SAFE_SAC_DEFAULTS = {name: parameter.default for name, parameter in inspect.signature(SafeSAC.__init__).parameters.items()}
+#: SafeSAC's settings that a run chooses (the CLI's ``--lambda-estimate`` and the others).
+LAMBDA_SETTINGS = ("lambda_estimate", "lambda_learning_rate", "violation_tolerance")
+#: What a run ran with for the settings that ``config.json`` gained later: a saved configuration without one
+#: resumes with this, whatever today's default is.
+SETTINGS_BEFORE_THEIR_FLAGS = {"lambda_estimate": "replay", "lambda_learning_rate": 3e-4, "violation_tolerance": None}
 EVAL_COLUMNS = ["timestep", "task", "task_timesteps", "steps", "fell", "speed_m_s", "yaw_rate_rad_s", "drift_m"]
 #: The checkpoint folders of a run: the latest, one being written, the one before.
 LATEST, NEW, PREVIOUS = "checkpoint", "checkpoint.new", "checkpoint.prev"
@@ -102,6 +107,7 @@ class TrainConfig:
     safety_weight: float = 0.0
     lambda_estimate: str = SAFE_SAC_DEFAULTS["lambda_estimate"]
     lambda_learning_rate: float = SAFE_SAC_DEFAULTS["lambda_learning_rate"]
+    violation_tolerance: float | None = SAFE_SAC_DEFAULTS["violation_tolerance"]
     tasks: int = 2
     terrain: str = "flat"
     workspace: str = "large"
@@ -143,9 +149,10 @@ class TrainConfig:
             raise ValueError(f"lambda_estimate must be one of {LAMBDA_ESTIMATES}, got {self.lambda_estimate!r}")
         if not (np.isfinite(self.lambda_learning_rate) and self.lambda_learning_rate > 0):
             raise ValueError(f"lambda_learning_rate must be positive, got {self.lambda_learning_rate!r}")
-        lambda_settings = dict(lambda_estimate=self.lambda_estimate, lambda_learning_rate=self.lambda_learning_rate)
-        if self.algo != "safe_sac" and any(value != SAFE_SAC_DEFAULTS[name] for name, value in lambda_settings.items()):
-            raise ValueError(f"lambda_estimate and lambda_learning_rate are SafeSAC's, not {self.algo!r}'s")
+        if self.violation_tolerance is not None and not 0 <= self.violation_tolerance < 1:
+            raise ValueError(f"violation_tolerance must be None or a share in [0, 1), got {self.violation_tolerance!r}")
+        if self.algo != "safe_sac" and any(value != SAFE_SAC_DEFAULTS[name] for name, value in self.lambda_settings.items()):
+            raise ValueError(f"{', '.join(LAMBDA_SETTINGS)} are SafeSAC's, not {self.algo!r}'s")
         if self.terrain not in TERRAINS:
             raise ValueError(f"unknown terrain {self.terrain!r}; choose one of {sorted(TERRAINS)}")
         if self.workspace not in WORKSPACE_PRESETS:
@@ -175,6 +182,11 @@ class TrainConfig:
     @property
     def task_names(self) -> tuple[str, ...]:
         return ("forward",) if self.tasks == 1 else task_set(self.tasks)
+
+    @property
+    def lambda_settings(self) -> dict[str, Any]:
+        """SafeSAC's :data:`LAMBDA_SETTINGS` of this run."""
+        return {name: getattr(self, name) for name in LAMBDA_SETTINGS}
 
     @property
     def run_name(self) -> str:
@@ -227,6 +239,11 @@ def _address(text: str, name: str) -> tuple[str, int]:
     return host, int(port)
 
 
+def _tolerance(text: str) -> float | None:
+    """``--violation-tolerance``: a share, or ``none`` for the expectation constraint."""
+    return None if text.lower() == "none" else float(text)
+
+
 def make_env(config: TrainConfig, **overrides: Any) -> gym.Env:
     """The training env: ``MinitaurReal-v0`` with the run's knobs, and the fixed safety penalty for the baselines."""
     env = gym.make("MinitaurReal-v0", **{**config.env_kwargs(), **overrides})
@@ -251,7 +268,7 @@ def make_model(config: TrainConfig, env: gym.Env, log_dir: Path) -> MultiTaskSaf
         return model
     kwargs.update(learning_starts=config.learning_starts, batch_size=config.batch_size, buffer_size=buffer_size(config))
     if config.algo == "safe_sac":
-        kwargs.update(lambda_estimate=config.lambda_estimate, lambda_learning_rate=config.lambda_learning_rate)
+        kwargs.update(config.lambda_settings)
     return MultiTaskSafeSAC(
         "MlpPolicy",
         env,
@@ -617,7 +634,8 @@ class TrainingRun:
             fields = json.loads(config_file.read_text())
             if not isinstance(fields, dict):
                 raise TypeError(f"not a JSON object: {type(fields).__name__}")
-            return TrainConfig(**fields)
+            # A setting the run's code did not have yet: the value that code ran with, not today's default.
+            return TrainConfig(**{**SETTINGS_BEFORE_THEIR_FLAGS, **fields})
         except LinkKeyError as error:  # the file is whole: the hardware run's key is missing on this machine
             raise CheckpointError(f"cannot resume {config_file.parent}: {_one_line(error)}") from None
         except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError) as error:
@@ -856,6 +874,12 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
         help="what SafeSAC's lambda reads as the current policy's safety (README)",
     )
     add("--lambda-learning-rate", type=float, default=defaults.lambda_learning_rate, help="SafeSAC's step of lambda")
+    add(
+        "--violation-tolerance",
+        type=_tolerance,
+        default=defaults.violation_tolerance,
+        help="SafeSAC's chance constraint P(f_s < 0) <= this share; 'none': the expectation E[f_s] >= 0 (README)",
+    )
     add("--gradient-steps", type=int, default=defaults.gradient_steps, help="per control step")
     add("--learning-starts", type=int, default=defaults.learning_starts, help="random steps per learner first")
     add("--batch-size", type=int, default=defaults.batch_size)

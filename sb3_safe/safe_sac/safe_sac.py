@@ -53,6 +53,15 @@ class SafeSAC(SAC):
       it stays positive after a safe start while the current policy turns unsafe, and lambda then falls exactly
       when it should rise (``bench.constraint_ledge`` shows it).
 
+    Which constraint is ``violation_tolerance``. ``None`` is the paper's expectation, ``E[f_s] >= 0``: each estimate
+    above is a mean. A walking robot meets it with a wide margin while it still tilts past the limits now and then
+    (on the Minitaur the mean ``f_s`` of walking is about +0.17 while 1-6 % of its steps violate), so lambda falls
+    to 0 and stays there through those violations and the falls that come with them. A number ``delta`` in
+    ``[0, 1)`` is the chance constraint ``P(f_s < 0) <= delta`` (the paper's constraint holds at every step, "for all
+    t"; ``delta = 0`` asks that every step be safe): the estimate is the ``delta``-quantile of the same samples (the
+    window's ``f_s``, the batch's critic values or ``f_s``), which is negative exactly while a share ``delta`` or more
+    of them violate, and keeps ``f_s``'s units, so ``lambda_learning_rate`` means the same.
+
     Paper: https://arxiv.org/abs/2002.08550
 
     :param policy: the policy model (``"MlpPolicy"``, ``"CnnPolicy"``, ``"MultiInputPolicy"``)
@@ -67,6 +76,8 @@ class SafeSAC(SAC):
         3e-4, kept until a new default is measured on the Minitaur, it takes 67k gradient steps
     :param lambda_estimate: what lambda's step reads as the current policy's safety: ``"recent"``, ``"critic"`` or
         ``"replay"`` (above)
+    :param violation_tolerance: ``None`` for the expectation constraint ``E[f_s] >= 0``, else the share ``delta`` of
+        violating samples the chance constraint ``P(f_s < 0) <= delta`` tolerates (above)
     :param safety_window: the transitions of ``"recent"`` (and of the logged recent safety and violation rate)
     :param safety_gamma: discount of the safety critic (``None``: SAC's ``gamma``)
     :param kwargs: every other argument of SB3's :class:`~stable_baselines3.SAC` (``learning_rate``,
@@ -90,6 +101,7 @@ class SafeSAC(SAC):
         learn_lambda: bool = True,
         lambda_learning_rate: float = 3e-4,
         lambda_estimate: str = "replay",
+        violation_tolerance: float | None = None,
         safety_window: int = 1000,
         safety_gamma: float | None = None,
         _init_setup_model: bool = True,
@@ -101,6 +113,12 @@ class SafeSAC(SAC):
             raise ValueError(f"lambda_learning_rate must be positive, got {lambda_learning_rate!r}")
         if lambda_estimate not in LAMBDA_ESTIMATES:
             raise ValueError(f"lambda_estimate must be one of {LAMBDA_ESTIMATES}, got {lambda_estimate!r}")
+        if violation_tolerance is not None and not (
+            isinstance(violation_tolerance, (int, float, np.number))
+            and not isinstance(violation_tolerance, bool)
+            and 0 <= violation_tolerance < 1
+        ):
+            raise ValueError(f"violation_tolerance must be None or a share in [0, 1), got {violation_tolerance!r}")
         if isinstance(safety_window, bool) or not isinstance(safety_window, (int, np.integer)) or safety_window < 1:
             raise ValueError(f"safety_window must be a positive integer, got {safety_window!r}")
         if safety_gamma is not None and not 0 <= safety_gamma <= 1:
@@ -117,6 +135,7 @@ class SafeSAC(SAC):
         self.learn_lambda = bool(learn_lambda)
         self.lambda_learning_rate = float(lambda_learning_rate)
         self.lambda_estimate = lambda_estimate
+        self.violation_tolerance = None if violation_tolerance is None else float(violation_tolerance)
         self.safety_window = int(safety_window)
         self.safety_gamma = safety_gamma
         if lambda_estimate == "critic" and (self.gamma if safety_gamma is None else safety_gamma) >= 1:
@@ -237,13 +256,22 @@ class SafeSAC(SAC):
             self.logger.record("train/lambda_estimate", np.mean(estimates))
 
     def _safety_estimate(self, batch_safeties: th.Tensor, safety_pi: th.Tensor) -> float | None:
-        """The current policy's mean ``f_s`` as ``lambda_estimate`` reads it (``None``: no recent step yet)."""
+        """The current policy's safety as ``lambda_estimate`` and ``violation_tolerance`` read it: the samples' mean
+        or their ``violation_tolerance``-quantile (``None``: no recent step yet)."""
         if self.lambda_estimate == "recent":
-            return self.recent_safety
-        if self.lambda_estimate == "critic":
+            if self._recent_count == 0:
+                return None
+            samples = self._recent_window()
+        elif self.lambda_estimate == "critic":
             safety_gamma = self.gamma if self.safety_gamma is None else self.safety_gamma
-            return float((1.0 - safety_gamma) * safety_pi.detach().mean())
-        return float(batch_safeties.mean())
+            samples = ((1.0 - safety_gamma) * safety_pi.detach()).cpu().numpy()
+        else:
+            samples = batch_safeties.cpu().numpy()
+        if self.violation_tolerance is None:
+            return float(np.mean(samples))
+        # The lower delta-quantile: below 0 exactly while a share delta or more of the samples is (numpy's "lower"
+        # method takes a sample, not a value interpolated towards a safe neighbour).
+        return float(np.quantile(samples, self.violation_tolerance, method="lower"))
 
     @property
     def recent_safety(self) -> float | None:
