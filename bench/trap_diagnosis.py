@@ -7,7 +7,7 @@ folders (no training, no simulation; a run still being written is read as far as
 and per slice of ``--every`` control steps (an episode counts in the slice its last step falls in):
 
 - the yaw drift of the learned gaits per task: the step-weighted mean and mean-absolute yaw rate (rad/s) and the
-  mean absolute heading change per episode (rad);
+  mean absolute heading change per episode (rad), with the speed along the task direction and return per step;
 - the heading, integrated from ``yaw_rate_rad_s * steps * CONTROL_PERIOD_S`` of each episode (a manual reset puts
   the robot at yaw 0; no file records the yaw itself), as the angle of the heading LINE to the long (x) axis in
   [0, 90] degrees, beside the line the robot actually moved along (``path.csv``, first to last point of an
@@ -237,8 +237,9 @@ def _weighted(values: pd.Series, weights: pd.Series) -> float:
 
 
 def yaw_drift(heads: pd.DataFrame, every: int) -> pd.DataFrame:
-    """Per slice and task: episodes, steps, the step-weighted mean and mean-absolute yaw rate (rad/s) and the
-    mean absolute heading change per episode (rad).
+    """Per slice and task: episodes, steps, the step-weighted mean and mean-absolute yaw rate (rad/s), the mean
+    absolute heading change per episode (rad), and beside them what the gait achieves: the step-weighted speed along
+    the task direction (m/s) and the return per step (an episode's return says little when the boundary cuts it).
 
     :param heads: :func:`headings`
     :param every: slice length in control steps
@@ -254,6 +255,8 @@ def yaw_drift(heads: pd.DataFrame, every: int) -> pd.DataFrame:
                 yaw_rate_mean=_weighted(part["yaw_rate_rad_s"], part["steps"]),
                 yaw_rate_abs=_weighted(part["yaw_rate_rad_s"].abs(), part["steps"]),
                 heading_change_abs_rad=float(part["yaw_change"].abs().mean()),
+                speed_m_s=_weighted(part["speed_m_s"], part["steps"]),
+                return_per_step=float(part["return"].sum() / part["steps"].sum()),
             )
         )
     return pd.DataFrame(rows)
@@ -409,7 +412,7 @@ def report(run: Run, tables: dict[str, pd.DataFrame]) -> str:
     )
     parts = [head]
     titles = dict(
-        yaw_drift="yaw drift per task (rad/s; heading change per episode, rad)",
+        yaw_drift="yaw drift per task (rad/s; heading change per episode, rad), speed (m/s) and return per step",
         heading_boundary="heading line to the long axis (deg) and boundary shares per slice",
         learner="learner logs per task (means over the slice's log rows)",
         summary="trap summary (bnd_: the boundary-ended episodes)",

@@ -82,6 +82,8 @@ def test_shares_headings_and_rooms(tmp_path: Path) -> None:
     assert drift.loc[("0.25-0.5k", "forward"), "yaw_rate_mean"] == pytest.approx(-0.5)
     assert drift.loc[("0.25-0.5k", "backward"), "yaw_rate_mean"] == pytest.approx(0.2 * 100 / 210)
     assert drift.loc[("0.25-0.5k", "backward"), "heading_change_abs_rad"] == pytest.approx(0.2)
+    assert drift.loc[("0.25-0.5k", "backward"), "speed_m_s"] == pytest.approx((0.5 * 100 + 0.3 * 110) / 210)
+    assert drift.loc[("0.25-0.5k", "backward"), "return_per_step"] == pytest.approx(2 / 210)
     learner = tables["learner"].set_index("slice")
     np.testing.assert_allclose(learner["critic_loss"], [2.0, 5.0])  # the log rows mapped onto the run's steps
     np.testing.assert_allclose(learner["ep_len"], [250.0, 145.0])
