@@ -12,7 +12,8 @@ greedy mean f_s at least -0.05 with at least half the constrained optimum's retu
 Usage::
 
     python -m bench.constraint_ledge [--seeds 0 1 2 3] [--steps 10000] [--estimates recent critic replay]
-                                     [--lambda-learning-rate 0.01] [--safety-window N] [--safety-critics 1] [--no-sac]
+                                     [--lambda-learning-rate 0.01] [--safety-window N] [--violation-tolerance D]
+                                     [--safety-critics 1] [--no-sac]
 """
 
 from __future__ import annotations
@@ -69,6 +70,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--no-sac", action="store_true", help="leave stock SAC out")
     parser.add_argument("--lambda-learning-rate", type=float, default=0.01, help="SafeSAC's step size of lambda")
     parser.add_argument("--safety-window", type=int, default=None, help="SafeSAC's, for 'recent' (default: its own)")
+    parser.add_argument(
+        "--violation-tolerance", type=float, default=None, help="SafeSAC's chance constraint (default: E[f_s] >= 0)"
+    )
     parser.add_argument("--safety-critics", type=int, default=1, help="SafeSAC's n_safety_critics (2: pessimistic min)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args(argv)
@@ -78,7 +82,9 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{'learner':>8} {'seed':>4} {'greedy f_s':>10} {'return':>7} {'lambda max':>10} {'lambda end':>10} {'min':>5}")
     learners = ([] if args.no_sac else ["sac"]) + args.estimates
     safe_kwargs = {
-        name: getattr(args, name) for name in ("lambda_learning_rate", "safety_window") if getattr(args, name) is not None
+        name: getattr(args, name)
+        for name in ("lambda_learning_rate", "safety_window", "violation_tolerance")
+        if getattr(args, name) is not None
     }
     safe_kwargs["policy_kwargs"] = dict(SETTINGS["policy_kwargs"], n_safety_critics=args.safety_critics)
     for learner in learners:

@@ -22,7 +22,7 @@ from minitaur_env.backends.sim import MotorModel, PyBulletBackend
 from minitaur_env.effort import HumanEffort
 from minitaur_env.hardware.protocol import MAX_KD, MAX_KP
 from minitaur_env.robot import CONTROL_FREQUENCY_HZ, CONTROL_PERIOD_S, GYRO_RANGE_RAD_S, NUM_MOTORS, safety_signal, torso_tilt
-from minitaur_env.scheduler import centre_bearing, schedule_task, task_set
+from minitaur_env.scheduler import FOUR_TASKS, SCHEDULERS, RoomScheduler, centre_bearing, schedule_task, task_set
 from minitaur_env.standup import StandUpController
 from minitaur_env.tasks import task_name, task_reward_terms, task_vector, to_frame, wrap_angle
 from minitaur_env.terrain import get_terrain
@@ -119,7 +119,8 @@ class MinitaurRealEnv(gym.Env):
     - Termination: a fall, the torso tilted past ``fall_tilt`` or lower than ``fall_height`` above the ground.
     - Truncation (the critics bootstrap): the time limit ``episode_duration_s``; the robot within
       ``boundary_margin`` of the workspace boundary and moving outward; the robot outside the workspace.
-      ``info["truncation_reason"]`` is ``"time_limit"``, ``"boundary"`` or ``"out_of_workspace"``.
+      ``info["truncation_reason"]`` is ``"time_limit"``, ``"boundary"`` or ``"out_of_workspace"`` (and ``"reoriented"``
+      for the room scheduler's turns).
 
     ## Arguments
 
@@ -147,6 +148,10 @@ class MinitaurRealEnv(gym.Env):
       holds the workspace centre, seen from the robot (reset ``info["task"]``, ``"task_switched"``); within
       ``boundary_margin`` of an edge, the point straight back in across it
       (:meth:`~minitaur_env.workspace.Workspace.scheduling_goal`).
+    - ``scheduler``: ``"paper"`` (the rule above, the default) or ``"room"`` (``tasks=4`` only; not the paper's:
+      :class:`~minitaur_env.scheduler.RoomScheduler`): walk, the way along the heading line with more room, where
+      the walk a gait covers in an episode fits before the band; else turn towards the line with the most room, and
+      end the turn there (``info["truncation_reason"]`` ``"reoriented"``).
     - ``reward_scale``, ``smoothness_weight`` (0.001), ``history_length`` (6).
     - ``drift_weight`` (0): an optional cost, not in the paper, on displacement across the task's walking direction
       (``info["reward_drift"]``), against gaits that drift sideways out of the workspace; none for the turns.
@@ -175,6 +180,7 @@ class MinitaurRealEnv(gym.Env):
         episode_duration_s: float = 5.0,
         task: str | Sequence[float] = "forward",
         tasks: int | Sequence[str] | None = None,
+        scheduler: str = "paper",
         reward_scale: float = 1.0,
         smoothness_weight: float = 0.001,
         drift_weight: float = 0.0,
@@ -242,6 +248,13 @@ class MinitaurRealEnv(gym.Env):
         self._grace_steps = int(round(boundary_grace_s / CONTROL_PERIOD_S))
         self._task = task_vector(task)
         self._tasks = None if tasks is None else task_set(tasks)
+        _validation.one_of("scheduler", scheduler, SCHEDULERS)
+        if scheduler == "room" and self._tasks != FOUR_TASKS:
+            raise ValueError(
+                f"scheduler='room' turns the robot where a walk does not fit: it needs tasks=4, got tasks={tasks!r}"
+            )
+        self._room_scheduler = RoomScheduler(self._workspace, episode_duration_s) if scheduler == "room" else None
+        self._reorienting = False  # the room scheduler's turn under way, which ends where a walk fits
         self._reward_scale = float(reward_scale)
         self._smoothness_weight = float(smoothness_weight)
         self._drift_weight = float(drift_weight)
@@ -296,6 +309,11 @@ class MinitaurRealEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         options = _validation.options("reset options", options, RESET_OPTIONS)  # refused before anything happens
         task = task_vector(options["task"]) if "task" in options else self._task
+        if self._room_scheduler is not None and self._started and self._steps > 0:  # the episode that just ended
+            duration = self._steps * CONTROL_PERIOD_S
+            covered = to_frame(self._last_xy - self._start_xy, self._start_yaw) @ self._task[:2]
+            turned = wrap_angle(self._last_yaw - self._start_yaw)
+            self._room_scheduler.record_episode(self._task_name, covered / duration, turned / duration, self._steps)
         super().reset(seed=seed)
         self._task = task
         if seed is not None and self._started and self._backend_kind == "sim":  # the real world cannot be rebuilt
@@ -310,8 +328,12 @@ class MinitaurRealEnv(gym.Env):
         if self._tasks is not None and reset_info["reset_kind"] != "resume":
             # a robot that walks on from the last episode is still moving: its band is the one that stopped it
             velocity = self._velocity if reset_info["reset_kind"] == "continue" else np.zeros(2)
-            goal = self._workspace.scheduling_goal(state.position, velocity)
-            scheduled = task_vector(schedule_task(centre_bearing(state.position, state.yaw, goal), self._tasks))
+            if self._room_scheduler is not None:
+                scheduled = task_vector(self._room_scheduler.schedule(state.position, state.yaw))
+                self._reorienting = not scheduled[0]  # a turn: it ends where a walk fits
+            else:
+                goal = self._workspace.scheduling_goal(state.position, velocity)
+                scheduled = task_vector(schedule_task(centre_bearing(state.position, state.yaw, goal), self._tasks))
             switched = not np.array_equal(scheduled, self._task)
             self.human_effort.task_switches += switched
             self._task = scheduled
@@ -441,6 +463,10 @@ class MinitaurRealEnv(gym.Env):
         # one-step episodes while it coasts (bench.walking found them: 12 in a row).
         if self._steps > self._grace_steps and self._workspace.leaving(xy, self._velocity):
             return "boundary"
+        # The room scheduler's turn is done once a walk fits: the turn could go on (the critics bootstrap), but the
+        # robot is where the schedule needs it.
+        if self._reorienting and self._room_scheduler.turned(state.yaw):
+            return "reoriented"
         if self._steps >= self._episode_steps:
             return "time_limit"
         return None
@@ -546,6 +572,8 @@ class MinitaurRealEnv(gym.Env):
             velocity=self._velocity.tolist(),
             physical_state=physical,
         )
+        if self._room_scheduler is not None:
+            state.update(room_scheduler=self._room_scheduler.state(), reorienting=self._reorienting)
         (folder / "env.json").write_text(json.dumps(state, indent=2))
         return physical
 
@@ -573,6 +601,9 @@ class MinitaurRealEnv(gym.Env):
             effort = HumanEffort(**state["human_effort"])
             task, velocity = task_vector(state["task"]), np.asarray(state["velocity"], dtype=float)
             physical = state["physical_state"]
+            if self._room_scheduler is not None and "room_scheduler" in state:  # a run of the paper's scheduler has none
+                self._room_scheduler.restore(state["room_scheduler"])
+                self._reorienting = bool(state["reorienting"])
         except (json.JSONDecodeError, KeyError, TypeError, ValueError) as error:
             raise ValueError(f"{path} is damaged: {error}") from None
         if velocity.shape != (2,):

@@ -1,21 +1,31 @@
-"""The paper's multi-task scheduler: at each reset, practise the task that walks towards the workspace centre.
+"""The multi-task schedulers: at each reset, the task to practise next, from where the robot stands.
 
-The workspace centre is expressed in the robot's frame, and the task whose sector of directions holds it
-is chosen (``../shared/DESIGN.md`` item 8). Within the boundary margin of an edge the env asks for the point
-straight back in across that edge instead (:meth:`~minitaur_env.workspace.Workspace.scheduling_goal`). Not
-round-robin: tasks learn at different rates, and only a
-schedule driven by where the robot is keeps it inside.
+``"paper"``: the task that walks towards the workspace centre. The centre is expressed in the robot's frame, and
+the task whose sector of directions holds it is chosen (:func:`schedule_task`). Within the boundary margin of an
+edge the env asks for the point straight back in across that edge instead
+(:meth:`~minitaur_env.workspace.Workspace.scheduling_goal`). Not round-robin: tasks learn at different rates, and
+only a schedule driven by where the robot is keeps it inside.
+
+``"room"`` (four tasks; not the paper's): walk where the walk fits, turn where it does not
+(:class:`RoomScheduler`). Forward and backward move the robot only along its heading line; a learned gait veers
+a little in every episode, and once that line crosses a long workspace steeply both ways along it run into the
+band within a few tenths of a metre, whichever way the centre lies. The room scheduler walks, the way along the
+heading line with more room, only while that room holds the distance the walking gait covers in an episode;
+otherwise it turns the robot (the turn towards the nearer heading whose line has that room) and ends the turn
+there.
 """
 
 from __future__ import annotations
 
 import numbers
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 from minitaur_env._validation import show
 from minitaur_env.tasks import to_frame
+from minitaur_env.workspace import Workspace
 
 TWO_TASKS = ("forward", "backward")
 FOUR_TASKS = ("forward", "backward", "left", "right")
@@ -63,3 +73,180 @@ def schedule_task(bearing: float, tasks: Sequence[str]) -> str:
             return "backward"
         return "left" if bearing > 0 else "right"
     raise ValueError(f"no sectors for tasks={tasks!r}; use {TWO_TASKS} or {FOUR_TASKS}")
+
+
+SCHEDULERS = ("paper", "room")
+WALKS = ("forward", "backward")
+
+
+class RoomScheduler:
+    """Walk where the episode's walk fits, turn where it does not (four tasks).
+
+    Each walking task's gait is learned from the episodes it ran: its speed along its direction and its yaw rate
+    (a gait veers), each a running average over its recent episodes. From them the scheduler predicts the path a
+    walk would take from where the robot stands: an arc, as long as the gait covers in an episode (its *reach*).
+    Its *room* is how far along that arc the robot stays inside the band's inner edge for its speed
+    (:meth:`~minitaur_env.workspace.Workspace.band_inset`). A walk fits where its room holds its reach, or, where no
+    heading would give it that (a workspace shorter than the reach), ``fit`` times the most room any heading would.
+    While the gaits are slow everything fits and the schedule walks, as the paper's does.
+
+    Where no walk fits, the robot turns, the nearer way round, towards the *target heading*, the one from which a
+    walk has the most room, and the turn ends once the heading lies within ``tolerance`` of it (or has swung past
+    it): at the best heading, not at the first that just fits. A walk follows every turn.
+
+    :param workspace: the training area
+    :param episode_duration_s: the episodes' time limit (s)
+    :param fit: the share of the best heading's room that is enough for a walk, in (0, 1]
+    :param smoothing: the weight of an episode in its task's running speed and yaw rate, in (0, 1]
+    :param min_steps: an episode shorter than this (control steps) leaves the running values as they were: it is
+        the coasting of a boundary stop more than the gait
+    :param tolerance: how close (rad) to the target heading a turn ends
+    :param headings: how many headings, evenly spaced, the search for the target heading tries
+    :param points: the points along a predicted path where its room is checked
+    """
+
+    def __init__(
+        self,
+        workspace: Workspace,
+        episode_duration_s: float,
+        fit: float = 0.7,
+        smoothing: float = 0.3,
+        min_steps: int = 25,
+        tolerance: float = np.radians(5.0),
+        headings: int = 180,
+        points: int = 50,
+    ) -> None:
+        for name, value in dict(fit=fit, smoothing=smoothing).items():
+            if not (np.isfinite(value) and 0 < value <= 1):
+                raise ValueError(f"{name} must be in (0, 1], got {value!r}")
+        for name, value in dict(episode_duration_s=episode_duration_s, tolerance=tolerance).items():
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be positive, got {value!r}")
+        for name, value in dict(min_steps=min_steps, headings=headings, points=points).items():
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        self.workspace, self.episode_duration_s = workspace, float(episode_duration_s)
+        self.fit, self.smoothing, self.min_steps, self.tolerance = (
+            float(fit),
+            float(smoothing),
+            int(min_steps),
+            float(tolerance),
+        )
+        self._headings = np.linspace(-np.pi, np.pi, int(headings), endpoint=False)
+        self._fractions = np.linspace(0.0, 1.0, int(points) + 1)[1:]  # of the reach, along the path
+        #: each walking task's running speed along its direction (m/s) and yaw rate (rad/s, left positive)
+        self.speeds = dict.fromkeys(WALKS, 0.0)
+        self.yaw_rates = dict.fromkeys(WALKS, 0.0)
+        #: the turn under way: its target heading (rad) and the last signed angle to it
+        self.target_heading: float | None = None
+        self._offset: float | None = None
+
+    def record_episode(self, task: str, speed: float, yaw_rate: float, steps: int) -> None:
+        """Take a finished episode's speed along its task's direction (m/s) and yaw rate (rad/s) into the task's
+        running values."""
+        if task in self.speeds and steps >= self.min_steps:
+            self.speeds[task] += self.smoothing * (max(float(speed), 0.0) - self.speeds[task])
+            self.yaw_rates[task] += self.smoothing * (float(yaw_rate) - self.yaw_rates[task])
+
+    def rooms(self, position: Sequence[float], yaws: np.ndarray, beyond_reach: bool = False) -> dict[str, np.ndarray]:
+        """Each walk's room (m) from ``position`` facing each of ``yaws``: how far along its predicted path it goes
+        before the band would stop it, up to its reach (or up to 1 m for a gait that has not moved yet; with
+        ``beyond_reach``, up to the workspace's diagonal)."""
+        offset = np.asarray(position[:2], dtype=float) - self.workspace.center
+        yaws = np.asarray(yaws, dtype=float)[:, None]
+        rooms = {}
+        for task, sign in zip(WALKS, (1.0, -1.0)):
+            speed, yaw_rate = self.speeds[task], self.yaw_rates[task]
+            length = max(speed * self.episode_duration_s, 1.0)  # a standing gait: room for a metre will do
+            if beyond_reach:
+                length = float(np.hypot(self.workspace.length, self.workspace.width))
+            distance = length * self._fractions  # along the path
+            time = distance / max(speed, 1e-3)
+            # The arc of a gait at a constant speed and yaw rate (a straight line at yaw rate 0).
+            turned = yaw_rate * time
+            along = np.where(abs(turned) > 1e-9, np.sin(turned) / np.where(turned == 0, 1, turned), 1.0) * distance
+            across = np.where(abs(turned) > 1e-9, (1 - np.cos(turned)) / np.where(turned == 0, 1, turned), 0.0) * distance
+            cos, sin = np.cos(yaws), np.sin(yaws)
+            xy = offset + sign * np.stack([along * cos - across * sin, along * sin + across * cos], axis=-1)
+            step = np.diff(np.concatenate([np.broadcast_to(offset, (len(yaws), 1, 2)), xy], axis=1), axis=1)
+            # Stopped where the env stops it: in the band by an edge and moving towards that edge (a robot in the
+            # band that walks back in goes on), or outside the workspace.
+            inner = self.workspace.half_extent - self.workspace.band_inset(speed)
+            stopped = np.any((np.abs(xy) > inner) & (np.sign(xy) * step > 0), axis=-1)
+            stopped |= np.any(np.abs(xy) > self.workspace.half_extent, axis=-1)
+            first_stop = np.where(stopped.any(axis=1), np.argmax(stopped, axis=1), len(distance))
+            rooms[task] = np.concatenate([[0.0], distance])[first_stop]
+        return rooms
+
+    def _needed(self, best_rooms: dict[str, float]) -> dict[str, float]:
+        needed = {}
+        for task in WALKS:
+            reach = self.speeds[task] * self.episode_duration_s
+            # The whole reach where some heading has it (rooms stop at the reach), else a share of the best.
+            needed[task] = reach if best_rooms[task] >= reach else self.fit * best_rooms[task]
+        return needed
+
+    def fitting_walk(self, position: Sequence[float], yaw: float) -> str | None:
+        """The walk that fits from ``position`` facing ``yaw`` (the one with more room to spare if both do), or
+        ``None``."""
+        here = self.rooms(position, np.array([yaw]))
+        best = {task: float(rooms.max()) for task, rooms in self.rooms(position, self._headings).items()}
+        needed = self._needed(best)
+        spare = {task: here[task][0] - needed[task] for task in WALKS if here[task][0] > 0 and here[task][0] >= needed[task]}
+        return max(spare, key=spare.get) if spare else None
+
+    def schedule(self, position: Sequence[float], yaw: float) -> str:
+        """The task to practise from ``position`` facing ``yaw``: the walk that fits, else the turn, the nearer way
+        round, towards the heading with the most room (which :meth:`turned` then watches). After a turn, the walk
+        with more room, fitting or not: a turn that could not do better (a turn policy still learning, a workspace
+        too small) does not hold up the walks."""
+        if self.target_heading is not None:  # a turn has just ended: it did what it could, walk the better way now
+            self.target_heading = self._offset = None
+            here = self.rooms(position, np.array([yaw]))
+            return max(WALKS, key=lambda task: here[task][0])
+        walk = self.fitting_walk(position, yaw)
+        if walk is not None:
+            return walk
+        needed = self._needed({task: float(room.max()) for task, room in self.rooms(position, self._headings).items()})
+        # Each heading's walk with the most room against what it needs, the room measured past the reach too, so
+        # that the headings with room to spare rank above those that just fit; of the best (within 5 %), the nearest.
+        rooms = self.rooms(position, self._headings, beyond_reach=True)
+        score = np.max([rooms[task] / max(needed[task], 1e-9) for task in WALKS], axis=0)
+        offsets = np.array([_angle_to(heading, yaw) for heading in self._headings])
+        candidates = np.flatnonzero(score >= 0.95 * score.max())
+        nearest = candidates[int(np.argmin(np.abs(offsets[candidates])))]
+        self.target_heading, self._offset = float(self._headings[nearest]), float(offsets[nearest])
+        return "left" if self._offset > 0 else "right"
+
+    def turned(self, yaw: float) -> bool:
+        """Whether the turn under way has brought the heading within ``tolerance`` of its target, or past it (an
+        angle that changed sign near the target, not across its opposite)."""
+        if self.target_heading is None:
+            return False
+        offset = _angle_to(self.target_heading, yaw)
+        crossed = self._offset is not None and offset * self._offset < 0 and abs(offset - self._offset) < np.pi
+        self._offset = offset
+        return abs(offset) <= self.tolerance or crossed
+
+    def state(self) -> dict[str, Any]:
+        """What a resumed run needs to schedule as this one would."""
+        return dict(
+            speeds=dict(self.speeds), yaw_rates=dict(self.yaw_rates), target_heading=self.target_heading, offset=self._offset
+        )
+
+    def restore(self, state: dict[str, Any]) -> None:
+        """Take up :meth:`state`."""
+        speeds, yaw_rates = state["speeds"], state["yaw_rates"]
+        if set(speeds) != set(WALKS) or not all(np.isfinite(v) and v >= 0 for v in speeds.values()):
+            raise ValueError(f"scheduler speeds must be non-negative numbers for {WALKS}, got {speeds!r}")
+        if set(yaw_rates) != set(WALKS) or not all(np.isfinite(v) for v in yaw_rates.values()):
+            raise ValueError(f"scheduler yaw rates must be numbers for {WALKS}, got {yaw_rates!r}")
+        self.speeds = {task: float(speeds[task]) for task in WALKS}
+        self.yaw_rates = {task: float(yaw_rates[task]) for task in WALKS}
+        self.target_heading = None if state["target_heading"] is None else float(state["target_heading"])
+        self._offset = None if state["offset"] is None else float(state["offset"])
+
+
+def _angle_to(target: float, yaw: float) -> float:
+    """The signed angle (rad, in [-pi, pi)) from ``yaw`` to ``target``: positive to the left."""
+    return float((target - yaw + np.pi) % (2 * np.pi) - np.pi)

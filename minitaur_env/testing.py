@@ -17,20 +17,25 @@ _STAND = np.zeros(NUM_MOTORS, dtype=np.float32)
 
 class ScriptedWalker:
     """Walks the current task: forward or backward at ``speed`` (m/s), turning at ``turn_rate`` (rad/s) for turn
-    tasks, drifting ``drift`` (m/s, to the robot's left) while it walks.
+    tasks, drifting ``drift`` (m/s, to the robot's left) and turning at ``yaw_drift`` (rad/s, to the left) while it
+    walks, as a learned gait veers (``bench.trap_diagnosis``).
 
     :param turnaround_s: the time it takes to reverse from full speed one way to full speed the other, at a
         constant deceleration (0: at once). A learned gait at 1 m/s needs about 0.5 s (``bench.walking``), and
         covers ``speed * turnaround_s / 4`` m before it stops.
     """
 
-    def __init__(self, speed: float = 0.4, turn_rate: float = 1.0, drift: float = 0.0, turnaround_s: float = 0.0):
+    def __init__(
+        self, speed: float = 0.4, turn_rate: float = 1.0, drift: float = 0.0, turnaround_s: float = 0.0, yaw_drift: float = 0.0
+    ):
         for name, value in dict(speed=speed, turn_rate=turn_rate, turnaround_s=turnaround_s).items():
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a non-negative number, got {value!r}")
-        if not np.isfinite(drift):
-            raise ValueError(f"drift must be finite, got {drift!r}")
+        for name, value in dict(drift=drift, yaw_drift=yaw_drift).items():
+            if not np.isfinite(value):
+                raise ValueError(f"{name} must be finite, got {value!r}")
         self.speed, self.turn_rate, self.drift, self.turnaround_s = speed, turn_rate, drift, turnaround_s
+        self.yaw_drift = yaw_drift
         self.velocity = np.zeros(2)  # world frame, m/s
 
     def step(self, env: gym.Env):
@@ -49,7 +54,7 @@ class ScriptedWalker:
             self.velocity = self.velocity + change * min(1.0, limit / max(np.linalg.norm(change), 1e-12))
         else:
             self.velocity = target
-        yaw = state.yaw + CONTROL_PERIOD_S * np.sign(w3) * self.turn_rate
+        yaw = state.yaw + CONTROL_PERIOD_S * (np.sign(w3) * self.turn_rate + (self.yaw_drift if w1 else 0.0))
         backend.set_torso_pose(tuple(state.position[:2] + CONTROL_PERIOD_S * self.velocity), yaw)
         return env.step(_STAND)
 

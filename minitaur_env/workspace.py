@@ -64,17 +64,23 @@ class Workspace:
         """Whether the point lies inside the boundary."""
         return bool(np.all(np.abs(np.asarray(xy[:2]) - self.center) <= self.half_extent))
 
-    def room(self, xy: np.ndarray, direction: np.ndarray) -> float:
-        """How far (m) the point can go along ``direction`` (a unit vector) before it crosses the boundary; 0
-        outside it. A two-task robot moves only along its heading line, so the room either way along that line
-        bounds how far it can walk (``bench.corner_starts``)."""
+    def room(self, xy: np.ndarray, direction: np.ndarray, inset: float = 0.0) -> float:
+        """How far (m) the point can go along ``direction`` (a unit vector) before it crosses the boundary, or with
+        ``inset`` (m) the line that far inside it (the band's inner edge: :meth:`band_inset`); 0 outside the
+        boundary, or past that line already in the direction's way. A two-task robot moves only along its heading
+        line, so the room either way along that line bounds how far it can walk (``bench.corner_starts``)."""
         offset = np.asarray(xy[:2], dtype=float) - self.center
         if np.any(np.abs(offset) > self.half_extent):
             return 0.0
         direction = np.asarray(direction[:2], dtype=float)
         moving = direction != 0
-        to_edge = (np.sign(direction[moving]) * self.half_extent[moving] - offset[moving]) / direction[moving]
-        return float(np.min(to_edge, initial=np.inf))
+        edge = np.sign(direction[moving]) * (self.half_extent[moving] - inset)
+        to_edge = (edge - offset[moving]) / direction[moving]
+        return float(max(np.min(to_edge, initial=np.inf), 0.0))
+
+    def band_inset(self, speed: float) -> float:
+        """How far inside the boundary the band begins for a robot moving straight out at ``speed`` (m/s)."""
+        return self.margin + self.stopping_time_s * max(speed, 0.0)
 
     def _near_edges(self, xy: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per axis: whether the point is in the band by that axis' nearer edge, and whether it moves towards it."""

@@ -1,10 +1,12 @@
 """The multi-task scheduler's geometry, workspace presets, and the scheduling loop with scripted walkers."""
 
+import json
+
 import numpy as np
 import pytest
 from conftest import ZERO_ACTION
 
-from minitaur_env.scheduler import FOUR_TASKS, TWO_TASKS, centre_bearing, schedule_task, task_set
+from minitaur_env.scheduler import FOUR_TASKS, TWO_TASKS, RoomScheduler, centre_bearing, schedule_task, task_set
 from minitaur_env.testing import ScriptedWalker
 from minitaur_env.testing import run_scripted as run_walker
 from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace, workspace_size
@@ -182,3 +184,116 @@ def test_reset_info_reports_the_scheduled_task_and_switches(make_env):
     assert info["task"] == "backward" and info["task_switched"] and info["human_effort"]["task_switches"] == 1
     _, _, _, _, step_info = env.step(ZERO_ACTION)
     assert step_info["task"] == "backward"
+
+
+def test_room_with_an_inset_ends_at_the_line_that_far_inside_and_is_0_past_it():
+    ws = Workspace(5.0, 2.0, margin=0.2)
+    assert ws.room((0.0, 0.0), (1.0, 0.0), inset=0.5) == pytest.approx(2.0)
+    assert ws.room((0.0, 0.0), (0.0, 1.0), inset=0.5) == pytest.approx(0.5)
+    assert ws.room((0.0, 0.8), (0.0, 1.0), inset=0.5) == 0.0  # already past it, moving on out
+    assert ws.room((0.0, 0.8), (0.0, -1.0), inset=0.5) == pytest.approx(1.3)  # walking back in
+    assert ws.band_inset(0.8) == 0.2 and Workspace(5.0, 2.0, margin=0.2, stopping_time_s=0.3).band_inset(0.8) == 0.44
+
+
+def trained_scheduler(speed=0.8, yaw_rate=0.0, episode_duration_s=2.5, **workspace):
+    ws = Workspace(*WORKSPACE_PRESETS["large"], margin=0.2, stopping_time_s=0.3, **workspace)
+    scheduler = RoomScheduler(ws, episode_duration_s, smoothing=1.0)
+    for task in ("forward", "backward"):
+        scheduler.record_episode(task, speed, yaw_rate, steps=125)
+    return scheduler
+
+
+def test_the_room_scheduler_walks_where_the_walk_fits_and_turns_where_it_does_not():
+    scheduler = RoomScheduler(Workspace(5.0, 2.0), 2.5)
+    assert scheduler.schedule((0.0, 0.0), np.pi / 2) == "forward"  # gaits that have not moved: everything fits
+    scheduler = trained_scheduler()  # 0.8 m/s: 2 m in an episode, before a band 0.44 m wide
+    assert scheduler.schedule((0.0, 0.0), 0.0) == "forward"  # 2.06 m ahead, 2.06 m behind: forward on a tie
+    assert scheduler.schedule((1.0, 0.0), 0.0) == "backward"  # 1.06 m ahead, 3.06 m behind
+    rooms = scheduler.rooms((0.0, 0.0), np.array([np.pi / 2]))
+    assert rooms["forward"][0] == pytest.approx(0.56, abs=0.05)  # across the width
+    turn = scheduler.schedule((0.0, 0.0), np.radians(80))  # steep: neither way fits
+    # towards the long axis, the nearer way: the nearest of the headings with the most room (to the band at an end)
+    assert turn == "right" and 0 <= scheduler.target_heading < np.radians(15)
+    assert not scheduler.turned(np.radians(40)) and scheduler.turned(scheduler.target_heading + 0.05)
+    assert scheduler.schedule((0.0, 0.0), np.radians(3)) in ("forward", "backward") and scheduler.target_heading is None
+
+
+def test_a_turn_ends_when_it_swings_past_its_target_but_not_when_it_turns_away():
+    scheduler = trained_scheduler()
+    assert scheduler.schedule((0.0, 0.0), np.radians(-80)) == "left"
+    assert not scheduler.turned(np.radians(-20)) and scheduler.turned(np.radians(8))  # past 0 in one step: done
+    scheduler.schedule((0.0, 0.0), np.radians(-80))  # the walk after the turn
+    assert scheduler.schedule((0.0, 0.0), np.radians(-80)) == "left"
+    assert not scheduler.turned(np.radians(-150)) and not scheduler.turned(np.radians(170))  # the wrong way round
+
+
+def test_the_room_scheduler_predicts_a_veering_gaits_arc():
+    straight, veering = trained_scheduler(), trained_scheduler(yaw_rate=0.4)  # 1 rad in an episode, to the left
+    position, yaw = (-1.0, -0.3), 0.0
+    assert straight.fitting_walk(position, yaw) == "forward"  # 2 m along the axis: room
+    assert veering.fitting_walk(position, yaw) is None  # the arc bends into the band by the side within 2 m
+    assert veering.schedule(position, yaw) == "right"  # it starts aimed to the right of where it must go
+
+
+def test_the_room_scheduler_state_round_trips_and_bad_settings_are_refused():
+    scheduler = trained_scheduler(yaw_rate=0.1)
+    scheduler.schedule((0.0, 0.0), np.radians(80))
+    copy = RoomScheduler(scheduler.workspace, 2.5)
+    copy.restore(json.loads(json.dumps(scheduler.state())))
+    assert copy.state() == scheduler.state() and copy.target_heading is not None
+    with pytest.raises(ValueError, match="speeds"):
+        copy.restore({**scheduler.state(), "speeds": {"forward": -1.0, "backward": 0.0}})
+    for kwargs, named in [(dict(fit=0.0), "fit"), (dict(smoothing=1.5), "smoothing"), (dict(headings=0), "headings")]:
+        with pytest.raises(ValueError, match=named):
+            RoomScheduler(scheduler.workspace, 2.5, **kwargs)
+
+
+def test_the_room_scheduler_needs_turns(make_env):
+    with pytest.raises(ValueError, match="tasks=4"):
+        make_env(tasks=2, scheduler="room")
+    with pytest.raises(ValueError, match="scheduler"):
+        make_env(tasks=4, scheduler="nearest")
+
+
+def boundary_share(env, steps, **walker):
+    """Drive ``env`` with a scripted walker; the share of its episodes that ended at the boundary, and its effort."""
+    env.reset(seed=0)
+    walker, ends = ScriptedWalker(**walker), []
+    for _ in range(steps):
+        _, _, terminated, truncated, info = walker.step(env)
+        if terminated or truncated:
+            ends.append(info["truncation_reason"])
+            env.reset()
+    return np.mean([end == "boundary" for end in ends]), len(ends), env.unwrapped.human_effort
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("workspace, yaw_drift", [("large", 0.2), ("large", -0.1), ("medium", 0.2)])
+def test_a_fast_veering_walker_trapped_by_the_paper_schedule_is_walked_out_by_the_room_scheduler(
+    make_env, workspace, yaw_drift
+):
+    # A walker at the speed of a fast learned gait (0.9 m/s, reversing in 0.5 s) that veers as learned gaits do.
+    # Forward and backward alone (5 s episodes) leave it on a steep line, every episode stopped at the band; turning
+    # onto the line with room, and walks of 2.5 s, let most walks end at their time limit. The medium area is shorter
+    # than one walk: every walk meets the band there, but none carries the robot out.
+    walker = dict(speed=0.9, turnaround_s=0.5, yaw_drift=yaw_drift)
+    paper = make_env(workspace=workspace, boundary_stopping_s=0.3, tasks=2)
+    room = make_env(workspace=workspace, boundary_stopping_s=0.3, tasks=4, scheduler="room", episode_duration_s=2.5)
+    paper_share, _, paper_effort = boundary_share(paper, 6000, **walker)
+    room_share, episodes, room_effort = boundary_share(room, 15000, **walker)
+    assert paper_share > 0.9 and paper_effort.manual_resets == 0
+    assert room_effort.manual_resets == 0 and room_effort.falls == 0 and episodes >= 150
+    assert room_share < (0.3 if workspace == "large" else 0.9)
+
+
+def test_a_resumed_env_schedules_as_the_room_scheduler_it_takes_up_would(make_env, tmp_path):
+    settings = dict(tasks=4, scheduler="room", episode_duration_s=1.0, boundary_stopping_s=0.3)
+    env = make_env(**settings)
+    run_walker(env, 400, speed=0.9, yaw_drift=0.2)
+    scheduler = env.unwrapped._room_scheduler
+    assert scheduler.speeds["forward"] > 0.3 and scheduler.yaw_rates["forward"] > 0.1  # it learned the gait
+    env.unwrapped.save_resume_state(tmp_path)
+    resumed = make_env(**settings)
+    resumed.unwrapped.restore_resume_state(tmp_path)
+    assert resumed.unwrapped._room_scheduler.state() == scheduler.state()
+    assert resumed.unwrapped._reorienting == env.unwrapped._reorienting

@@ -389,16 +389,14 @@ def test_the_runs_lambda_settings_reach_every_safe_sac_learner_and_no_baseline(t
 
 
 def test_a_saved_configuration_without_a_later_setting_resumes_with_what_its_run_ran_with(tmp_path):
-    config = TrainConfig(lambda_estimate="critic", violation_tolerance=0.02)
+    config = TrainConfig(lambda_estimate="critic", violation_tolerance=0.02, tasks=4, scheduler="room")
     config_file = tmp_path / "config.json"
     config.save(config_file)
     fields = json.loads(config_file.read_text())
-    for name in LAMBDA_SETTINGS:
+    for name in SETTINGS_BEFORE_THEIR_FLAGS:
         del fields[name]  # as a run of the code before these settings wrote it
     config_file.write_text(json.dumps(fields))
     saved = TrainingRun._saved_config(config_file)
-    assert (
-        saved.lambda_settings
-        == SETTINGS_BEFORE_THEIR_FLAGS
-        == dict(lambda_estimate="replay", lambda_learning_rate=3e-4, violation_tolerance=None)
-    )
+    assert saved.lambda_settings == dict(lambda_estimate="replay", lambda_learning_rate=3e-4, violation_tolerance=None)
+    assert saved.scheduler == "paper" and saved.tasks == 4  # the settings it did save are its own
+    assert set(LAMBDA_SETTINGS) < set(SETTINGS_BEFORE_THEIR_FLAGS)

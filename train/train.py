@@ -54,7 +54,7 @@ import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
 from minitaur_env.backends.hardware import terminal_operator
 from minitaur_env.hardware.protocol import LinkKeyError, load_key, load_pose_key
 from minitaur_env.robot import CONTROL_PERIOD_S
-from minitaur_env.scheduler import task_set
+from minitaur_env.scheduler import SCHEDULERS, task_set
 from minitaur_env.terrain import TERRAINS
 from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace
 from sb3_safe import HumanEffortCallback, MultiTaskSafeSAC, SafeSAC, SafetyPenaltyWrapper
@@ -70,7 +70,12 @@ SAFE_SAC_DEFAULTS = {name: parameter.default for name, parameter in inspect.sign
 LAMBDA_SETTINGS = ("lambda_estimate", "lambda_learning_rate", "violation_tolerance")
 #: What a run ran with for the settings that ``config.json`` gained later: a saved configuration without one
 #: resumes with this, whatever today's default is.
-SETTINGS_BEFORE_THEIR_FLAGS = {"lambda_estimate": "replay", "lambda_learning_rate": 3e-4, "violation_tolerance": None}
+SETTINGS_BEFORE_THEIR_FLAGS = {
+    "lambda_estimate": "replay",
+    "lambda_learning_rate": 3e-4,
+    "violation_tolerance": None,
+    "scheduler": "paper",
+}
 EVAL_COLUMNS = ["timestep", "task", "task_timesteps", "steps", "fell", "speed_m_s", "yaw_rate_rad_s", "drift_m"]
 #: The checkpoint folders of a run: the latest, one being written, the one before.
 LATEST, NEW, PREVIOUS = "checkpoint", "checkpoint.new", "checkpoint.prev"
@@ -109,6 +114,7 @@ class TrainConfig:
     lambda_learning_rate: float = SAFE_SAC_DEFAULTS["lambda_learning_rate"]
     violation_tolerance: float | None = SAFE_SAC_DEFAULTS["violation_tolerance"]
     tasks: int = 2
+    scheduler: str = "paper"
     terrain: str = "flat"
     workspace: str = "large"
     seed: int = 0
@@ -153,6 +159,12 @@ class TrainConfig:
             raise ValueError(f"violation_tolerance must be None or a share in [0, 1), got {self.violation_tolerance!r}")
         if self.algo != "safe_sac" and any(value != SAFE_SAC_DEFAULTS[name] for name, value in self.lambda_settings.items()):
             raise ValueError(f"{', '.join(LAMBDA_SETTINGS)} are SafeSAC's, not {self.algo!r}'s")
+        if self.scheduler not in SCHEDULERS:
+            raise ValueError(f"scheduler must be one of {SCHEDULERS}, got {self.scheduler!r}")
+        if self.scheduler == "room" and self.tasks != 4:
+            raise ValueError(
+                f"scheduler 'room' turns the robot where a walk does not fit: it needs tasks=4, got {self.tasks!r}"
+            )
         if self.terrain not in TERRAINS:
             raise ValueError(f"unknown terrain {self.terrain!r}; choose one of {sorted(TERRAINS)}")
         if self.workspace not in WORKSPACE_PRESETS:
@@ -211,6 +223,7 @@ class TrainConfig:
             terrain=self.terrain,
             workspace=self.workspace,
             tasks=None if self.tasks == 1 else self.tasks,
+            **({} if self.tasks == 1 else dict(scheduler=self.scheduler)),
             task="forward",
             reward_scale=self.reward_scale,
             drift_weight=self.drift_weight,
@@ -858,6 +871,12 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
     add("--algo", choices=sorted(ALGOS), default=defaults.algo, help="safe_sac, or a stock SB3 baseline")
     add("--safety-weight", type=float, default=defaults.safety_weight, help="fixed w of r + w f_s (baselines only)")
     add("--tasks", type=int, choices=[1, 2, 4], default=defaults.tasks, help="1: single-task forward baseline")
+    add(
+        "--scheduler",
+        choices=SCHEDULERS,
+        default=defaults.scheduler,
+        help="paper: towards the centre; room: walk where the walk fits, else turn (4 tasks; README)",
+    )
     add("--terrain", choices=sorted(TERRAINS), default=defaults.terrain)
     add("--workspace", choices=sorted(WORKSPACE_PRESETS), default=defaults.workspace)
     add("--seed", type=int, default=defaults.seed)
