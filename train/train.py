@@ -259,7 +259,10 @@ def _tolerance(text: str) -> float | None:
 
 def make_env(config: TrainConfig, **overrides: Any) -> gym.Env:
     """The training env: ``MinitaurReal-v0`` with the run's knobs, and the fixed safety penalty for the baselines."""
-    env = gym.make("MinitaurReal-v0", **{**config.env_kwargs(), **overrides})
+    kwargs = {**config.env_kwargs(), **overrides}
+    if kwargs.get("tasks") is None:  # one fixed task (an evaluation's): nothing to schedule
+        kwargs.pop("scheduler", None)
+    env = gym.make("MinitaurReal-v0", **kwargs)
     if config.algo != "safe_sac":
         env = SafetyPenaltyWrapper(env, config.safety_weight)
     return env
