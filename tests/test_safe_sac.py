@@ -51,8 +51,11 @@ def test_safe_sac_satisfies_the_constraint_that_sac_breaks():
 
 @pytest.mark.parametrize("safety, rises", [(-1.0, True), (1.0, False)])
 def test_lambda_rises_while_violated_and_falls_to_zero_while_satisfied(safety, rises):
+    # The projected dual step itself, on the paper's literal estimate, exact here (f_s is a constant).
     trace = LambdaTrace()
-    model = SafeSAC("MlpPolicy", UnsafeBandit(safety=safety), lambda_init=0.5, lambda_learning_rate=1e-2, **TINY)
+    model = SafeSAC(
+        "MlpPolicy", UnsafeBandit(safety=safety), lambda_init=0.5, lambda_learning_rate=1e-2, lambda_estimate="replay", **TINY
+    )
     model.learn(300, callback=trace)
     lambdas = np.array(trace.lambdas[TINY["learning_starts"] :])
     steps = np.diff(lambdas)
@@ -296,9 +299,14 @@ def test_lambda_reads_the_current_policy_where_the_replay_average_is_still_safe(
 
 
 def test_the_critic_estimate_is_the_safety_value_on_the_per_step_scale():
-    model = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_estimate="critic", safety_gamma=0.9, **TINY)
+    model = SafeSAC("MlpPolicy", LineWalk(), lambda_estimate="critic", safety_gamma=0.9, **TINY)
     values = th.tensor([[2.0], [4.0]])
-    assert model._safety_estimate(th.zeros(2, 1), values) == pytest.approx(0.1 * 3.0)  # (1 - gamma_s) mean S
+    assert model._safety_estimate(th.zeros(2, 1), values) == pytest.approx(0.1 * 3.0)  # no step yet: (1 - gamma_s) mean S
+    model.learn(100)  # LineWalk's episodes only reach their time limit: nothing terminates
+    assert model._safety_estimate(th.zeros(2, 1), values) == pytest.approx(0.1 * 3.0)
+    bandit = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_estimate="critic", safety_gamma=0.9, **TINY)
+    bandit.learn(100)  # every step ends its episode: S is the step's own f_s
+    assert bandit._safety_estimate(th.zeros(2, 1), values) == pytest.approx(3.0)
     assert SafeSAC("MlpPolicy", UnsafeBandit(), lambda_estimate="replay", **TINY)._safety_estimate(
         th.tensor([[1.0], [-3.0]]), values
     ) == pytest.approx(-1.0)
@@ -360,6 +368,8 @@ def test_the_recent_window_survives_save_and_load(tmp_path):
     loaded = SafeSAC.load(tmp_path / "model", env=UnsafeBandit())
     assert loaded._recent_count == model._recent_count == 150
     np.testing.assert_array_equal(loaded._recent_safeties, model._recent_safeties)
+    np.testing.assert_array_equal(loaded._recent_terminals, model._recent_terminals)
+    assert model._recent_terminals.any()  # UnsafeBandit's steps all end their episodes
     assert loaded.recent_safety == model.recent_safety and loaded.lambda_estimate == "recent"
     assert loaded.violation_tolerance == 0.05
     assert loaded.lagrange_multiplier == model.lagrange_multiplier

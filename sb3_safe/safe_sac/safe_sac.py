@@ -42,16 +42,17 @@ class SafeSAC(SAC):
     - ``"recent"``: the mean ``f_s`` of the last ``safety_window`` transitions this learner stored (its random
       steps before ``learning_starts`` among them), the current policy's own, recent experience (as OmniSafe's
       Lagrangian SAC reads recent episodes' costs); one value for all the gradient steps of a ``train`` call;
-    - ``"critic"``: ``(1 - gamma_s)`` times the safety critic's mean value ``S(s, pi(s))`` over the replay batch:
-      the discounted mean ``f_s`` that the current policy is expected to collect from the replay states on, on
-      ``f_s``'s per-step scale. It is not the episode mean: a truncation bootstraps, so a state near an episode's
-      end counts as if the policy went on from it (on ``LedgeWalk``, a hold beyond the ledge weighs as a hold for
-      ever), and a fall ends the sum (``f_s`` counts as 0 after it). It is stricter than the episode mean where the
-      policy's later states are its unsafe ones;
-    - ``"replay"`` (the default, until the others are measured on the Minitaur): the mean ``f_s`` of the replay
-      batch, the paper's literal ``J(lambda) = E_{s~D}[lambda f_s]``. Uniform over everything the robot ever did,
-      it stays positive after a safe start while the current policy turns unsafe, and lambda then falls exactly
-      when it should rise (``bench.constraint_ledge`` shows it).
+    - ``"critic"`` (the default): the safety critic's mean value ``S(s, pi(s))`` over the replay batch, on ``f_s``'s
+      per-step scale: the discounted mean ``f_s`` that the current policy is expected to collect from the replay
+      states on. The scale is ``1 - gamma_s (1 - p)``, ``p`` the share of the learner's last ``safety_window``
+      steps that ended their episode (``1 - gamma_s`` for a robot that rarely falls, 1 for one-step episodes). It
+      is not the episode mean: a truncation bootstraps, so a state near an episode's end counts as if the policy
+      went on from it (on ``LedgeWalk``, a hold beyond the ledge weighs as a hold for ever), and a fall ends the
+      sum (``f_s`` counts as 0 after it). It is stricter than the episode mean where the policy's later states are
+      its unsafe ones;
+    - ``"replay"``: the mean ``f_s`` of the replay batch, the paper's literal ``J(lambda) = E_{s~D}[lambda f_s]``.
+      Uniform over everything the robot ever did, it stays positive after a safe start while the current policy
+      turns unsafe, and lambda then falls exactly when it should rise (``bench.constraint_ledge`` shows it).
 
     Which constraint is ``violation_tolerance``. ``None`` is the paper's expectation, ``E[f_s] >= 0``: each estimate
     above is a mean. A walking robot meets it with a wide margin while it still tilts past the limits now and then
@@ -71,9 +72,9 @@ class SafeSAC(SAC):
     :param learn_lambda: learn lambda by dual gradient descent; ``False`` holds it at ``lambda_init``, which with
         ``lambda_init=0`` is plain SAC
     :param lambda_learning_rate: the step size of lambda's projected gradient step, per gradient step: lambda moves
-        by ``lambda_learning_rate * |estimate|``. At 0.01 a sustained mean violation of -0.05 (in ``f_s``'s units)
-        raises lambda by 1 in 2000 gradient steps (1000 control steps at 2 gradient steps each); at the default
-        3e-4, kept until a new default is measured on the Minitaur, it takes 67k gradient steps
+        by ``lambda_learning_rate * |estimate|``. At the default 0.005 a sustained violation of -0.05 (in ``f_s``'s
+        units) raises lambda by 1 in 4000 gradient steps (2000 control steps at 2 gradient steps each); at the 3e-4
+        of the first releases it took 67k
     :param lambda_estimate: what lambda's step reads as the current policy's safety: ``"recent"``, ``"critic"`` or
         ``"replay"`` (above)
     :param violation_tolerance: ``None`` for the expectation constraint ``E[f_s] >= 0``, else the share ``delta`` of
@@ -99,8 +100,8 @@ class SafeSAC(SAC):
         safety_key: str = "safety",
         lambda_init: float = 1.0,
         learn_lambda: bool = True,
-        lambda_learning_rate: float = 3e-4,
-        lambda_estimate: str = "replay",
+        lambda_learning_rate: float = 0.005,
+        lambda_estimate: str = "critic",
         violation_tolerance: float | None = None,
         safety_window: int = 1000,
         safety_gamma: float | None = None,
@@ -146,6 +147,7 @@ class SafeSAC(SAC):
         # The f_s of the learner's last safety_window control steps (a ring; saved with the model, so a resumed
         # run's lambda reads the same window) and how many were ever stored.
         self._recent_safeties = np.zeros(self.safety_window, dtype=np.float32)
+        self._recent_terminals = np.zeros(self.safety_window, dtype=bool)  # and whether each ended its episode (a fall)
         self._recent_count = 0
         self.lambda_tensor: th.Tensor | None = None
         self.lambda_optimizer: th.optim.Optimizer | None = None
@@ -263,8 +265,7 @@ class SafeSAC(SAC):
                 return None
             samples = self._recent_window()
         elif self.lambda_estimate == "critic":
-            safety_gamma = self.gamma if self.safety_gamma is None else self.safety_gamma
-            samples = ((1.0 - safety_gamma) * safety_pi.detach()).cpu().numpy()
+            samples = (self._per_step_scale() * safety_pi.detach()).cpu().numpy()
         else:
             samples = batch_safeties.cpu().numpy()
         if self.violation_tolerance is None:
@@ -272,6 +273,16 @@ class SafeSAC(SAC):
         # The lower delta-quantile: below 0 exactly while a share delta or more of the samples is (numpy's "lower"
         # method takes a sample, not a value interpolated towards a safe neighbour).
         return float(np.quantile(samples, self.violation_tolerance, method="lower"))
+
+    def _per_step_scale(self) -> float:
+        """What turns a discounted sum of ``f_s`` into its per-step mean: ``1 - gamma_s (1 - p)``, ``p`` the share of
+        recent steps that ended their episode. A sum ``sum_t gamma_s^t f_s`` that ends at a termination of constant
+        probability ``p`` per step weighs ``1 / (1 - gamma_s (1 - p))`` steps: ``1 / (1 - gamma_s)`` where episodes
+        (almost) never terminate, as a walking robot's falls, and 1 where every step ends one, as a bandit's."""
+        safety_gamma = self.gamma if self.safety_gamma is None else self.safety_gamma
+        terminals = self._recent_terminals[: min(self._recent_count, self._recent_terminals.size)]
+        ending = float(terminals.mean()) if terminals.size else 0.0
+        return 1.0 - safety_gamma * (1.0 - ending)
 
     @property
     def recent_safety(self) -> float | None:
@@ -314,11 +325,16 @@ class SafeSAC(SAC):
 
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:
         super()._store_transition(replay_buffer, buffer_action, new_obs, reward, dones, infos)
-        latest = replay_buffer.safeties[(replay_buffer.pos - 1) % replay_buffer.buffer_size]
+        last = (replay_buffer.pos - 1) % replay_buffer.buffer_size
+        latest = replay_buffer.safeties[last]
+        terminal = replay_buffer.dones[last] * (
+            1 - getattr(replay_buffer, "timeouts", np.zeros_like(replay_buffer.dones))[last]
+        )
         self._violations[0] += int(np.sum(latest < 0))
         self._violations[1] += latest.size
-        for safety in np.ravel(latest):
+        for safety, ended in zip(np.ravel(latest), np.ravel(terminal)):
             self._recent_safeties[self._recent_count % self._recent_safeties.size] = safety
+            self._recent_terminals[self._recent_count % self._recent_terminals.size] = ended > 0
             self._recent_count += 1
 
     def dump_logs(self) -> None:
