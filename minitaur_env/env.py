@@ -311,7 +311,7 @@ class MinitaurRealEnv(gym.Env):
         task = task_vector(options["task"]) if "task" in options else self._task
         if self._room_scheduler is not None and self._started and self._steps > 0:  # the episode that just ended
             duration = self._steps * CONTROL_PERIOD_S
-            covered = to_frame(self._last_xy - self._start_xy, self._start_yaw) @ self._task[:2]
+            covered = to_frame(self._last_xy - self._start_xy, self._start_yaw)  # ahead, left of where it started
             turned = wrap_angle(self._last_yaw - self._start_yaw)
             self._room_scheduler.record_episode(self._task_name, covered / duration, turned / duration, self._steps)
         super().reset(seed=seed)

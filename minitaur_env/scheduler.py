@@ -82,9 +82,10 @@ WALKS = ("forward", "backward")
 class RoomScheduler:
     """Walk where the episode's walk fits, turn where it does not (four tasks).
 
-    Each walking task's gait is learned from the episodes it ran: its speed along its direction and its yaw rate
-    (a gait veers), each a running average over its recent episodes. From them the scheduler predicts the path a
-    walk would take from where the robot stands: an arc, as long as the gait covers in an episode (its *reach*).
+    Each walking task's gait is learned from the episodes it ran: its velocity in the robot's frame (a gait crabs
+    sideways too) and its yaw rate (it veers), each a running average over its recent episodes. From them the
+    scheduler predicts the path a walk would take from where the robot stands: an arc, as long as the gait covers in
+    an episode (its *reach*).
     Its *room* is how far along that arc the robot stays inside the band's inner edge for its speed
     (:meth:`~minitaur_env.workspace.Workspace.band_inset`). A walk fits where its room holds its reach, or, where no
     heading would give it that (a workspace shorter than the reach), ``fit`` times the most room any heading would.
@@ -134,19 +135,26 @@ class RoomScheduler:
         )
         self._headings = np.linspace(-np.pi, np.pi, int(headings), endpoint=False)
         self._fractions = np.linspace(0.0, 1.0, int(points) + 1)[1:]  # of the reach, along the path
-        #: each walking task's running speed along its direction (m/s) and yaw rate (rad/s, left positive)
-        self.speeds = dict.fromkeys(WALKS, 0.0)
+        #: each walking task's running velocity in the robot's frame (ahead, left; m/s) and yaw rate (rad/s, left
+        #: positive)
+        self.velocities = {task: np.zeros(2) for task in WALKS}
         self.yaw_rates = dict.fromkeys(WALKS, 0.0)
         #: the turn under way: its target heading (rad) and the last signed angle to it
         self.target_heading: float | None = None
         self._offset: float | None = None
 
-    def record_episode(self, task: str, speed: float, yaw_rate: float, steps: int) -> None:
-        """Take a finished episode's speed along its task's direction (m/s) and yaw rate (rad/s) into the task's
-        running values."""
-        if task in self.speeds and steps >= self.min_steps:
-            self.speeds[task] += self.smoothing * (max(float(speed), 0.0) - self.speeds[task])
+    def record_episode(self, task: str, velocity: Sequence[float], yaw_rate: float, steps: int) -> None:
+        """Take a finished episode's mean velocity in the frame the robot had at its start (ahead, left; m/s) and
+        its yaw rate (rad/s) into the task's running values."""
+        if task in self.velocities and steps >= self.min_steps:
+            self.velocities[task] = self.velocities[task] + self.smoothing * (
+                np.asarray(velocity[:2], float) - self.velocities[task]
+            )
             self.yaw_rates[task] += self.smoothing * (float(yaw_rate) - self.yaw_rates[task])
+
+    def speed(self, task: str) -> float:
+        """A walking task's running speed (m/s)."""
+        return float(np.linalg.norm(self.velocities[task]))
 
     def rooms(self, position: Sequence[float], yaws: np.ndarray, beyond_reach: bool = False) -> dict[str, np.ndarray]:
         """Each walk's room (m) from ``position`` facing each of ``yaws``: how far along its predicted path it goes
@@ -155,19 +163,26 @@ class RoomScheduler:
         offset = np.asarray(position[:2], dtype=float) - self.workspace.center
         yaws = np.asarray(yaws, dtype=float)[:, None]
         rooms = {}
-        for task, sign in zip(WALKS, (1.0, -1.0)):
-            speed, yaw_rate = self.speeds[task], self.yaw_rates[task]
-            length = max(speed * self.episode_duration_s, 1.0)  # a standing gait: room for a metre will do
+        for task, nominal in zip(WALKS, (1.0, -1.0)):
+            speed, yaw_rate = self.speed(task), self.yaw_rates[task]
+            # A gait that has not moved yet: its task's direction, with room for a metre.
+            velocity = self.velocities[task] if speed > 1e-3 else np.array([nominal, 0.0])
+            length = max(speed * self.episode_duration_s, 1.0)
             if beyond_reach:
                 length = float(np.hypot(self.workspace.length, self.workspace.width))
             distance = length * self._fractions  # along the path
-            time = distance / max(speed, 1e-3)
-            # The arc of a gait at a constant speed and yaw rate (a straight line at yaw rate 0).
+            time = distance / np.linalg.norm(velocity)
+            # The arc of a constant body-frame velocity (u, v) turning at a constant yaw rate w: in the start frame,
+            # int_0^t R(w s) (u, v) ds = (u S - v C, u C + v S), S = sin(w t) / w, C = (1 - cos(w t)) / w.
             turned = yaw_rate * time
-            along = np.where(abs(turned) > 1e-9, np.sin(turned) / np.where(turned == 0, 1, turned), 1.0) * distance
-            across = np.where(abs(turned) > 1e-9, (1 - np.cos(turned)) / np.where(turned == 0, 1, turned), 0.0) * distance
+            small = np.abs(turned) < 1e-9
+            safe = np.where(small, 1.0, turned)
+            sine = np.where(small, time, np.sin(turned) / safe * time)
+            versine = np.where(small, 0.0, (1 - np.cos(turned)) / safe * time)
+            ahead = velocity[0] * sine - velocity[1] * versine
+            left = velocity[0] * versine + velocity[1] * sine
             cos, sin = np.cos(yaws), np.sin(yaws)
-            xy = offset + sign * np.stack([along * cos - across * sin, along * sin + across * cos], axis=-1)
+            xy = offset + np.stack([ahead * cos - left * sin, ahead * sin + left * cos], axis=-1)
             step = np.diff(np.concatenate([np.broadcast_to(offset, (len(yaws), 1, 2)), xy], axis=1), axis=1)
             # Stopped where the env stops it: in the band by an edge and moving towards that edge (a robot in the
             # band that walks back in goes on), or outside the workspace.
@@ -181,7 +196,7 @@ class RoomScheduler:
     def _needed(self, best_rooms: dict[str, float]) -> dict[str, float]:
         needed = {}
         for task in WALKS:
-            reach = self.speeds[task] * self.episode_duration_s
+            reach = self.speed(task) * self.episode_duration_s
             # The whole reach where some heading has it (rooms stop at the reach), else a share of the best.
             needed[task] = reach if best_rooms[task] >= reach else self.fit * best_rooms[task]
         return needed
@@ -231,17 +246,21 @@ class RoomScheduler:
     def state(self) -> dict[str, Any]:
         """What a resumed run needs to schedule as this one would."""
         return dict(
-            speeds=dict(self.speeds), yaw_rates=dict(self.yaw_rates), target_heading=self.target_heading, offset=self._offset
+            velocities={task: velocity.tolist() for task, velocity in self.velocities.items()},
+            yaw_rates=dict(self.yaw_rates),
+            target_heading=self.target_heading,
+            offset=self._offset,
         )
 
     def restore(self, state: dict[str, Any]) -> None:
         """Take up :meth:`state`."""
-        speeds, yaw_rates = state["speeds"], state["yaw_rates"]
-        if set(speeds) != set(WALKS) or not all(np.isfinite(v) and v >= 0 for v in speeds.values()):
-            raise ValueError(f"scheduler speeds must be non-negative numbers for {WALKS}, got {speeds!r}")
+        velocities, yaw_rates = state["velocities"], state["yaw_rates"]
+        arrays = {task: np.asarray(velocity, dtype=float) for task, velocity in velocities.items()}
+        if set(arrays) != set(WALKS) or not all(v.shape == (2,) and np.isfinite(v).all() for v in arrays.values()):
+            raise ValueError(f"scheduler velocities must be pairs of numbers for {WALKS}, got {velocities!r}")
         if set(yaw_rates) != set(WALKS) or not all(np.isfinite(v) for v in yaw_rates.values()):
             raise ValueError(f"scheduler yaw rates must be numbers for {WALKS}, got {yaw_rates!r}")
-        self.speeds = {task: float(speeds[task]) for task in WALKS}
+        self.velocities = arrays
         self.yaw_rates = {task: float(yaw_rates[task]) for task in WALKS}
         self.target_heading = None if state["target_heading"] is None else float(state["target_heading"])
         self._offset = None if state["offset"] is None else float(state["offset"])

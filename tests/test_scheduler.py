@@ -198,8 +198,8 @@ def test_room_with_an_inset_ends_at_the_line_that_far_inside_and_is_0_past_it():
 def trained_scheduler(speed=0.8, yaw_rate=0.0, episode_duration_s=2.5, **workspace):
     ws = Workspace(*WORKSPACE_PRESETS["large"], margin=0.2, stopping_time_s=0.3, **workspace)
     scheduler = RoomScheduler(ws, episode_duration_s, smoothing=1.0)
-    for task in ("forward", "backward"):
-        scheduler.record_episode(task, speed, yaw_rate, steps=125)
+    for task, sign in (("forward", 1), ("backward", -1)):
+        scheduler.record_episode(task, (sign * speed, 0.0), yaw_rate, steps=125)
     return scheduler
 
 
@@ -240,9 +240,9 @@ def test_the_room_scheduler_state_round_trips_and_bad_settings_are_refused():
     scheduler.schedule((0.0, 0.0), np.radians(80))
     copy = RoomScheduler(scheduler.workspace, 2.5)
     copy.restore(json.loads(json.dumps(scheduler.state())))
-    assert copy.state() == scheduler.state() and copy.target_heading is not None
-    with pytest.raises(ValueError, match="speeds"):
-        copy.restore({**scheduler.state(), "speeds": {"forward": -1.0, "backward": 0.0}})
+    assert copy.state() == json.loads(json.dumps(scheduler.state())) and copy.target_heading is not None
+    with pytest.raises(ValueError, match="velocities"):
+        copy.restore({**scheduler.state(), "velocities": {"forward": [np.nan, 0.0], "backward": [0.0, 0.0]}})
     for kwargs, named in [(dict(fit=0.0), "fit"), (dict(smoothing=1.5), "smoothing"), (dict(headings=0), "headings")]:
         with pytest.raises(ValueError, match=named):
             RoomScheduler(scheduler.workspace, 2.5, **kwargs)
@@ -291,9 +291,20 @@ def test_a_resumed_env_schedules_as_the_room_scheduler_it_takes_up_would(make_en
     env = make_env(**settings)
     run_walker(env, 400, speed=0.9, yaw_drift=0.2)
     scheduler = env.unwrapped._room_scheduler
-    assert scheduler.speeds["forward"] > 0.3 and scheduler.yaw_rates["forward"] > 0.1  # it learned the gait
+    assert scheduler.speed("forward") > 0.3 and scheduler.yaw_rates["forward"] > 0.1  # it learned the gait
     env.unwrapped.save_resume_state(tmp_path)
     resumed = make_env(**settings)
     resumed.unwrapped.restore_resume_state(tmp_path)
-    assert resumed.unwrapped._room_scheduler.state() == scheduler.state()
+    assert resumed.unwrapped._room_scheduler.state() == json.loads(json.dumps(scheduler.state()))
     assert resumed.unwrapped._reorienting == env.unwrapped._reorienting
+
+
+def test_the_room_scheduler_predicts_a_crabbing_gaits_path():
+    # A backward gait that also moves left (to -y when facing -x... here facing +x: to +y) as fast as it backs.
+    scheduler = trained_scheduler()
+    scheduler.record_episode("backward", (-0.4, 0.4), 0.0, steps=125)  # smoothing 1: this is the gait now
+    straight = trained_scheduler()
+    position = (1.0, 0.3)
+    assert straight.fitting_walk(position, 0.0) == "backward"  # 3 m behind along the axis
+    assert scheduler.rooms(position, np.array([0.0]))["backward"][0] < 1.0  # its path runs into the side's band
+    assert scheduler.fitting_walk(position, 0.0) != "backward"
