@@ -76,6 +76,8 @@ def schedule_task(bearing: float, tasks: Sequence[str]) -> str:
 
 
 SCHEDULERS = ("paper", "room")
+#: In the band by an edge, the least share of a walk's motion that must head back in across it (sin 20 deg).
+BACK_IN = float(np.sin(np.radians(20.0)))
 WALKS = ("forward", "backward")
 
 
@@ -99,8 +101,8 @@ class RoomScheduler:
     :param episode_duration_s: the episodes' time limit (s)
     :param fit: the share of the best heading's room that is enough for a walk, in (0, 1]
     :param smoothing: the weight of an episode in its task's running speed and yaw rate, in (0, 1]
-    :param min_steps: an episode shorter than this (control steps) leaves the running values as they were: it is
-        the coasting of a boundary stop more than the gait
+    :param min_steps: an episode shorter than this (control steps) weighs in proportion to its steps: a stop at the
+        band after a few steps is noisy, but says where the gait went
     :param tolerance: how close (rad) to the target heading a turn ends
     :param headings: how many headings, evenly spaced, the search for the target heading tries
     :param points: the points along a predicted path where its room is checked
@@ -146,11 +148,11 @@ class RoomScheduler:
     def record_episode(self, task: str, velocity: Sequence[float], yaw_rate: float, steps: int) -> None:
         """Take a finished episode's mean velocity in the frame the robot had at its start (ahead, left; m/s) and
         its yaw rate (rad/s) into the task's running values."""
-        if task in self.velocities and steps >= self.min_steps:
-            self.velocities[task] = self.velocities[task] + self.smoothing * (
-                np.asarray(velocity[:2], float) - self.velocities[task]
-            )
-            self.yaw_rates[task] += self.smoothing * (float(yaw_rate) - self.yaw_rates[task])
+        if task in self.velocities and steps > 0:
+            # A short episode (a stop at the band) counts less: its few steps are noisy, but where it went matters.
+            weight = self.smoothing * min(1.0, steps / self.min_steps)
+            self.velocities[task] = self.velocities[task] + weight * (np.asarray(velocity[:2], float) - self.velocities[task])
+            self.yaw_rates[task] += weight * (float(yaw_rate) - self.yaw_rates[task])
 
     def speed(self, task: str) -> float:
         """A walking task's running speed (m/s)."""
@@ -184,10 +186,12 @@ class RoomScheduler:
             cos, sin = np.cos(yaws), np.sin(yaws)
             xy = offset + np.stack([ahead * cos - left * sin, ahead * sin + left * cos], axis=-1)
             step = np.diff(np.concatenate([np.broadcast_to(offset, (len(yaws), 1, 2)), xy], axis=1), axis=1)
-            # Stopped where the env stops it: in the band by an edge and moving towards that edge (a robot in the
-            # band that walks back in goes on), or outside the workspace.
+            # Stopped where the env stops it: in the band by an edge and moving towards that edge, or outside the
+            # workspace. In the band only a walk clearly back in goes on: one along the edge is stopped by the
+            # gait's first sway outwards.
             inner = self.workspace.half_extent - self.workspace.band_inset(speed)
-            stopped = np.any((np.abs(xy) > inner) & (np.sign(xy) * step > 0), axis=-1)
+            back_in = -np.sign(xy) * step >= BACK_IN * np.linalg.norm(step, axis=-1, keepdims=True)
+            stopped = np.any((np.abs(xy) > inner) & ~back_in, axis=-1)
             stopped |= np.any(np.abs(xy) > self.workspace.half_extent, axis=-1)
             first_stop = np.where(stopped.any(axis=1), np.argmax(stopped, axis=1), len(distance))
             rooms[task] = np.concatenate([[0.0], distance])[first_stop]

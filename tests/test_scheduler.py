@@ -308,3 +308,16 @@ def test_the_room_scheduler_predicts_a_crabbing_gaits_path():
     assert straight.fitting_walk(position, 0.0) == "backward"  # 3 m behind along the axis
     assert scheduler.rooms(position, np.array([0.0]))["backward"][0] < 1.0  # its path runs into the side's band
     assert scheduler.fitting_walk(position, 0.0) != "backward"
+
+
+def test_from_inside_the_band_only_a_walk_clearly_back_in_fits():
+    # At y = -0.85, inside the 0.44 m band of the -y side: along the side, the gait's first sway outwards stops it
+    # (a slow early gait did that in 40 episodes of 11-55 steps, then left the workspace).
+    scheduler = trained_scheduler()
+    position = (0.0, -0.85)
+    assert scheduler.fitting_walk(position, 0.0) is None
+    assert scheduler.rooms(position, np.array([np.radians(60)]))["forward"][0] > 0.5  # back in at 60 degrees
+    assert scheduler.schedule(position, 0.0) in ("left", "right")  # turns to walk back in, forward or backward
+    assert scheduler.fitting_walk(position, scheduler.target_heading) is not None
+    scheduler.record_episode("forward", (0.0, -0.5), 0.0, steps=5)  # a 5-step stop weighs 5 / 25 of a whole episode
+    assert scheduler.velocities["forward"] == pytest.approx((0.8 + 0.2 * (0.0 - 0.8), 0.2 * -0.5))
