@@ -36,16 +36,17 @@ def test_the_script_writes_its_configuration_logs_models_and_plots(tmp_path):
     result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     run = tmp_path / TrainConfig().run_name
-    assert run.name == "safe_sac-2task-flat-large-seed0"
+    assert run.name == "safe_sac-4task-flat-large-seed0"
     config = json.loads((run / "config.json").read_text())
-    assert config["algo"] == "safe_sac" and config["tasks"] == 2 and config["workspace"] == "large"
+    assert config["algo"] == "safe_sac" and config["tasks"] == 4 and config["workspace"] == "large"
+    assert config["scheduler"] == "room" and config["episode_s"] == 2.5
     episodes = pd.read_csv(run / "episodes.csv")
     assert list(episodes.columns) == EPISODE_COLUMNS and len(episodes) >= 1
     assert list(pd.read_csv(run / "path.csv").columns) == ["timestep", "episode", "x", "y", "task"]
     evals = pd.read_csv(run / "eval.csv")
     assert list(evals.columns) == EVAL_COLUMNS
-    assert sorted(evals["task"]) == ["backward", "backward", "forward", "forward"]  # at steps 200 and 400
-    for name in ("forward.zip", "backward.zip", "multitask.json"):
+    assert sorted(evals["task"]) == sorted(["forward", "backward", "left", "right"] * 2)  # at steps 200 and 400
+    for name in ("forward.zip", "backward.zip", "left.zip", "right.zip", "multitask.json"):
         assert (run / "final" / name).exists()
     for name in ("learning_curves.png", "human_effort.png", "path.png", "safety.png"):
         assert (run / "plots" / name).stat().st_size > 10_000

@@ -97,10 +97,13 @@ class CheckpointError(RuntimeError):
 class TrainConfig:
     """One training run. ``tasks=1`` is the paper's single-task baseline: one forward policy, no scheduler.
 
-    ``reward_scale``, ``drift_weight`` and ``boundary_stopping_s`` are this project's defaults, not the paper's
-    (see the README): at reward scale 1 a step's reward (a few mm) is lost beside SAC's entropy bonus; the drift
-    cost and the band that widens with the outward speed keep a fast two-task robot from leaving the workspace
-    by a long side.
+    ``reward_scale``, ``drift_weight``, ``boundary_stopping_s``, ``tasks``, ``scheduler`` and ``episode_s`` are this
+    project's defaults, not the paper's (see the README): at reward scale 1 a step's reward (a few mm) is lost
+    beside SAC's entropy bonus; the drift cost and the band that widens with the outward speed keep a fast robot
+    from leaving the workspace by a long side; the four tasks with the room scheduler (``scheduler=None``: the
+    room scheduler for four tasks, the paper's for two) and 2.5 s episodes keep a fast gait that veers from
+    trapping itself against the long sides, as two tasks did (``--tasks 2 --episode-s 5`` is the paper's
+    set-up).
 
     ``key_file`` (hardware) names the file of the link's shared key; ``None``: ``$MINITAUR_LINK_KEY_FILE`` or
     ``$MINITAUR_LINK_KEY`` (the README's hardware section). ``pose_key_file``, the motion capture's own key;
@@ -113,8 +116,8 @@ class TrainConfig:
     lambda_estimate: str = SAFE_SAC_DEFAULTS["lambda_estimate"]
     lambda_learning_rate: float = SAFE_SAC_DEFAULTS["lambda_learning_rate"]
     violation_tolerance: float | None = SAFE_SAC_DEFAULTS["violation_tolerance"]
-    tasks: int = 2
-    scheduler: str = "paper"
+    tasks: int = 4
+    scheduler: str | None = None
     terrain: str = "flat"
     workspace: str = "large"
     seed: int = 0
@@ -123,7 +126,7 @@ class TrainConfig:
     drift_weight: float = 1.0
     boundary_margin: float = 0.2
     boundary_stopping_s: float = 0.3
-    episode_s: float = 5.0
+    episode_s: float = 2.5
     gradient_steps: int = 2
     learning_starts: int = 1000
     batch_size: int = 256
@@ -159,6 +162,8 @@ class TrainConfig:
             raise ValueError(f"violation_tolerance must be None or a share in [0, 1), got {self.violation_tolerance!r}")
         if self.algo != "safe_sac" and any(value != SAFE_SAC_DEFAULTS[name] for name, value in self.lambda_settings.items()):
             raise ValueError(f"{', '.join(LAMBDA_SETTINGS)} are SafeSAC's, not {self.algo!r}'s")
+        if self.scheduler is None:  # the task set's own: the room scheduler needs the turns
+            self.scheduler = "room" if self.tasks == 4 else "paper"
         if self.scheduler not in SCHEDULERS:
             raise ValueError(f"scheduler must be one of {SCHEDULERS}, got {self.scheduler!r}")
         if self.scheduler == "room" and self.tasks != 4:
@@ -877,8 +882,9 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
     add(
         "--scheduler",
         choices=SCHEDULERS,
-        default=defaults.scheduler,
-        help="paper: towards the centre; room: walk where the walk fits, else turn (4 tasks; README)",
+        default=None,
+        help="paper: towards the centre; room: walk where the walk fits, else turn (4 tasks; README); "
+        "default: room with 4 tasks, paper with 2",
     )
     add("--terrain", choices=sorted(TERRAINS), default=defaults.terrain)
     add("--workspace", choices=sorted(WORKSPACE_PRESETS), default=defaults.workspace)
