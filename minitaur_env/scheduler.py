@@ -100,7 +100,7 @@ class RoomScheduler:
     :param workspace: the training area
     :param episode_duration_s: the episodes' time limit (s)
     :param fit: the share of the best heading's room that is enough for a walk, in (0, 1]
-    :param smoothing: the weight of an episode in its task's running speed and yaw rate, in (0, 1]
+    :param smoothing: the weight of an episode in its task's running velocity and yaw rate, in (0, 1]
     :param min_steps: an episode shorter than this (control steps) weighs in proportion to its steps: a stop at the
         band after a few steps is noisy, but says where the gait went
     :param tolerance: how close (rad) to the target heading a turn ends
