@@ -29,6 +29,8 @@ from minitaur_env.terrain import get_terrain
 from minitaur_env.workspace import Workspace, workspace_size
 
 BACKENDS = ("sim", "hardware")
+#: How far (m) the room scheduler's turn may sway from where it began before the band stops it as it stops a walk.
+REORIENT_SWAY_M = 0.1
 #: Keyword arguments of the hardware backend that the env sets itself, and why they are not ``backend_options``.
 _RESERVED_BACKEND_OPTIONS = {
     "kp": "the PD gains are the env's knobs kp and kd",
@@ -461,7 +463,7 @@ class MinitaurRealEnv(gym.Env):
         # After the grace steps only: at a reset next to the boundary the robot still moves outward on its
         # momentum for a few steps, and ending each of those steps' episodes would leave a cascade of
         # one-step episodes while it coasts (bench.walking found them: 12 in a row).
-        if self._steps > self._grace_steps and self._workspace.leaving(xy, self._velocity):
+        if self._steps > self._grace_steps and self._workspace.leaving(xy, self._velocity) and not self._turning_in_place(xy):
             return "boundary"
         # The room scheduler's turn is done once a walk fits: the turn could go on (the critics bootstrap), but the
         # robot is where the schedule needs it.
@@ -470,6 +472,13 @@ class MinitaurRealEnv(gym.Env):
         if self._steps >= self._episode_steps:
             return "time_limit"
         return None
+
+    def _turning_in_place(self, xy: np.ndarray) -> bool:
+        """Whether the room scheduler's turn under way is still within ``REORIENT_SWAY_M`` of where it began: a turn
+        in the band sways its torso outwards and back, and stopping it there for that (as a walk is stopped) left the
+        robot stuck in the band, turn and walk both stopped within a few steps, in two of three runs. A turn that
+        travels further is stopped as a walk is, and one that leaves the workspace still is."""
+        return self._reorienting and float(np.linalg.norm(xy - self._start_xy)) < REORIENT_SWAY_M
 
     # --- Between episodes: the robot stays where it is, unless it must not --------------------------------------
 

@@ -321,3 +321,24 @@ def test_from_inside_the_band_only_a_walk_clearly_back_in_fits():
     assert scheduler.fitting_walk(position, scheduler.target_heading) is not None
     scheduler.record_episode("forward", (0.0, -0.5), 0.0, steps=5)  # a 5-step stop weighs 5 / 25 of a whole episode
     assert scheduler.velocities["forward"] == pytest.approx((0.8 + 0.2 * (0.0 - 0.8), 0.2 * -0.5))
+
+
+def test_a_turn_in_the_band_sways_without_being_stopped_until_it_travels(make_env):
+    env = make_env(tasks=4, scheduler="room", boundary_stopping_s=0.3, episode_duration_s=2.5)
+    env.reset(seed=0)
+    scheduler = env.unwrapped._room_scheduler
+    for task, sign in (("forward", 1), ("backward", -1)):
+        scheduler.record_episode(task, (sign * 0.8, 0.0), 0.0, steps=125)
+    backend = env.unwrapped.backend
+    backend.set_torso_pose((0.0, -0.85), 0.0)  # in the band by the -y side, facing along it
+    env.step(ZERO_ACTION)
+    _, info = env.reset()
+    assert info["task"] in ("left", "right")
+    ends = []
+    for k in range(1, 60):  # the torso creeps outwards at 0.2 m/s while it turns a little
+        backend.set_torso_pose((0.0, -0.85 - 0.004 * k), np.radians(0.1 * k))
+        _, _, _, truncated, step_info = env.step(ZERO_ACTION)
+        if truncated:
+            ends.append((k, step_info["truncation_reason"]))
+            break
+    assert ends and ends[0][1] == "boundary" and ends[0][0] >= 25  # only once it has moved 0.1 m from its start
