@@ -122,10 +122,12 @@ def wait_for(condition, timeout_s: float = 5.0) -> None:
 
 
 def only_late_answers(rejected) -> bool:
-    """Whether the workstation refused nothing but ``wrong_session``: states of a session it has just left, still on
-    their way (on a loaded machine the emulator's thread may be late past ``REHELLO_S``, and the control process
-    then opens a new session). Any other refusal means something it should not have received."""
-    return set(rejected) <= {"wrong_session"}
+    """Whether the workstation refused nothing but late answers: ``wrong_session``, states of a session it has just
+    left, still on their way (on a loaded machine the emulator's thread may be late past ``REHELLO_S``, and the
+    control process then opens a new session), and ``unsolicited``, the robot's answer to an earlier of those
+    ``HELLO``s arriving after the first answer opened the session. Any other refusal means something it should not
+    have received."""
+    return set(rejected) <= {"wrong_session", "unsolicited"}
 
 
 def hardware_env(emu, **kwargs):

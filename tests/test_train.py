@@ -39,7 +39,7 @@ def test_the_script_writes_its_configuration_logs_models_and_plots(tmp_path):
     assert run.name == "safe_sac-4task-flat-large-seed0"
     config = json.loads((run / "config.json").read_text())
     assert config["algo"] == "safe_sac" and config["tasks"] == 4 and config["workspace"] == "large"
-    assert config["scheduler"] == "room" and config["episode_s"] == 2.5
+    assert config["scheduler"] is None and config["episode_s"] == 2.5  # None: the four tasks' room scheduler
     episodes = pd.read_csv(run / "episodes.csv")
     assert list(episodes.columns) == EPISODE_COLUMNS and len(episodes) >= 1
     assert list(pd.read_csv(run / "path.csv").columns) == ["timestep", "episode", "x", "y", "task"]
@@ -272,7 +272,7 @@ def test_the_interactive_mode_switches_gaits_on_keys(four_task_run):
 
 
 def test_navigation_needs_the_four_tasks(tmp_path):
-    run = TrainingRun(TrainConfig(steps=10, learning_starts=5, net_arch=(8,), batch_size=4), out=tmp_path)
+    run = TrainingRun(TrainConfig(tasks=2, steps=10, learning_starts=5, net_arch=(8,), batch_size=4), out=tmp_path)
     with pytest.raises(ValueError, match="lacks"):
         DirectionalController(run.model)
     run.close()
@@ -384,7 +384,7 @@ def test_the_runs_lambda_settings_reach_every_safe_sac_learner_and_no_baseline(t
     assert parse_args(["--violation-tolerance", "none"])[0].violation_tolerance is None
     with pytest.raises(ValueError, match="violation_tolerance"):
         TrainConfig(violation_tolerance=1.5)
-    for setting in (dict(lambda_estimate="critic"), dict(violation_tolerance=0.01)):
+    for setting in (dict(lambda_estimate="recent"), dict(violation_tolerance=0.01)):
         with pytest.raises(ValueError, match="SafeSAC's"):
             TrainConfig(algo="sac", **setting)
 

@@ -162,9 +162,7 @@ class TrainConfig:
             raise ValueError(f"violation_tolerance must be None or a share in [0, 1), got {self.violation_tolerance!r}")
         if self.algo != "safe_sac" and any(value != SAFE_SAC_DEFAULTS[name] for name, value in self.lambda_settings.items()):
             raise ValueError(f"{', '.join(LAMBDA_SETTINGS)} are SafeSAC's, not {self.algo!r}'s")
-        if self.scheduler is None:  # the task set's own: the room scheduler needs the turns
-            self.scheduler = "room" if self.tasks == 4 else "paper"
-        if self.scheduler not in SCHEDULERS:
+        if self.scheduler is not None and self.scheduler not in SCHEDULERS:
             raise ValueError(f"scheduler must be one of {SCHEDULERS}, got {self.scheduler!r}")
         if self.scheduler == "room" and self.tasks != 4:
             raise ValueError(
@@ -201,6 +199,14 @@ class TrainConfig:
         return ("forward",) if self.tasks == 1 else task_set(self.tasks)
 
     @property
+    def task_scheduler(self) -> str:
+        """The scheduler the run uses: ``scheduler``, or where that is ``None`` the task set's own (the room
+        scheduler for four tasks, which needs the turns; the paper's for two)."""
+        if self.scheduler is not None:
+            return self.scheduler
+        return "room" if self.tasks == 4 else "paper"
+
+    @property
     def lambda_settings(self) -> dict[str, Any]:
         """SafeSAC's :data:`LAMBDA_SETTINGS` of this run."""
         return {name: getattr(self, name) for name in LAMBDA_SETTINGS}
@@ -228,7 +234,7 @@ class TrainConfig:
             terrain=self.terrain,
             workspace=self.workspace,
             tasks=None if self.tasks == 1 else self.tasks,
-            **({} if self.tasks == 1 else dict(scheduler=self.scheduler)),
+            **({} if self.tasks == 1 else dict(scheduler=self.task_scheduler)),
             task="forward",
             reward_scale=self.reward_scale,
             drift_weight=self.drift_weight,
