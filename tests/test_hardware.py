@@ -762,7 +762,9 @@ def test_a_manual_reset_asks_the_operator_and_counts_their_time(emulator):
         time.sleep(0.2)
         emu.place((0.5, -0.25), 0.0)
 
-    backend = hardware_backend(emu, operator=operator)
+    # What is tested is the operator's part, not the link's timing: on a loaded machine the emulator's thread may fall
+    # behind the 0.2 s a reading may age by default while the person places the robot.
+    backend = hardware_backend(emu, operator=operator, state_timeout_s=2.0, pose_timeout_s=2.0)
     spent = backend.manual_reset((0.5, -0.25), 0.0)
     assert requests == ["put the robot upright at x=0.50 m, y=-0.25 m, facing 0 deg"] and spent >= 0.2
     # The pose streams in at the emulator's pace: wait for one taken after the placing.
