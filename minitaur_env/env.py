@@ -476,7 +476,7 @@ class MinitaurRealEnv(gym.Env):
     def _turning_in_place(self, xy: np.ndarray) -> bool:
         """Whether the room scheduler's turn under way is still within ``REORIENT_SWAY_M`` of where it began: a turn
         in the band sways its torso outwards and back, and stopping it there for that (as a walk is stopped) left the
-        robot stuck in the band, turn and walk both stopped within a few steps, in two of three runs. A turn that
+        robot stuck in the band, turn and walk both stopped within a few steps (the README's Autonomy section). A turn that
         travels further is stopped as a walk is, and one that leaves the workspace still is."""
         return self._reorienting and float(np.linalg.norm(xy - self._start_xy)) < REORIENT_SWAY_M
 

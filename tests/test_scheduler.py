@@ -312,7 +312,7 @@ def test_the_room_scheduler_predicts_a_crabbing_gaits_path():
 
 def test_from_inside_the_band_only_a_walk_clearly_back_in_fits():
     # At y = -0.85, inside the 0.44 m band of the -y side: along the side, the gait's first sway outwards stops it
-    # (a slow early gait did that in 40 episodes of 11-55 steps, then left the workspace).
+    # (a slow early gait stopped there again and again, then left the workspace).
     scheduler = trained_scheduler()
     position = (0.0, -0.85)
     assert scheduler.fitting_walk(position, 0.0) is None

@@ -55,9 +55,9 @@ class SafeSAC(SAC):
       turns unsafe, and lambda then falls exactly when it should rise (``bench.constraint_ledge`` shows it).
 
     Which constraint is ``violation_tolerance``. ``None`` is the paper's expectation, ``E[f_s] >= 0``: each estimate
-    above is a mean. A walking robot meets it with a wide margin while it still tilts past the limits now and then
-    (on the Minitaur the mean ``f_s`` of walking is about +0.17 while 1-6 % of its steps violate), so lambda falls
-    to 0 and stays there through those violations and the falls that come with them. A number ``delta`` in
+    above is a mean. A walking robot can meet it with a wide margin while it still tilts past the limits now and then
+    (the README's Benchmarks measure it on the Minitaur), so lambda falls to 0 and stays there through those
+    violations and the falls that come with them. A number ``delta`` in
     ``[0, 1)`` is the chance constraint ``P(f_s < 0) <= delta`` (the paper's constraint holds at every step, "for all
     t"; ``delta = 0`` asks that every step be safe): the estimate is the ``delta``-quantile of the same samples (the
     window's ``f_s``, the batch's critic values or ``f_s``), which is negative exactly while a share ``delta`` or more
