@@ -79,6 +79,7 @@ SCHEDULERS = ("paper", "room")
 #: In the band by an edge, the least share of a walk's motion that must head back in across it (sin 20 deg).
 BACK_IN = float(np.sin(np.radians(20.0)))
 WALKS = ("forward", "backward")
+TURNS = ("left", "right")
 
 
 class RoomScheduler:
@@ -95,7 +96,15 @@ class RoomScheduler:
 
     Where no walk fits, the robot turns, the nearer way round, towards the *target heading*, the one from which a
     walk has the most room, and the turn ends once the heading lies within ``tolerance`` of it (or has swung past
-    it): at the best heading, not at the first that just fits. A walk follows every turn.
+    it): at the best heading, not at the first that just fits. A turn that ran out of time goes on in the next
+    episode while it still brings the heading ``min_progress`` closer to a target; after one that made less (a turn
+    policy still learning, a workspace too small) comes a walk, so that it does not hold up the walks.
+
+    The turns are needed only once the walks are fast, and a turn policy learns only in the episodes it is given:
+    scheduled only where needed, the turns got 0.3-6 % of the steps and did not learn to turn (the README's
+    Autonomy section). So until a turn turns at ``competent_yaw_rate``, every ``practice_every``-th episode where
+    a walk fits practises it instead (the turn with the lower running yaw rate), its episode ending at the time
+    limit: while the robot has room, a turn in place costs nothing.
 
     :param workspace: the training area
     :param episode_duration_s: the episodes' time limit (s)
@@ -106,6 +115,12 @@ class RoomScheduler:
     :param tolerance: how close (rad) to the target heading a turn ends
     :param headings: how many headings, evenly spaced, the search for the target heading tries
     :param points: the points along a predicted path where its room is checked
+    :param min_progress: how much closer (rad) to its target a turn that ran out of time must have brought the
+        heading for the next episode to turn on
+    :param practice_every: one episode in this many, where a walk fits, practises a turn that is not yet
+        competent; ``None``: the turns run only where needed
+    :param competent_yaw_rate: the running yaw rate (rad/s, in the turn's direction) from which a turn is not
+        practised any more
     """
 
     def __init__(
@@ -118,14 +133,26 @@ class RoomScheduler:
         tolerance: float = np.radians(5.0),
         headings: int = 180,
         points: int = 50,
+        min_progress: float = np.radians(10.0),
+        practice_every: int | None = 3,
+        competent_yaw_rate: float = 0.15,
     ) -> None:
         for name, value in dict(fit=fit, smoothing=smoothing).items():
             if not (np.isfinite(value) and 0 < value <= 1):
                 raise ValueError(f"{name} must be in (0, 1], got {value!r}")
-        for name, value in dict(episode_duration_s=episode_duration_s, tolerance=tolerance).items():
+        positive = dict(
+            episode_duration_s=episode_duration_s,
+            tolerance=tolerance,
+            min_progress=min_progress,
+            competent_yaw_rate=competent_yaw_rate,
+        )
+        for name, value in positive.items():
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be positive, got {value!r}")
-        for name, value in dict(min_steps=min_steps, headings=headings, points=points).items():
+        counts = dict(min_steps=min_steps, headings=headings, points=points)
+        if practice_every is not None:
+            counts.update(practice_every=practice_every)
+        for name, value in counts.items():
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         self.workspace, self.episode_duration_s = workspace, float(episode_duration_s)
@@ -136,23 +163,36 @@ class RoomScheduler:
             float(tolerance),
         )
         self._headings = np.linspace(-np.pi, np.pi, int(headings), endpoint=False)
+        self.min_progress, self.competent_yaw_rate = float(min_progress), float(competent_yaw_rate)
+        self.practice_every = None if practice_every is None else int(practice_every)
         self._fractions = np.linspace(0.0, 1.0, int(points) + 1)[1:]  # of the reach, along the path
         #: each walking task's running velocity in the robot's frame (ahead, left; m/s) and yaw rate (rad/s, left
         #: positive)
         self.velocities = {task: np.zeros(2) for task in WALKS}
         self.yaw_rates = dict.fromkeys(WALKS, 0.0)
-        #: the turn under way: its target heading (rad) and the last signed angle to it
+        #: each turn's running yaw rate in its own direction (rad/s; negative: the wrong way)
+        self.turn_rates = dict.fromkeys(TURNS, 0.0)
+        #: the turn under way: its target heading (rad), the signed angle to it at its start and the last one
         self.target_heading: float | None = None
+        self._start_offset: float | None = None
         self._offset: float | None = None
+        self._reached = False
+        #: walks scheduled since the last turn
+        self.walks_since_turn = 0
 
     def record_episode(self, task: str, velocity: Sequence[float], yaw_rate: float, steps: int) -> None:
         """Take a finished episode's mean velocity in the frame the robot had at its start (ahead, left; m/s) and
         its yaw rate (rad/s) into the task's running values."""
-        if task in self.velocities and steps > 0:
-            # A short episode (a stop at the band) counts less: its few steps are noisy, but where it went matters.
-            weight = self.smoothing * min(1.0, steps / self.min_steps)
+        if steps <= 0:
+            return
+        # A short episode (a stop at the band) counts less: its few steps are noisy, but where it went matters.
+        weight = self.smoothing * min(1.0, steps / self.min_steps)
+        if task in WALKS:
             self.velocities[task] = self.velocities[task] + weight * (np.asarray(velocity[:2], float) - self.velocities[task])
             self.yaw_rates[task] += weight * (float(yaw_rate) - self.yaw_rates[task])
+        elif task in TURNS:
+            own_direction = float(yaw_rate) if task == "left" else -float(yaw_rate)
+            self.turn_rates[task] += weight * (own_direction - self.turn_rates[task])
 
     def speed(self, task: str) -> float:
         """A walking task's running speed (m/s)."""
@@ -215,17 +255,20 @@ class RoomScheduler:
         return max(spare, key=spare.get) if spare else None
 
     def schedule(self, position: Sequence[float], yaw: float) -> str:
-        """The task to practise from ``position`` facing ``yaw``: the walk that fits, else the turn, the nearer way
-        round, towards the heading with the most room (which :meth:`turned` then watches). After a turn, the walk
-        with more room, fitting or not: a turn that could not do better (a turn policy still learning, a workspace
-        too small) does not hold up the walks."""
-        if self.target_heading is not None:  # a turn has just ended: it did what it could, walk the better way now
-            self.target_heading = self._offset = None
-            here = self.rooms(position, np.array([yaw]))
-            return max(WALKS, key=lambda task: here[task][0])
+        """The task to practise from ``position`` facing ``yaw``: the walk that fits (or, now and then, a turn to
+        practise), else the turn, the nearer way round, towards the heading with the most room (which
+        :meth:`turned` then watches). After a turn that reached its target, or ran out of time having made less
+        than ``min_progress``, the walk with more room, fitting or not."""
+        if self.target_heading is not None:  # a turn has just ended
+            progress = abs(self._start_offset) - abs(_angle_to(self.target_heading, yaw))
+            reached, self.target_heading, self._start_offset, self._offset = self._reached, None, None, None
+            if reached or progress < self.min_progress:  # it did what it could: walk the better way now
+                here = self.rooms(position, np.array([yaw]))
+                return self._walk(max(WALKS, key=lambda task: here[task][0]))
         walk = self.fitting_walk(position, yaw)
         if walk is not None:
-            return walk
+            practice = self._turn_to_practise()
+            return self._walk(walk) if practice is None else self._turn(practice)
         needed = self._needed({task: float(room.max()) for task, room in self.rooms(position, self._headings).items()})
         # Each heading's walk with the most room against what it needs, the room measured past the reach too, so
         # that the headings with room to spare rank above those that just fit; of the best (within 5 %), the nearest.
@@ -234,8 +277,24 @@ class RoomScheduler:
         offsets = np.array([_angle_to(heading, yaw) for heading in self._headings])
         candidates = np.flatnonzero(score >= 0.95 * score.max())
         nearest = candidates[int(np.argmin(np.abs(offsets[candidates])))]
-        self.target_heading, self._offset = float(self._headings[nearest]), float(offsets[nearest])
-        return "left" if self._offset > 0 else "right"
+        self.target_heading, self._reached = float(self._headings[nearest]), False
+        self._start_offset = self._offset = float(offsets[nearest])
+        return self._turn("left" if self._offset > 0 else "right")
+
+    def _turn_to_practise(self) -> str | None:
+        """The turn that is due for practice instead of a walk that fits, if any: the less competent one."""
+        if self.practice_every is None or self.walks_since_turn < self.practice_every - 1:
+            return None
+        rate, turn = min((self.turn_rates[turn], turn) for turn in TURNS)
+        return turn if rate < self.competent_yaw_rate else None
+
+    def _walk(self, task: str) -> str:
+        self.walks_since_turn += 1
+        return task
+
+    def _turn(self, task: str) -> str:
+        self.walks_since_turn = 0
+        return task
 
     def turned(self, yaw: float) -> bool:
         """Whether the turn under way has brought the heading within ``tolerance`` of its target, or past it (an
@@ -245,19 +304,24 @@ class RoomScheduler:
         offset = _angle_to(self.target_heading, yaw)
         crossed = self._offset is not None and offset * self._offset < 0 and abs(offset - self._offset) < np.pi
         self._offset = offset
-        return abs(offset) <= self.tolerance or crossed
+        self._reached = abs(offset) <= self.tolerance or crossed
+        return self._reached
 
     def state(self) -> dict[str, Any]:
         """What a resumed run needs to schedule as this one would."""
         return dict(
             velocities={task: velocity.tolist() for task, velocity in self.velocities.items()},
             yaw_rates=dict(self.yaw_rates),
+            turn_rates=dict(self.turn_rates),
             target_heading=self.target_heading,
+            start_offset=self._start_offset,
             offset=self._offset,
+            reached=self._reached,
+            walks_since_turn=self.walks_since_turn,
         )
 
     def restore(self, state: dict[str, Any]) -> None:
-        """Take up :meth:`state`."""
+        """Take up :meth:`state` (one saved before the turns were practised has no turn rates: they start at 0)."""
         velocities, yaw_rates = state["velocities"], state["yaw_rates"]
         arrays = {task: np.asarray(velocity, dtype=float) for task, velocity in velocities.items()}
         if set(arrays) != set(WALKS) or not all(v.shape == (2,) and np.isfinite(v).all() for v in arrays.values()):
@@ -266,8 +330,17 @@ class RoomScheduler:
             raise ValueError(f"scheduler yaw rates must be numbers for {WALKS}, got {yaw_rates!r}")
         self.velocities = arrays
         self.yaw_rates = {task: float(yaw_rates[task]) for task in WALKS}
+        turn_rates = state.get("turn_rates", dict.fromkeys(TURNS, 0.0))
+        if set(turn_rates) != set(TURNS) or not all(np.isfinite(v) for v in turn_rates.values()):
+            raise ValueError(f"scheduler turn rates must be numbers for {TURNS}, got {turn_rates!r}")
+        self.turn_rates = {task: float(turn_rates[task]) for task in TURNS}
         self.target_heading = None if state["target_heading"] is None else float(state["target_heading"])
         self._offset = None if state["offset"] is None else float(state["offset"])
+        # An older state: a turn under way is judged from where it then was.
+        start_offset = state.get("start_offset", state["offset"])
+        self._start_offset = None if start_offset is None else float(start_offset)
+        self._reached = bool(state.get("reached", False))
+        self.walks_since_turn = int(state.get("walks_since_turn", 0))
 
 
 def _angle_to(target: float, yaw: float) -> float:

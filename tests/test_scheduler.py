@@ -248,6 +248,47 @@ def test_the_room_scheduler_state_round_trips_and_bad_settings_are_refused():
             RoomScheduler(scheduler.workspace, 2.5, **kwargs)
 
 
+def test_turns_that_cannot_turn_yet_are_practised_in_every_third_episode_until_they_can():
+    scheduler = trained_scheduler()
+    tasks = [scheduler.schedule((0.0, 0.0), 0.0) for _ in range(6)]  # on the long axis: the walks fit
+    assert tasks == ["forward", "forward", "left", "forward", "forward", "left"]  # both at 0 rad/s: left on a tie
+    scheduler.record_episode("left", (0.0, 0.0), 0.1, steps=125)  # turns left, slowly: now the less competent
+    scheduler.record_episode("right", (0.0, 0.0), -0.15, steps=125)
+    assert [scheduler.schedule((0.0, 0.0), 0.0) for _ in range(3)] == ["forward", "forward", "left"]
+    scheduler.record_episode("left", (0.0, 0.0), 0.3, steps=125)
+    scheduler.record_episode("right", (0.0, 0.0), -0.25, steps=125)  # both at 0.15 rad/s or more: no practice
+    assert {scheduler.schedule((0.0, 0.0), 0.0) for _ in range(6)} == {"forward"}
+    unpractised = RoomScheduler(scheduler.workspace, 2.5, practice_every=None)
+    assert {unpractised.schedule((0.0, 0.0), 0.0) for _ in range(6)} == {"forward"}
+    with pytest.raises(ValueError, match="practice_every"):
+        RoomScheduler(scheduler.workspace, 2.5, practice_every=0)
+
+
+def test_a_turn_that_ran_out_of_time_goes_on_while_it_makes_progress():
+    scheduler = trained_scheduler()
+    assert scheduler.schedule((0.0, 0.0), np.radians(80)) == "right"  # to about 0, 80 degrees away
+    assert not scheduler.turned(np.radians(60))  # its time ran out 20 degrees on
+    assert scheduler.schedule((0.0, 0.0), np.radians(60)) == "right"  # another turn, from here
+    assert not scheduler.turned(np.radians(57))  # only 3 degrees on: a turn still learning
+    assert scheduler.schedule((0.0, 0.0), np.radians(57)) in ("forward", "backward")  # the walks go on
+
+
+def test_a_scheduler_state_saved_before_turn_practice_restores_with_its_turns_unpractised():
+    scheduler = trained_scheduler()
+    scheduler.schedule((0.0, 0.0), np.radians(80))
+    old = {
+        key: value
+        for key, value in scheduler.state().items()
+        if key in ("velocities", "yaw_rates", "target_heading", "offset")
+    }
+    copy = RoomScheduler(scheduler.workspace, 2.5)
+    copy.restore(json.loads(json.dumps(old)))
+    assert copy.turn_rates == {"left": 0.0, "right": 0.0} and copy.walks_since_turn == 0
+    assert copy.target_heading == scheduler.target_heading
+    with pytest.raises(ValueError, match="turn rates"):
+        copy.restore({**scheduler.state(), "turn_rates": {"left": np.inf, "right": 0.0}})
+
+
 def test_the_room_scheduler_needs_turns(make_env):
     with pytest.raises(ValueError, match="tasks=4"):
         make_env(tasks=2, scheduler="room")
