@@ -22,12 +22,12 @@ import argparse
 import time
 
 import numpy as np
-import torch as th
 from stable_baselines3 import SAC
 
 from bench.constraint_toy import LambdaTrace
 from sb3_safe import SafeSAC
 from sb3_safe.common.envs import LedgeWalk
+from sb3_safe.common.threads import set_threads
 from sb3_safe.safe_sac.safe_sac import LAMBDA_ESTIMATES
 
 #: The learners' settings: small networks, SAC's defaults otherwise (one gradient step per step).
@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--safety-critics", type=int, default=1, help="SafeSAC's n_safety_critics (2: pessimistic min)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args(argv)
-    th.set_num_threads(args.threads)
+    set_threads(args.threads)
     _, optimum = LedgeWalk().constrained_optimum()
     print(f"constrained optimum: return {optimum:.1f} (half: {optimum / 2:.1f}); target: greedy mean f_s >= -0.05")
     print(f"{'learner':>8} {'seed':>4} {'greedy f_s':>10} {'return':>7} {'lambda max':>10} {'lambda end':>10} {'min':>5}")

@@ -28,10 +28,10 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
-import torch as th
 
 import minitaur_env  # noqa: F401
 from sb3_safe import SafeSAC
+from sb3_safe.common.threads import set_threads
 
 
 def write_key(folder: Path) -> Path:
@@ -142,7 +142,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the learner")
     parser.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO (as a non-root user)")
     args = parser.parse_args()
-    th.set_num_threads(args.threads)
+    set_threads(args.threads)
 
     folder = tempfile.TemporaryDirectory()
     key_file = write_key(Path(folder.name))

@@ -16,10 +16,10 @@ from __future__ import annotations
 import argparse
 
 import gymnasium as gym
-import torch as th
 
 import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
 from sb3_safe import HumanEffortCallback, SafeSAC
+from sb3_safe.common.threads import set_threads
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -30,7 +30,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.steps < 1 or args.max_episode_steps < 1:
         parser.error(f"--steps and --max-episode-steps must be positive, got {args.steps}, {args.max_episode_steps}")
-    th.set_num_threads(1)
+    set_threads(1)
     env = gym.make("MinitaurReal-v0", max_episode_steps=args.max_episode_steps)
     effort = HumanEffortCallback()
     model = SafeSAC("MlpPolicy", env, learning_starts=100, policy_kwargs=dict(net_arch=[8]), seed=args.seed)

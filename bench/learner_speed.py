@@ -23,6 +23,7 @@ from stable_baselines3 import SAC
 from stable_baselines3.common.logger import configure
 
 from sb3_safe import SafeSAC
+from sb3_safe.common.threads import set_threads
 
 
 class MinitaurShapedEnv(gym.Env):
@@ -66,7 +67,7 @@ def main() -> None:
     parser.add_argument("--n-safety-critics", type=int, default=1)
     args = parser.parse_args()
     if args.threads:
-        th.set_num_threads(args.threads)
+        set_threads(args.threads)
 
     common = dict(batch_size=args.batch_size, buffer_size=20_000, learning_starts=0, seed=0)
     sac = SAC("MlpPolicy", MinitaurShapedEnv(), policy_kwargs=dict(net_arch=[256, 256]), **common)

@@ -12,10 +12,10 @@ import time
 
 import gymnasium as gym
 import pandas as pd
-import torch as th
 
 import minitaur_env  # noqa: F401
 from sb3_safe import HumanEffortCallback, MultiTaskSafeSAC
+from sb3_safe.common.threads import set_threads
 
 
 def main() -> None:
@@ -26,7 +26,7 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
-    th.set_num_threads(args.threads)
+    set_threads(args.threads)
     env = gym.make("MinitaurReal-v0", tasks=args.tasks, workspace=args.workspace)
     model = MultiTaskSafeSAC("MlpPolicy", env, gradient_steps=2, seed=args.seed, learner_kwargs=dict(learning_starts=500))
     effort = HumanEffortCallback()

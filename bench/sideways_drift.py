@@ -18,12 +18,12 @@ import time
 
 import gymnasium as gym
 import numpy as np
-import torch as th
 from stable_baselines3 import SAC
 
 import minitaur_env  # noqa: F401
 from minitaur_env.robot import CONTROL_PERIOD_S
 from sb3_safe import SafeSAC
+from sb3_safe.common.threads import set_threads
 
 
 def main() -> None:
@@ -35,7 +35,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--reward-scale", type=float, default=1.0, help="the env's reward_scale")
     args = parser.parse_args()
-    th.set_num_threads(args.threads)
+    set_threads(args.threads)
 
     env = gym.make("MinitaurReal-v0", workspace=(1000.0, 1000.0), task="forward", reward_scale=args.reward_scale)
     algo = SAC if args.algo == "sac" else SafeSAC

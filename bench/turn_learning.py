@@ -22,11 +22,11 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-import torch as th
 
 import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
 from minitaur_env.robot import CONTROL_PERIOD_S
 from sb3_safe import SafeSAC
+from sb3_safe.common.threads import set_threads
 from train.train import TrainConfig
 
 TRAINING = TrainConfig()  # the training script's defaults: reward scale and drift weight
@@ -57,7 +57,7 @@ def make_turn_env() -> gym.Env:
 
 
 def train_and_walk(cost: float, steps: int, seed: int) -> str:
-    th.set_num_threads(1)
+    set_threads(1)
     started = time.perf_counter()
     env = DisplacementCost(make_turn_env(), cost)
     model = SafeSAC("MlpPolicy", env, gradient_steps=2, learning_starts=1000, buffer_size=steps, seed=seed)

@@ -9,9 +9,10 @@
     weight w = 0, 1, 100, TD3 and PPO (w = 1). The paper: SafeSAC about 40 falls, SAC with w = 0 over 100.
 
 Each (variant, seed) is one ``train.train`` run folder under ``--out``, run ``--jobs`` at a time as separate
-processes (one torch thread each); a finished run is not run again and a killed one resumes, so rerunning
-the command completes an interrupted analysis. The figure (PNG) shows the mean over seeds with the min/max
-range shaded; the CSV tables behind it (final figures per run, and the curves) lie beside it.
+processes (each with its configuration's ``threads``, 1 by default: the README's Threads); a finished run is not
+run again and a killed one resumes, so rerunning the command completes an interrupted analysis. The figure (PNG)
+shows the mean over seeds with the min/max range shaded; the CSV tables behind it (final figures per run, and the
+curves) lie beside it.
 
 Usage::
 
@@ -27,6 +28,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import multiprocessing
+import os
 import shutil
 import sys
 from concurrent.futures import ProcessPoolExecutor
@@ -41,6 +43,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from sb3_safe.common.callbacks import ended  # noqa: E402
+from sb3_safe.common.threads import set_threads  # noqa: E402
 from train.train import LATEST, CheckpointError, TrainConfig, TrainingRun, verify_checkpoint  # noqa: E402
 
 #: variant label -> TrainConfig fields
@@ -63,7 +66,9 @@ SMALL = dict(steps=1500, net_arch=(32, 32), learning_starts=200, batch_size=64, 
 def run_one(config: TrainConfig, out: Path) -> Path:
     """Train one run to its steps: a finished run is left as it is, a killed one resumes from its latest whole
     checkpoint, and one with none to resume from (killed before its first checkpoint, or its checkpoints damaged)
-    starts again in a cleared folder (the analysis owns the run folders under ``out``), saying so in one line."""
+    starts again in a cleared folder (the analysis owns the run folders under ``out``), saying so in one line.
+    The process takes the run's ``threads`` first (a worker of :func:`run_all` runs one configuration after another)."""
+    set_threads(config.threads)
     folder = out / config.run_name
     if _finished(config, folder):
         return folder
@@ -92,7 +97,21 @@ def _finished(config: TrainConfig, folder: Path) -> bool:
 
 
 def run_all(configs: list[TrainConfig], out: Path, jobs: int) -> list[Path]:
-    """The runs as ``jobs`` parallel processes (spawned: a fresh interpreter per worker, no shared torch state)."""
+    """The runs as ``jobs`` parallel processes (spawned: a fresh interpreter per worker, no shared torch state).
+
+    The workers start with the runs' threads in their environment (set here first, so that NumPy's BLAS reads them
+    when a worker imports it), and each sets its run's own (:func:`run_one`). ``jobs`` times the threads is best
+    kept within the cores (a warning says where it is not)."""
+    threads, running = max((config.threads for config in configs), default=1), min(jobs, len(configs))
+    set_threads(threads)
+    cores = os.cpu_count() or 1
+    if running * threads > cores:
+        print(
+            f"warning: {running} jobs x {threads} threads is more than the {cores} cores: the runs slow each other down "
+            f"(README: Threads)",
+            file=sys.stderr,
+            flush=True,
+        )
     with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
         return list(pool.map(run_one, configs, [out] * len(configs)))
 
@@ -224,7 +243,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("experiment", choices=["workspace", "algorithms"])
     parser.add_argument("--seeds", type=int, nargs="+", help="default: 0 1 2 3 4 (with --small: 0 1)")
     parser.add_argument("--steps", type=int, help="control steps per run (default: 20000; with --small: 1500)")
-    parser.add_argument("--jobs", type=int, default=2, help="runs at a time (one process, one torch thread each)")
+    parser.add_argument("--jobs", type=int, default=2, help="runs at a time (one process each, with the runs' threads)")
     parser.add_argument("--out", type=Path, default=Path("runs/analysis"))
     parser.add_argument("--small", action="store_true", help="a configuration that finishes in minutes")
     args = parser.parse_args(argv)

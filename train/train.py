@@ -60,6 +60,7 @@ from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace
 from sb3_safe import HumanEffortCallback, MultiTaskSafeSAC, SafeSAC, SafetyPenaltyWrapper
 from sb3_safe.common.callbacks import EPISODE_COLUMNS, PATH_COLUMNS, ControlTimingCallback
 from sb3_safe.common.io import fsync_dir, fsync_tree, write_atomic
+from sb3_safe.common.threads import set_threads
 from sb3_safe.safe_sac.safe_sac import LAMBDA_ESTIMATES
 
 ALGOS: dict[str, type[BaseAlgorithm]] = {"safe_sac": SafeSAC, "sac": SAC, "td3": TD3, "ppo": PPO}
@@ -637,7 +638,7 @@ class TrainingRun:
                     f"move them away or choose another --out"
                 )
         self.config = config
-        th.set_num_threads(config.threads)
+        set_threads(config.threads)
         log_dir = self.folder / "logs" / f"segment{_next_segment(self.folder / 'logs')}"  # SB3's CSV writer truncates
         self.env = make_env(config)
         self.effort = HumanEffortCallback(log_dir=self.folder)
@@ -921,7 +922,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
     add("--rollout-steps", type=int, default=defaults.rollout_steps, help="PPO's n_steps")
     add("--checkpoint-every", type=int, default=defaults.checkpoint_every, help="control steps")
     add("--eval-every", type=int, default=defaults.eval_every, help="control steps; 0: no evaluation")
-    add("--threads", type=int, default=defaults.threads, help="torch threads")
+    add("--threads", type=int, default=defaults.threads, help="torch and BLAS threads of the run (README: Threads)")
     add("--backend", choices=["sim", "hardware"], default=defaults.backend, help="hardware: the real robot (README)")
     add("--robot-address", default=defaults.robot_address, help="host:port of the robot (hardware)")
     add("--pose-address", default=defaults.pose_address, help="host:port of the motion-capture source (hardware)")
