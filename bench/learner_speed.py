@@ -3,11 +3,13 @@
 Both learners get the Minitaur's spaces (120 observations, 8 actions), 256-256 ReLU networks, batch 256, Adam
 3e-4, and a replay buffer of random transitions; each round times ``train(gradient_steps)`` of each, in
 alternation so that drift on a noisy machine hits both alike. The budget at 50 Hz with 2 gradient steps per
-control step is 10 ms per gradient step.
+control step is 10 ms per gradient step. ``--safety-critic head`` times SafeSAC with its safety critic as a head on
+the reward critics' networks, ``--safety-net-arch 64 64`` with smaller separate safety networks.
 
 Usage::
 
     python -m bench.learner_speed [--steps 200] [--rounds 5] [--batch-size 256] [--threads N] [--n-safety-critics 1]
+                                  [--safety-critic {separate,head}] [--safety-net-arch 64 64]
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from stable_baselines3.common.logger import configure
 
 from sb3_safe import SafeSAC
 from sb3_safe.common.threads import set_threads
+from sb3_safe.safe_sac import SAFETY_CRITICS
 
 
 class MinitaurShapedEnv(gym.Env):
@@ -65,13 +68,20 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=256)
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
     parser.add_argument("--n-safety-critics", type=int, default=1)
+    parser.add_argument("--safety-critic", choices=SAFETY_CRITICS, default="separate", help="SafeSAC's safety_critic")
+    parser.add_argument("--safety-net-arch", type=int, nargs="+", help="separate safety networks' layers (default 256 256)")
     args = parser.parse_args()
     if args.threads:
         set_threads(args.threads)
 
     common = dict(batch_size=args.batch_size, buffer_size=20_000, learning_starts=0, seed=0)
     sac = SAC("MlpPolicy", MinitaurShapedEnv(), policy_kwargs=dict(net_arch=[256, 256]), **common)
-    safety_critics = dict(net_arch=[256, 256], n_safety_critics=args.n_safety_critics)
+    safety_critics = dict(
+        net_arch=[256, 256],
+        n_safety_critics=args.n_safety_critics,
+        safety_critic=args.safety_critic,
+        safety_net_arch=args.safety_net_arch,
+    )
     safe = SafeSAC("MlpPolicy", MinitaurShapedEnv(), policy_kwargs=safety_critics, **common)
     for model in (sac, safe):
         model.set_logger(configure(None, []))  # train() records its losses; keep them quiet
@@ -87,9 +97,13 @@ def main() -> None:
         f"{args.rounds} rounds x {args.steps} gradient steps, median"
     )
     print(f"stock SB3 SAC   : {sac_t:6.2f} ms per gradient step")
-    critics = f"{args.n_safety_critics} safety critic{'s' if args.n_safety_critics > 1 else ''}"
+    critics = f"{args.n_safety_critics} safety critic{'s' if args.n_safety_critics > 1 else ''}, {args.safety_critic}"
+    if args.safety_net_arch:
+        critics += f" {'-'.join(map(str, args.safety_net_arch))}"
     print(f"SafeSAC ({critics}): {safe_t:6.2f} ms per gradient step")
-    print(f"SafeSAC / SAC   : {safe_t / sac_t:.3f}x (goal <= 1.3x); 2 steps per 50 Hz control step: {2 * safe_t:.1f} of 20 ms")
+    goal = "1.05x" if args.safety_critic == "head" else "1.3x"  # a head costs about what SAC's critic costs
+    budget = f"2 steps per 50 Hz control step: {2 * safe_t:.1f} of 20 ms"
+    print(f"SafeSAC / SAC   : {safe_t / sac_t:.3f}x (goal <= {goal}); {budget}")
 
 
 if __name__ == "__main__":

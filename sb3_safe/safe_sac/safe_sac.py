@@ -33,7 +33,9 @@ class SafeSAC(SAC):
     replay batches, so it rises while the constraint is violated and falls while it holds; each step is
     projected back onto ``lambda >= 0``, so lambda can reach 0 and rises again at once when needed. SAC's
     automatic entropy coefficient ``alpha`` is unchanged. The safety critic lives in SAC's critic module
-    (see :class:`~sb3_safe.safe_sac.policies.SafeSACPolicy`), so it shares its forward and backward passes.
+    (see :class:`~sb3_safe.safe_sac.policies.SafeSACPolicy`), so it shares its forward and backward passes: as
+    networks of its own (``policy_kwargs=dict(safety_critic="separate")``, the default), or as a second output of
+    the reward critics' networks (``"head"``), which costs about what SAC's critic costs.
 
     The paper's constraint is over the *current* policy's state distribution, ``E_{rho_pi}[f_s] >= 0``. Which
     estimate of that expectation lambda's step ``lambda <- max(0, lambda - lambda_learning_rate * estimate)``
@@ -83,7 +85,9 @@ class SafeSAC(SAC):
     :param safety_gamma: discount of the safety critic (``None``: SAC's ``gamma``)
     :param kwargs: every other argument of SB3's :class:`~stable_baselines3.SAC` (``learning_rate``,
         ``buffer_size``, ``batch_size``, ``gamma``, ``gradient_steps``, ``ent_coef``, ``policy_kwargs``, ...).
-        ``policy_kwargs=dict(n_safety_critics=2)`` gives twin safety critics with a pessimistic minimum.
+        ``policy_kwargs=dict(n_safety_critics=2)`` gives twin safety critics with a pessimistic minimum;
+        ``policy_kwargs=dict(safety_critic="head")`` puts the safety critic on the reward critics' hidden layers, and
+        ``safety_net_arch`` sizes separate safety networks apart from the reward critics (:class:`SafeSACPolicy`).
     """
 
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
@@ -175,7 +179,6 @@ class SafeSAC(SAC):
             optimizers += [self.ent_coef_optimizer]
         self._update_learning_rate(optimizers)  # lambda keeps its own fixed learning rate
 
-        n_reward = self.policy.n_reward_critics
         ent_coef_losses, ent_coefs, actor_losses, critic_losses = [], [], [], []
         safety_losses, safety_values, lambda_losses, lambdas, estimates = [], [], [], [], []
 
@@ -201,19 +204,25 @@ class SafeSAC(SAC):
                 self.ent_coef_optimizer.step()
 
             target_q, target_s = self.td_targets(replay_data, ent_coef)
-            current = self.critic(replay_data.observations, replay_data.actions)
-            critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current[:n_reward])
-            safety_loss = 0.5 * sum(F.mse_loss(s, target_s) for s in current[n_reward:])
+            current_q, current_s = self.critic.q_and_safety(replay_data.observations, replay_data.actions)
+            critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
+            safety_loss = 0.5 * sum(F.mse_loss(s, target_s) for s in current_s)
             critic_losses.append(critic_loss.item())
             safety_losses.append(safety_loss.item())
+            # One sum, unweighted, in both of the policy's safety_critic modes. Separate networks: each network's
+            # gradient is its own loss's, as with separate optimizers. Safety heads on the reward critics
+            # (safety_critic="head"): each head's weights still get only their own loss's gradient; the shared hidden
+            # layers get the sum, where Q and S weigh by the size of their TD errors. No weight between them: Adam
+            # scales each parameter's step by its gradient's running size, so only that ratio matters, and a fixed
+            # weight would have to follow the reward's and f_s's scales (the env's reward_scale, the discounts).
             self.critic.optimizer.zero_grad()
             (critic_loss + safety_loss).backward()
             self.critic.optimizer.step()
 
             # Actor: the paper's policy objective, alpha log pi - Q - lambda S.
-            values_pi = th.cat(self.critic(replay_data.observations, actions_pi), dim=1)
-            min_q_pi, _ = th.min(values_pi[:, :n_reward], dim=1, keepdim=True)
-            safety_pi, _ = th.min(values_pi[:, n_reward:], dim=1, keepdim=True)
+            q_pi, s_pi = self.critic.q_and_safety(replay_data.observations, actions_pi)
+            min_q_pi, _ = th.min(th.cat(q_pi, dim=1), dim=1, keepdim=True)
+            safety_pi, _ = th.min(th.cat(s_pi, dim=1), dim=1, keepdim=True)
             lagrange = self.lambda_tensor.detach()
             actor_loss = (ent_coef * log_prob - min_q_pi - lagrange * safety_pi).mean()
             actor_losses.append(actor_loss.item())
@@ -310,13 +319,12 @@ class SafeSAC(SAC):
         ``f_s + gamma_s S'(s', a')``. A terminal transition (a fall) is not bootstrapped; a truncation is, as the
         buffer's ``dones`` exclude timeouts.
         """
-        n_reward = self.policy.n_reward_critics
         safety_gamma = self.gamma if self.safety_gamma is None else self.safety_gamma
         next_actions, next_log_prob = self.actor.action_log_prob(replay_data.next_observations)
-        next_values = th.cat(self.critic_target(replay_data.next_observations, next_actions), dim=1)
-        next_q, _ = th.min(next_values[:, :n_reward], dim=1, keepdim=True)
+        next_qs, next_ss = self.critic_target.q_and_safety(replay_data.next_observations, next_actions)
+        next_q, _ = th.min(th.cat(next_qs, dim=1), dim=1, keepdim=True)
         next_q = next_q - ent_coef * next_log_prob.reshape(-1, 1)
-        next_s, _ = th.min(next_values[:, n_reward:], dim=1, keepdim=True)
+        next_s, _ = th.min(th.cat(next_ss, dim=1), dim=1, keepdim=True)
         not_terminal = 1 - replay_data.dones
         return (
             replay_data.rewards + not_terminal * self.gamma * next_q,
