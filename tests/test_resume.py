@@ -387,6 +387,22 @@ def test_run_files_without_a_configuration_are_not_written_over(tmp_path):
     assert sorted(p.name for p in folder.iterdir()) == ["episodes.csv"]
 
 
+def test_a_run_whose_configuration_predates_the_safety_critic_option_resumes_with_separate_networks(
+    checkpointed_run, tmp_path
+):
+    folder = copy_run(checkpointed_run, tmp_path)
+    fields = json.loads((folder / "config.json").read_text())
+    del fields["safety_critic"], fields["safety_net_arch"]  # as the code before the option wrote it
+    (folder / "config.json").write_text(json.dumps(fields))
+    run = resume(folder, steps=130).learn(progress_bar=False)
+    run.close()
+    assert run.config.safety_critic == "separate" and run.config.safety_net_arch is None
+    for learner in run.model.learners.values():
+        assert learner.policy.safety_critic == "separate" and len(learner.critic.q_networks) == 3
+    assert run.model.num_timesteps == 130
+    assert json.loads((folder / "config.json").read_text())["safety_critic"] == "separate"
+
+
 def test_a_resume_without_steps_keeps_the_runs_length(checkpointed_run, tmp_path, monkeypatch):
     folder = copy_run(checkpointed_run, tmp_path)
     shutil.rmtree(folder / LATEST)  # killed after the checkpoint at 70 of its 120 steps

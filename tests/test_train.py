@@ -390,7 +390,7 @@ def test_the_runs_lambda_settings_reach_every_safe_sac_learner_and_no_baseline(t
 
 
 def test_a_saved_configuration_without_a_later_setting_resumes_with_what_its_run_ran_with(tmp_path):
-    config = TrainConfig(lambda_estimate="critic", violation_tolerance=0.02, tasks=4, scheduler="room")
+    config = TrainConfig(lambda_estimate="critic", violation_tolerance=0.02, tasks=4, scheduler="room", safety_critic="head")
     config_file = tmp_path / "config.json"
     config.save(config_file)
     fields = json.loads(config_file.read_text())
@@ -400,4 +400,31 @@ def test_a_saved_configuration_without_a_later_setting_resumes_with_what_its_run
     saved = TrainingRun._saved_config(config_file)
     assert saved.lambda_settings == dict(lambda_estimate="replay", lambda_learning_rate=3e-4, violation_tolerance=None)
     assert saved.scheduler == "paper" and saved.tasks == 4  # the settings it did save are its own
+    assert saved.safety_critic == "separate" and saved.safety_net_arch is None  # the safety networks of before
     assert set(LAMBDA_SETTINGS) < set(SETTINGS_BEFORE_THEIR_FLAGS)
+
+
+def test_the_runs_safety_critic_reaches_every_safe_sac_learner(tmp_path):
+    config = TrainConfig(steps=100, safety_critic="head", net_arch=(8,), batch_size=16)
+    run = TrainingRun(config, out=tmp_path)
+    try:
+        for learner in run.model.learners.values():
+            assert learner.policy.safety_critic == "head"
+            assert [net[-1].out_features for net in learner.critic.q_networks] == [2, 1]
+    finally:
+        run.close()
+    assert parse_args(["--safety-critic", "head"])[0].safety_critic == "head"
+    assert parse_args([])[0].safety_critic == "separate" and parse_args([])[0].safety_net_arch is None
+    small = parse_args(["--safety-net-arch", "16", "8"])[0]
+    assert small.safety_net_arch == (16, 8)
+    small.save(tmp_path / "small.json")  # JSON holds a list: it loads back as the tuple
+    assert TrainConfig.load(tmp_path / "small.json") == small
+    with pytest.raises(ValueError, match="'heads'"):
+        TrainConfig(safety_critic="heads")
+    with pytest.raises(ValueError, match="safety_net_arch"):
+        TrainConfig(safety_critic="head", safety_net_arch=(8,))
+    with pytest.raises(ValueError, match=r"\(0,\)"):
+        TrainConfig(safety_net_arch=(0,))
+    for setting in (dict(safety_critic="head"), dict(safety_net_arch=(8,))):
+        with pytest.raises(ValueError, match="SafeSAC's"):
+            TrainConfig(algo="sac", **setting)

@@ -61,6 +61,7 @@ from sb3_safe import HumanEffortCallback, MultiTaskSafeSAC, SafeSAC, SafetyPenal
 from sb3_safe.common.callbacks import EPISODE_COLUMNS, PATH_COLUMNS, ControlTimingCallback
 from sb3_safe.common.io import fsync_dir, fsync_tree, write_atomic
 from sb3_safe.common.threads import set_threads
+from sb3_safe.safe_sac.policies import SAFETY_CRITICS
 from sb3_safe.safe_sac.safe_sac import LAMBDA_ESTIMATES
 
 ALGOS: dict[str, type[BaseAlgorithm]] = {"safe_sac": SafeSAC, "sac": SAC, "td3": TD3, "ppo": PPO}
@@ -76,6 +77,8 @@ SETTINGS_BEFORE_THEIR_FLAGS = {
     "lambda_learning_rate": 3e-4,
     "violation_tolerance": None,
     "scheduler": "paper",
+    "safety_critic": "separate",
+    "safety_net_arch": None,
 }
 EVAL_COLUMNS = ["timestep", "task", "task_timesteps", "steps", "fell", "speed_m_s", "yaw_rate_rad_s", "drift_m"]
 #: The checkpoint folders of a run: the latest, one being written, the one before.
@@ -110,6 +113,10 @@ class TrainConfig:
     ``$MINITAUR_LINK_KEY`` (the README's hardware section). ``pose_key_file``, the motion capture's own key;
     ``None``: ``$MINITAUR_POSE_KEY_FILE``, else the link's key. The keys themselves are never stored in
     ``config.json``.
+
+    ``safety_critic`` and ``safety_net_arch`` are SafeSAC's policy options (:class:`~sb3_safe.safe_sac.SafeSACPolicy`):
+    ``"separate"`` safety networks (``safety_net_arch``: their hidden layers; ``None``: ``net_arch``), or a
+    ``"head"`` on the reward critics' networks.
     """
 
     algo: str = "safe_sac"
@@ -117,6 +124,8 @@ class TrainConfig:
     lambda_estimate: str = SAFE_SAC_DEFAULTS["lambda_estimate"]
     lambda_learning_rate: float = SAFE_SAC_DEFAULTS["lambda_learning_rate"]
     violation_tolerance: float | None = SAFE_SAC_DEFAULTS["violation_tolerance"]
+    safety_critic: str = "separate"
+    safety_net_arch: tuple[int, ...] | None = None
     tasks: int = 4
     scheduler: str | None = None
     terrain: str = "flat"
@@ -144,6 +153,8 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         self.net_arch = tuple(self.net_arch)
+        if self.safety_net_arch is not None:
+            self.safety_net_arch = tuple(self.safety_net_arch)  # config.json holds a list
         if self.algo not in ALGOS:
             raise ValueError(f"unknown algo {self.algo!r}; choose one of {sorted(ALGOS)}")
         if self.tasks not in (1, 2, 4):
@@ -163,6 +174,18 @@ class TrainConfig:
             raise ValueError(f"violation_tolerance must be None or a share in [0, 1), got {self.violation_tolerance!r}")
         if self.algo != "safe_sac" and any(value != SAFE_SAC_DEFAULTS[name] for name, value in self.lambda_settings.items()):
             raise ValueError(f"{', '.join(LAMBDA_SETTINGS)} are SafeSAC's, not {self.algo!r}'s")
+        if self.safety_critic not in SAFETY_CRITICS:
+            raise ValueError(f"safety_critic must be one of {SAFETY_CRITICS}, got {self.safety_critic!r}")
+        if self.safety_net_arch is not None:
+            if not self.safety_net_arch or min(self.safety_net_arch) < 1:
+                raise ValueError(f"safety_net_arch must be positive layer sizes, got {self.safety_net_arch!r}")
+            if self.safety_critic != "separate":
+                raise ValueError(
+                    f"safety_net_arch sizes separate safety networks: use it with safety_critic 'separate', "
+                    f"got {self.safety_critic!r}"
+                )
+        if self.algo != "safe_sac" and (self.safety_critic != "separate" or self.safety_net_arch is not None):
+            raise ValueError(f"safety_critic and safety_net_arch are SafeSAC's, not {self.algo!r}'s")
         if self.scheduler is not None and self.scheduler not in SCHEDULERS:
             raise ValueError(f"scheduler must be one of {SCHEDULERS}, got {self.scheduler!r}")
         if self.scheduler == "room" and self.tasks != 4:
@@ -297,6 +320,9 @@ def make_model(config: TrainConfig, env: gym.Env, log_dir: Path) -> MultiTaskSaf
     kwargs.update(learning_starts=config.learning_starts, batch_size=config.batch_size, buffer_size=buffer_size(config))
     if config.algo == "safe_sac":
         kwargs.update(config.lambda_settings)
+        kwargs["policy_kwargs"].update(safety_critic=config.safety_critic)
+        if config.safety_net_arch is not None:
+            kwargs["policy_kwargs"].update(safety_net_arch=list(config.safety_net_arch))
     return MultiTaskSafeSAC(
         "MlpPolicy",
         env,
@@ -915,6 +941,19 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
         default=defaults.violation_tolerance,
         help="SafeSAC's chance constraint P(f_s < 0) <= this share; 'none': the expectation E[f_s] >= 0 (README)",
     )
+    add(
+        "--safety-critic",
+        choices=SAFETY_CRITICS,
+        default=defaults.safety_critic,
+        help="SafeSAC's safety critic: separate networks, or a head on the reward critics' (about SAC's cost)",
+    )
+    add(
+        "--safety-net-arch",
+        type=int,
+        nargs="+",
+        default=defaults.safety_net_arch,
+        help="hidden layers of SafeSAC's separate safety networks (default: --net-arch)",
+    )
     add("--gradient-steps", type=int, default=defaults.gradient_steps, help="per control step")
     add("--learning-starts", type=int, default=defaults.learning_starts, help="random steps per learner first")
     add("--batch-size", type=int, default=defaults.batch_size)
@@ -942,6 +981,8 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
     args = vars(parser.parse_args(argv))
     out, resume, no_bar = args.pop("out"), args.pop("resume"), args.pop("no_progress_bar")
     args["net_arch"] = tuple(args["net_arch"])
+    if args["safety_net_arch"] is not None:
+        args["safety_net_arch"] = tuple(args["safety_net_arch"])
     steps_given = args["steps"] is not None
     if not steps_given:
         args["steps"] = defaults.steps
