@@ -477,8 +477,12 @@ class MinitaurRealEnv(gym.Env):
         """Whether the room scheduler's turn under way is still within ``REORIENT_SWAY_M`` of where it began: a turn
         in the band sways its torso outwards and back, and stopping it there for that (as a walk is stopped) left the
         robot stuck in the band, turn and walk both stopped within a few steps (the README's Autonomy section). A turn that
-        travels further is stopped as a walk is, and one that leaves the workspace still is."""
-        return self._reorienting and float(np.linalg.norm(xy - self._start_xy)) < REORIENT_SWAY_M
+        travels further is stopped as a walk is, and so is one within ``REORIENT_SWAY_M`` of the workspace's edge (a
+        turn let sway there carried a robot to 2 cm from the edge, and the next walk out of the workspace)."""
+        if not self._reorienting or float(np.linalg.norm(xy - self._start_xy)) >= REORIENT_SWAY_M:
+            return False
+        to_edge = self._workspace.half_extent - np.abs(xy - self._workspace.center)
+        return bool(np.all(to_edge > REORIENT_SWAY_M))
 
     # --- Between episodes: the robot stays where it is, unless it must not --------------------------------------
 

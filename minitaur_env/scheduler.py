@@ -80,6 +80,8 @@ SCHEDULERS = ("paper", "room")
 BACK_IN = float(np.sin(np.radians(20.0)))
 WALKS = ("forward", "backward")
 TURNS = ("left", "right")
+#: The least yaw rate (rad/s) a turn is credited with when the scheduler weighs how soon each turn gets there.
+RATE_FLOOR = 0.02
 
 
 class RoomScheduler:
@@ -94,17 +96,22 @@ class RoomScheduler:
     heading would give it that (a workspace shorter than the reach), ``fit`` times the most room any heading would.
     While the gaits are slow everything fits and the schedule walks, as the paper's does.
 
-    Where no walk fits, the robot turns, the nearer way round, towards the *target heading*, the one from which a
-    walk has the most room, and the turn ends once the heading lies within ``tolerance`` of it (or has swung past
-    it): at the best heading, not at the first that just fits. A turn that ran out of time goes on in the next
-    episode while it still brings the heading ``min_progress`` closer to a target; after one that made less (a turn
-    policy still learning, a workspace too small) comes a walk, so that it does not hold up the walks.
+    Where no walk fits, the robot turns towards the *target heading*, the one from which a walk has the most room,
+    and the turn ends once the heading lies within ``tolerance`` of it (or has swung past it): at the best heading,
+    not at the first that just fits. Each turn's running yaw rate in its own direction is learned as the walks'
+    are, and the turn is the one that gets there sooner at that rate (the nearer way round while neither turns).
+    A turn that ran out of time goes on in the next episode while it still brings the heading ``min_progress``
+    closer to its target; after one that made less (a turn policy still learning, a workspace too small) comes a
+    walk, so that it does not hold up the walks.
 
     The turns are needed only once the walks are fast, and a turn policy learns only in the episodes it is given:
     scheduled only where needed, the turns got 0.3-6 % of the steps and did not learn to turn (the README's
     Autonomy section). So until a turn turns at ``competent_yaw_rate``, every ``practice_every``-th episode where
-    a walk fits practises it instead (the turn with the lower running yaw rate), its episode ending at the time
-    limit: while the robot has room, a turn in place costs nothing.
+    a walk fits practises a turn instead, its episode ending at the time limit: the turn that turns best so far,
+    as one turn that works faces the robot any way, and four learners in one run's steps leave each too few to
+    learn two turns in time. Only in the open, ``practice_clearance`` or more inside the bands: a turn still
+    learning wanders (0.3 m in an episode), and one practised by a side carried a robot into the band it could not
+    yet walk out of, and out of the workspace.
 
     :param workspace: the training area
     :param episode_duration_s: the episodes' time limit (s)
@@ -119,8 +126,10 @@ class RoomScheduler:
         heading for the next episode to turn on
     :param practice_every: one episode in this many, where a walk fits, practises a turn that is not yet
         competent; ``None``: the turns run only where needed
-    :param competent_yaw_rate: the running yaw rate (rad/s, in the turn's direction) from which a turn is not
+    :param competent_yaw_rate: the running yaw rate (rad/s, in the turn's direction) from which the turns are not
         practised any more
+    :param practice_clearance: how far (m) inside the band's inner edge, on every side, the robot must be for a turn
+        to be practised
     """
 
     def __init__(
@@ -136,6 +145,7 @@ class RoomScheduler:
         min_progress: float = np.radians(10.0),
         practice_every: int | None = 3,
         competent_yaw_rate: float = 0.15,
+        practice_clearance: float = 0.3,
     ) -> None:
         for name, value in dict(fit=fit, smoothing=smoothing).items():
             if not (np.isfinite(value) and 0 < value <= 1):
@@ -149,6 +159,8 @@ class RoomScheduler:
         for name, value in positive.items():
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be positive, got {value!r}")
+        if not (np.isfinite(practice_clearance) and practice_clearance >= 0):
+            raise ValueError(f"practice_clearance must be a non-negative number, got {practice_clearance!r}")
         counts = dict(min_steps=min_steps, headings=headings, points=points)
         if practice_every is not None:
             counts.update(practice_every=practice_every)
@@ -165,6 +177,7 @@ class RoomScheduler:
         self._headings = np.linspace(-np.pi, np.pi, int(headings), endpoint=False)
         self.min_progress, self.competent_yaw_rate = float(min_progress), float(competent_yaw_rate)
         self.practice_every = None if practice_every is None else int(practice_every)
+        self.practice_clearance = float(practice_clearance)
         self._fractions = np.linspace(0.0, 1.0, int(points) + 1)[1:]  # of the reach, along the path
         #: each walking task's running velocity in the robot's frame (ahead, left; m/s) and yaw rate (rad/s, left
         #: positive)
@@ -172,10 +185,11 @@ class RoomScheduler:
         self.yaw_rates = dict.fromkeys(WALKS, 0.0)
         #: each turn's running yaw rate in its own direction (rad/s; negative: the wrong way)
         self.turn_rates = dict.fromkeys(TURNS, 0.0)
-        #: the turn under way: its target heading (rad), the signed angle to it at its start and the last one
+        #: the turn under way: its target heading (rad), its direction (1 left, -1 right), the angle (rad) it had to
+        #: turn at its start and the angle still to turn at the last step, and whether it got there
         self.target_heading: float | None = None
-        self._start_offset: float | None = None
-        self._offset: float | None = None
+        self._direction = 1
+        self._start_remaining = self._remaining = 0.0
         self._reached = False
         #: walks scheduled since the last turn
         self.walks_since_turn = 0
@@ -258,35 +272,58 @@ class RoomScheduler:
         """The task to practise from ``position`` facing ``yaw``: the walk that fits (or, now and then, a turn to
         practise), else the turn, the nearer way round, towards the heading with the most room (which
         :meth:`turned` then watches). After a turn that reached its target, or ran out of time having made less
-        than ``min_progress``, the walk with more room, fitting or not."""
+        than ``min_progress``, the walk with more room, fitting or not (:meth:`_better_walk`)."""
         if self.target_heading is not None:  # a turn has just ended
-            progress = abs(self._start_offset) - abs(_angle_to(self.target_heading, yaw))
-            reached, self.target_heading, self._start_offset, self._offset = self._reached, None, None, None
+            progress = self._start_remaining - self._to_turn(yaw)
+            reached, self.target_heading = self._reached, None
             if reached or progress < self.min_progress:  # it did what it could: walk the better way now
-                here = self.rooms(position, np.array([yaw]))
-                return self._walk(max(WALKS, key=lambda task: here[task][0]))
+                return self._walk(self._better_walk(position, yaw))
         walk = self.fitting_walk(position, yaw)
         if walk is not None:
-            practice = self._turn_to_practise()
+            practice = self._turn_to_practise(position)
             return self._walk(walk) if practice is None else self._turn(practice)
         needed = self._needed({task: float(room.max()) for task, room in self.rooms(position, self._headings).items()})
         # Each heading's walk with the most room against what it needs, the room measured past the reach too, so
-        # that the headings with room to spare rank above those that just fit; of the best (within 5 %), the nearest.
+        # that the headings with room to spare rank above those that just fit; of the best (within 5 %, and fitting
+        # where any fits: a turn onto a heading a few degrees on that still does not fit changes nothing), the one
+        # the turns reach soonest, each at its running yaw rate (at least RATE_FLOOR: the nearer way round while
+        # neither turns).
         rooms = self.rooms(position, self._headings, beyond_reach=True)
         score = np.max([rooms[task] / max(needed[task], 1e-9) for task in WALKS], axis=0)
-        offsets = np.array([_angle_to(heading, yaw) for heading in self._headings])
-        candidates = np.flatnonzero(score >= 0.95 * score.max())
-        nearest = candidates[int(np.argmin(np.abs(offsets[candidates])))]
-        self.target_heading, self._reached = float(self._headings[nearest]), False
-        self._start_offset = self._offset = float(offsets[nearest])
-        return self._turn("left" if self._offset > 0 else "right")
+        best = score.max()
+        candidates = self._headings[score >= (max(0.95 * best, 1.0) if best >= 1.0 else 0.95 * best)]
+        left = np.array([_angle_to(heading, yaw) for heading in candidates]) % (2 * np.pi)  # turned left
+        times = np.stack([left, (2 * np.pi - left) % (2 * np.pi)]) / np.array(
+            [[max(self.turn_rates[turn], RATE_FLOOR)] for turn in TURNS]
+        )
+        way, best = np.unravel_index(int(np.argmin(times)), times.shape)
+        self.target_heading, self._direction, self._reached = float(candidates[best]), (1, -1)[way], False
+        self._start_remaining = self._remaining = self._to_turn(yaw)
+        return self._turn(TURNS[way])
 
-    def _turn_to_practise(self) -> str | None:
-        """The turn that is due for practice instead of a walk that fits, if any: the less competent one."""
+    def _better_walk(self, position: Sequence[float], yaw: float) -> str:
+        """The walk with more room from ``position`` facing ``yaw``, fitting or not; where neither has any (deep in
+        the band of a small workspace), the one towards the centre, as the paper's rule picks."""
+        here = self.rooms(position, np.array([yaw]))
+        if max(here[task][0] for task in WALKS) > 0:
+            return max(WALKS, key=lambda task: here[task][0])
+        return schedule_task(centre_bearing(position, yaw, self.workspace.center), TWO_TASKS)
+
+    def _to_turn(self, yaw: float) -> float:
+        """The angle (rad, in [0, 2 pi)) the turn under way still has to turn from ``yaw``, in its direction."""
+        return float((self._direction * _angle_to(self.target_heading, yaw)) % (2 * np.pi))
+
+    def _turn_to_practise(self, position: Sequence[float]) -> str | None:
+        """The turn that is due for practice from ``position`` instead of a walk that fits, if any: the one that
+        turns best so far, in the open only."""
         if self.practice_every is None or self.walks_since_turn < self.practice_every - 1:
             return None
-        rate, turn = min((self.turn_rates[turn], turn) for turn in TURNS)
-        return turn if rate < self.competent_yaw_rate else None
+        fastest = max(self.speed(task) for task in WALKS)
+        open_half_extent = self.workspace.half_extent - self.workspace.band_inset(fastest) - self.practice_clearance
+        if np.any(np.abs(np.asarray(position[:2], dtype=float) - self.workspace.center) > open_half_extent):
+            return None
+        best = max(TURNS, key=lambda turn: self.turn_rates[turn])  # left on a tie
+        return best if self.turn_rates[best] < self.competent_yaw_rate else None
 
     def _walk(self, task: str) -> str:
         self.walks_since_turn += 1
@@ -297,14 +334,14 @@ class RoomScheduler:
         return task
 
     def turned(self, yaw: float) -> bool:
-        """Whether the turn under way has brought the heading within ``tolerance`` of its target, or past it (an
-        angle that changed sign near the target, not across its opposite)."""
+        """Whether the turn under way has brought the heading within ``tolerance`` of its target, or past it (the
+        angle still to turn jumped up by more than half a turn: it went through 0)."""
         if self.target_heading is None:
             return False
-        offset = _angle_to(self.target_heading, yaw)
-        crossed = self._offset is not None and offset * self._offset < 0 and abs(offset - self._offset) < np.pi
-        self._offset = offset
-        self._reached = abs(offset) <= self.tolerance or crossed
+        remaining = self._to_turn(yaw)
+        crossed = remaining > self._remaining + np.pi
+        self._remaining = remaining
+        self._reached = min(remaining, 2 * np.pi - remaining) <= self.tolerance or crossed
         return self._reached
 
     def state(self) -> dict[str, Any]:
@@ -314,8 +351,9 @@ class RoomScheduler:
             yaw_rates=dict(self.yaw_rates),
             turn_rates=dict(self.turn_rates),
             target_heading=self.target_heading,
-            start_offset=self._start_offset,
-            offset=self._offset,
+            direction=self._direction,
+            start_remaining=self._start_remaining,
+            remaining=self._remaining,
             reached=self._reached,
             walks_since_turn=self.walks_since_turn,
         )
@@ -335,10 +373,15 @@ class RoomScheduler:
             raise ValueError(f"scheduler turn rates must be numbers for {TURNS}, got {turn_rates!r}")
         self.turn_rates = {task: float(turn_rates[task]) for task in TURNS}
         self.target_heading = None if state["target_heading"] is None else float(state["target_heading"])
-        self._offset = None if state["offset"] is None else float(state["offset"])
-        # An older state: a turn under way is judged from where it then was.
-        start_offset = state.get("start_offset", state["offset"])
-        self._start_offset = None if start_offset is None else float(start_offset)
+        if "direction" in state:
+            self._direction = int(state["direction"])
+            self._start_remaining, self._remaining = float(state["start_remaining"]), float(state["remaining"])
+        else:  # an older state: its turn went the nearer way round, and is judged from where it then was
+            offset = state.get("offset") or 0.0
+            self._direction = 1 if offset >= 0 else -1
+            self._start_remaining = self._remaining = abs(offset)
+        if self._direction not in (1, -1):
+            raise ValueError(f"scheduler turn direction must be 1 or -1, got {state['direction']!r}")
         self._reached = bool(state.get("reached", False))
         self.walks_since_turn = int(state.get("walks_since_turn", 0))
 

@@ -248,20 +248,31 @@ def test_the_room_scheduler_state_round_trips_and_bad_settings_are_refused():
             RoomScheduler(scheduler.workspace, 2.5, **kwargs)
 
 
-def test_turns_that_cannot_turn_yet_are_practised_in_every_third_episode_until_they_can():
+def test_the_best_turn_is_practised_in_every_third_episode_until_one_turns():
     scheduler = trained_scheduler()
     tasks = [scheduler.schedule((0.0, 0.0), 0.0) for _ in range(6)]  # on the long axis: the walks fit
     assert tasks == ["forward", "forward", "left", "forward", "forward", "left"]  # both at 0 rad/s: left on a tie
-    scheduler.record_episode("left", (0.0, 0.0), 0.1, steps=125)  # turns left, slowly: now the less competent
-    scheduler.record_episode("right", (0.0, 0.0), -0.15, steps=125)
-    assert [scheduler.schedule((0.0, 0.0), 0.0) for _ in range(3)] == ["forward", "forward", "left"]
-    scheduler.record_episode("left", (0.0, 0.0), 0.3, steps=125)
-    scheduler.record_episode("right", (0.0, 0.0), -0.25, steps=125)  # both at 0.15 rad/s or more: no practice
+    scheduler.record_episode("left", (0.0, 0.0), 0.1, steps=125)  # turns left, slowly
+    scheduler.record_episode("right", (0.0, 0.0), -0.12, steps=125)  # turns right a little faster: practised
+    assert [scheduler.schedule((0.0, 0.0), 0.0) for _ in range(3)] == ["forward", "forward", "right"]
+    scheduler.record_episode("right", (0.0, 0.0), -0.2, steps=125)  # 0.15 rad/s or more: no more practice
     assert {scheduler.schedule((0.0, 0.0), 0.0) for _ in range(6)} == {"forward"}
     unpractised = RoomScheduler(scheduler.workspace, 2.5, practice_every=None)
     assert {unpractised.schedule((0.0, 0.0), 0.0) for _ in range(6)} == {"forward"}
     with pytest.raises(ValueError, match="practice_every"):
         RoomScheduler(scheduler.workspace, 2.5, practice_every=0)
+
+
+def test_a_turn_that_works_is_taken_the_long_way_round_where_it_gets_there_sooner():
+    scheduler = trained_scheduler()
+    scheduler.record_episode("left", (0.0, 0.0), 0.3, steps=125)  # a left turn that turns, a right turn that does not
+    assert scheduler.schedule((0.0, 0.0), np.radians(80)) == "left"  # about 90 degrees left, not 80 right to 0
+    target = scheduler.target_heading % (2 * np.pi)
+    assert np.radians(150) < target <= np.pi  # along the long axis, the other way
+    assert not scheduler.turned(target - 0.3) and scheduler.turned(target + 0.03)
+    slow = trained_scheduler()
+    slow.record_episode("left", (0.0, 0.0), 0.015, steps=125)  # below the floor, as the right turn: the nearer way
+    assert slow.schedule((0.0, 0.0), np.radians(80)) == "right"
 
 
 def test_a_turn_that_ran_out_of_time_goes_on_while_it_makes_progress():
@@ -321,9 +332,9 @@ def test_a_fast_veering_walker_trapped_by_the_paper_schedule_is_walked_out_by_th
     paper = make_env(workspace=workspace, boundary_stopping_s=0.3, tasks=2)
     room = make_env(workspace=workspace, boundary_stopping_s=0.3, tasks=4, scheduler="room", episode_duration_s=2.5)
     paper_share, _, paper_effort = boundary_share(paper, 6000, **walker)
-    room_share, episodes, room_effort = boundary_share(room, 15000, **walker)
+    room_share, episodes, room_effort = boundary_share(room, 25000, **walker)
     assert paper_share > 0.9 and paper_effort.manual_resets == 0
-    assert room_effort.manual_resets == 0 and room_effort.falls == 0 and episodes >= 150
+    assert room_effort.manual_resets == 0 and room_effort.falls == 0 and episodes >= 200
     assert room_share < (0.3 if workspace == "large" else 0.9)
 
 
@@ -364,22 +375,38 @@ def test_from_inside_the_band_only_a_walk_clearly_back_in_fits():
     assert scheduler.velocities["forward"] == pytest.approx((0.8 + 0.2 * (0.0 - 0.8), 0.2 * -0.5))
 
 
-def test_a_turn_in_the_band_sways_without_being_stopped_until_it_travels(make_env):
+def creeping_turn_ends(make_env, y):
+    """Where (control step) and how a room-scheduler turn begun in the band at ``y``, by the -y side, ends while its
+    torso creeps outwards at 0.2 m/s."""
     env = make_env(tasks=4, scheduler="room", boundary_stopping_s=0.3, episode_duration_s=2.5)
     env.reset(seed=0)
     scheduler = env.unwrapped._room_scheduler
     for task, sign in (("forward", 1), ("backward", -1)):
         scheduler.record_episode(task, (sign * 0.8, 0.0), 0.0, steps=125)
     backend = env.unwrapped.backend
-    backend.set_torso_pose((0.0, -0.85), 0.0)  # in the band by the -y side, facing along it
+    backend.set_torso_pose((0.0, y), 0.0)  # in the band by the -y side, facing along it
     env.step(ZERO_ACTION)
     _, info = env.reset()
     assert info["task"] in ("left", "right")
-    ends = []
     for k in range(1, 60):  # the torso creeps outwards at 0.2 m/s while it turns a little
-        backend.set_torso_pose((0.0, -0.85 - 0.004 * k), np.radians(0.1 * k))
+        backend.set_torso_pose((0.0, y - 0.004 * k), np.radians(0.1 * k))
         _, _, _, truncated, step_info = env.step(ZERO_ACTION)
         if truncated:
-            ends.append((k, step_info["truncation_reason"]))
-            break
-    assert ends and ends[0][1] == "boundary" and ends[0][0] >= 25  # only once it has moved 0.1 m from its start
+            return k, step_info["truncation_reason"]
+    return None
+
+
+def test_a_turn_in_the_band_sways_without_being_stopped_until_it_travels_or_nears_the_edge(make_env):
+    k, reason = creeping_turn_ends(make_env, -0.8)
+    assert reason == "boundary" and k >= 25  # only once it has moved 0.1 m from its start (0.1 m from the edge)
+    k, reason = creeping_turn_ends(make_env, -0.87)
+    assert reason == "boundary" and k < 25  # within 0.1 m of the edge: stopped as a walk is
+    assert (1.0 - 0.87 - 0.004 * k) <= 0.1 + 1e-9
+
+
+def test_turns_are_practised_only_in_the_open():
+    scheduler = trained_scheduler()  # 0.8 m/s: a band 0.44 m wide, open to |y| <= 1 - 0.44 - 0.3 = 0.26 m
+    assert [scheduler.schedule((0.0, 0.4), 0.0) for _ in range(4)] == ["forward"] * 4  # by a side: walks only
+    assert scheduler.schedule((0.0, 0.2), 0.0) == "left"  # in the open: the turn that was due
+    with pytest.raises(ValueError, match="practice_clearance"):
+        RoomScheduler(scheduler.workspace, 2.5, practice_clearance=-1.0)
