@@ -31,6 +31,11 @@ from minitaur_env.workspace import Workspace, workspace_size
 BACKENDS = ("sim", "hardware")
 #: How far (m) the room scheduler's turn may sway from where it began before the band stops it as it stops a walk.
 REORIENT_SWAY_M = 0.1
+#: The band's outer strip (m from the workspace's edge), where nothing moves outward unstopped: not the grace steps,
+#: not a turn's sway. In a default run an early gait that could not yet walk crept from 0.68 to 1.0 m in 20 episodes
+#: by a long side, each stopped as it moved out but only after its grace steps, and left the workspace (the README's
+#: Autonomy section).
+EDGE_STRIP_M = 0.1
 #: Keyword arguments of the hardware backend that the env sets itself, and why they are not ``backend_options``.
 _RESERVED_BACKEND_OPTIONS = {
     "kp": "the PD gains are the env's knobs kp and kd",
@@ -139,8 +144,8 @@ class MinitaurRealEnv(gym.Env):
       ``"medium"`` (2.0 x 1.4), ``"large"`` (5.0 x 2.0, the default); ``workspace_center``.
     - ``boundary_margin``: m, default 0.2.
     - ``boundary_grace_s``: s, default 0.2: no early termination in an episode's first 0.2 s, while the robot
-      still coasts on the last episode's momentum and the new task's gait takes over (a manual reset still
-      follows if it leaves the workspace).
+      still coasts on the last episode's momentum and the new task's gait takes over, except within
+      ``EDGE_STRIP_M`` (0.1 m) of the edge (a manual reset still follows if it leaves the workspace).
     - ``boundary_stopping_s``: s, default 0 (the paper's fixed band): the band widens by the distance the robot
       covers outward in this time, room for a fast gait to turn round (``train.train`` uses 0.3).
     - ``episode_duration_s``: default 5.0 (250 control steps), shorter than a stand-up on the robot.
@@ -463,7 +468,8 @@ class MinitaurRealEnv(gym.Env):
         # After the grace steps only: at a reset next to the boundary the robot still moves outward on its
         # momentum for a few steps, and ending each of those steps' episodes would leave a cascade of
         # one-step episodes while it coasts (bench.walking found them: 12 in a row).
-        if self._steps > self._grace_steps and self._workspace.leaving(xy, self._velocity) and not self._turning_in_place(xy):
+        graced = self._steps <= self._grace_steps and not self._in_edge_strip(xy)
+        if not graced and self._workspace.leaving(xy, self._velocity) and not self._turning_in_place(xy):
             return "boundary"
         # The room scheduler's turn is done once a walk fits: the turn could go on (the critics bootstrap), but the
         # robot is where the schedule needs it.
@@ -477,12 +483,15 @@ class MinitaurRealEnv(gym.Env):
         """Whether the room scheduler's turn under way is still within ``REORIENT_SWAY_M`` of where it began: a turn
         in the band sways its torso outwards and back, and stopping it there for that (as a walk is stopped) left the
         robot stuck in the band, turn and walk both stopped within a few steps (the README's Autonomy section). A turn that
-        travels further is stopped as a walk is, and so is one within ``REORIENT_SWAY_M`` of the workspace's edge (a
-        turn let sway there carried a robot to 2 cm from the edge, and the next walk out of the workspace)."""
-        if not self._reorienting or float(np.linalg.norm(xy - self._start_xy)) >= REORIENT_SWAY_M:
-            return False
-        to_edge = self._workspace.half_extent - np.abs(xy - self._workspace.center)
-        return bool(np.all(to_edge > REORIENT_SWAY_M))
+        travels further is stopped as a walk is, and so is one in the band's outer strip (a turn let sway there carried
+        a robot to 2 cm from the edge, and the next walk out of the workspace)."""
+        moved = float(np.linalg.norm(xy - self._start_xy))
+        return self._reorienting and moved < REORIENT_SWAY_M and not self._in_edge_strip(xy)
+
+    def _in_edge_strip(self, xy: np.ndarray) -> bool:
+        """Whether ``xy`` lies within ``EDGE_STRIP_M`` of the workspace's edge."""
+        to_edge = self._workspace.half_extent - np.abs(np.asarray(xy[:2], dtype=float) - self._workspace.center)
+        return bool(np.any(to_edge <= EDGE_STRIP_M))
 
     # --- Between episodes: the robot stays where it is, unless it must not --------------------------------------
 

@@ -148,6 +148,22 @@ def test_no_early_termination_while_the_robot_coasts_at_an_episode_start(make_en
     assert info["truncation_reason"] == "boundary" and step == 11
 
 
+def test_in_the_bands_outer_strip_an_outward_move_is_stopped_at_once_even_at_an_episode_start(make_env):
+    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2)  # grace 0.2 s: 10 steps; the strip: 0.1 m
+    env.reset(seed=0)
+    backend = env.unwrapped.backend
+    backend.set_torso_pose((0.91, 0.0), 0.0)  # 0.09 m from the +x edge
+    env.step(ZERO_ACTION)
+    env.reset()
+    backend.set_torso_pose((0.911, 0.0), 0.0)  # creeping outward in the first step of an episode
+    _, _, _, truncated, info = env.step(ZERO_ACTION)
+    assert truncated and info["truncation_reason"] == "boundary"
+    env.reset()
+    backend.set_torso_pose((0.905, 0.0), 0.0)  # moving back in: goes on
+    _, _, terminated, truncated, _ = env.step(ZERO_ACTION)
+    assert not terminated and not truncated
+
+
 def test_leaving_the_workspace_truncates_and_the_next_reset_is_a_manual_one(make_env):
     env = make_env(workspace=(2.0, 1.4))
     env.reset(seed=0)
