@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 from typing import Any
@@ -13,6 +14,7 @@ from stable_baselines3.common.logger import Logger, configure, make_output_forma
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, TrainFreq, TrainFrequencyUnit
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_safe.common.async_learning import AsyncLearner, AsyncOptions, check_learning, to_async_options
 from sb3_safe.safe_sac import SafeSAC
 
 
@@ -43,6 +45,14 @@ class MultiTaskSafeSAC:
         and ``<log_dir>/progress.csv`` for the set (the callbacks' ``effort/...`` keys, and ``time/total_timesteps``,
         the steps of all learners together); ``None``: no files
     :param learner_kwargs: keyword arguments of every learner (``learning_rate``, ``batch_size``, ...)
+    :param learning: ``"lockstep"`` (the default: each control step waits for its learner's ``gradient_steps``
+        gradient steps, reproducible) or ``"async"``: one learner process holds every task's learner and trains, chunk
+        by chunk, the one with the fewest updates per control step of its own past ``learning_starts`` (so each task
+        gets updates in proportion to its data, as in lockstep, and the active task's new data first), while this
+        process acts with the latest published actor weights of the scheduled task
+        (:mod:`sb3_safe.common.async_learning`). Stock SAC and TD3 learners work too
+    :param async_options: the settings of ``"async"`` (:class:`~sb3_safe.common.async_learning.AsyncOptions` or a
+        dict of its fields)
     """
 
     def __init__(
@@ -56,10 +66,20 @@ class MultiTaskSafeSAC:
         verbose: int = 0,
         log_dir: str | Path | None = None,
         learner_kwargs: dict[str, Any] | None = None,
+        learning: str = "lockstep",
+        async_options: AsyncOptions | dict[str, Any] | None = None,
         _init_learners: bool = True,
     ) -> None:
         if not (isinstance(gradient_steps, int) and gradient_steps >= 1):
             raise ValueError(f"gradient_steps must be a positive integer, got {gradient_steps!r}")
+        self.learning = check_learning(learning)
+        self.async_options = to_async_options(async_options)
+        if (learner_kwargs or {}).get("learning", "lockstep") != "lockstep":
+            raise ValueError(
+                f"the set drives its learners: pass learning= to MultiTaskSafeSAC, not in learner_kwargs, got "
+                f"learner_kwargs['learning']={learner_kwargs['learning']!r}"
+            )
+        self._async: AsyncLearner | None = None
         self.env: VecEnv = BaseAlgorithm._wrap_env(env, verbose)
         if self.env.num_envs != 1:
             raise ValueError(f"one robot: the multi-task learner drives a single env, got {self.env.num_envs}")
@@ -143,6 +163,15 @@ class MultiTaskSafeSAC:
         :param log_interval: each learner dumps its logs every this many of its own episodes
         :param progress_bar: show SB3's progress bar
         """
+        try:
+            self._learn(total_timesteps, callback, log_interval, progress_bar)
+        except BaseException:
+            self._stop_learner(quiet=True)
+            raise
+        self._stop_learner()
+        return self
+
+    def _learn(self, total_timesteps: int, callback: MaybeCallback, log_interval: int, progress_bar: bool) -> None:
         total_timesteps += self.num_timesteps
         callback = self._init_callback(callback, progress_bar)
         if self._last_obs is None:
@@ -155,12 +184,17 @@ class MultiTaskSafeSAC:
             # unbroken run), so its progress_remaining and learning-rate schedule do not depend on a resume.
             remaining = total_timesteps - learner.num_timesteps
             learner._setup_learn(remaining, None, reset_num_timesteps=False, tb_log_name=task)  # noqa: SLF001
+        if self.learning == "async" and self._async is None:
+            self._async = AsyncLearner(list(self.learners.values()), self.async_options)
+        slots = {task: index for index, task in enumerate(self.learners)}
         callback.on_training_start(locals(), globals())
         every_step = TrainFreq(1, TrainFrequencyUnit.STEP)
         episodes = 0
         while self.num_timesteps < total_timesteps:
             learner = self.learners[self._task]
             learner._last_obs = self._last_obs  # noqa: SLF001 (the robot's latest observation, whoever acted last)
+            if self._async is not None:  # the learner alive, the task's latest weights in its policy
+                self._async.before_step(slots[self._task], learner)
             rollout = learner.collect_rollouts(
                 self.env,
                 callback=callback,
@@ -171,9 +205,11 @@ class MultiTaskSafeSAC:
                 log_interval=log_interval,
             )
             self._last_obs = learner._last_obs  # noqa: SLF001
+            if self._async is not None:
+                self._async.after_step(slots[self._task], learner)
             if not rollout.continue_training:
                 break
-            if learner.num_timesteps > learner.learning_starts:
+            if self._async is None and learner.num_timesteps > learner.learning_starts:
                 learner.train(gradient_steps=self.gradient_steps, batch_size=learner.batch_size)
             if rollout.n_episodes:
                 self._task = self._scheduled_task()  # the scheduler's choice for the next episode
@@ -183,7 +219,31 @@ class MultiTaskSafeSAC:
         callback.on_training_end()
         self._dump_learner_logs()
         self._dump_set_logs()
-        return self
+
+    def _stop_learner(self, quiet: bool = False) -> None:
+        """Stop the asynchronous learner, its state taken into the learners first (``quiet``: while an error is on
+        its way, which is kept rather than one of the stop's)."""
+        learner, self._async = self._async, None
+        if learner is None:
+            return
+        if quiet:
+            with contextlib.suppress(Exception):
+                learner.close(sync=True)
+        else:
+            learner.close(sync=True)
+
+    @property
+    def learner(self) -> AsyncLearner | None:
+        """The running asynchronous learner (``None``: lockstep, or outside :meth:`learn`)."""
+        return self._async
+
+    def learner_updates(self, task: str) -> int:
+        """The gradient steps ``task``'s learner has taken in all (the learner process's count while it runs)."""
+        if task not in self.learners:
+            raise ValueError(f"unknown task {task!r}; this learner has {self.tasks}")
+        if self._async is None:
+            return self.learners[task]._n_updates  # noqa: SLF001
+        return self._async.updates(list(self.learners).index(task))
 
     def _scheduled_task(self) -> str:
         """The task that the env's latest reset scheduled, checked: the env must name one of the learners' tasks."""
@@ -238,6 +298,9 @@ class MultiTaskSafeSAC:
         (``multitask.json``: the tasks, the steps of each learner, whether the replay buffers were saved)."""
         path = Path(path)
         path.mkdir(parents=True, exist_ok=True)
+        if self._async is not None:  # the learner process's networks, optimizers, alpha and lambda, not the actor's
+            for index, learner in enumerate(self.learners.values()):
+                self._async.sync(index, learner)
         for task, learner in self.learners.items():
             learner.save(path / f"{task}.zip")
             if include_replay_buffers:
@@ -249,6 +312,7 @@ class MultiTaskSafeSAC:
             seed=self.seed,
             num_timesteps={task: learner.num_timesteps for task, learner in self.learners.items()},
             replay_buffers=include_replay_buffers,
+            learning=self.learning,
         )
         (path / "multitask.json").write_text(json.dumps(meta, indent=2))
 
@@ -260,9 +324,14 @@ class MultiTaskSafeSAC:
         learner_class: type[BaseAlgorithm] = SafeSAC,
         verbose: int = 0,
         log_dir: str | Path | None = None,
+        learning: str | None = None,
+        async_options: AsyncOptions | dict[str, Any] | None = None,
     ) -> MultiTaskSafeSAC:
         """Load a saved set onto ``env``, replay buffers included where they were saved.
 
+        :param learning: ``"lockstep"`` or ``"async"`` from now on; ``None``: as it was saved (a set saved before the
+            option: lockstep)
+        :param async_options: the settings of ``"async"``
         :param log_dir: where to write the SB3 CSV logs from now on (a new folder: SB3's CSV writer starts its files
             afresh); ``None``: no files (:meth:`set_log_dir` later)
         :raises FileNotFoundError: if the set's description, or a replay buffer it says was saved, is missing
@@ -283,6 +352,8 @@ class MultiTaskSafeSAC:
             seed=meta["seed"],
             verbose=verbose,
             log_dir=log_dir,
+            learning=meta.get("learning", "lockstep") if learning is None else learning,
+            async_options=async_options,
             _init_learners=False,
         )
         with_buffers = meta.get("replay_buffers")  # None: a set saved before it was recorded; load what is there

@@ -12,6 +12,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback
 from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
+from sb3_safe.common.async_learning import AsyncLearningMixin, AsyncOptions
 from sb3_safe.common.buffers import SafetyReplayBuffer
 from sb3_safe.safe_sac.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, SafeSACPolicy
 
@@ -21,7 +22,7 @@ SelfSafeSAC = TypeVar("SelfSafeSAC", bound="SafeSAC")
 LAMBDA_ESTIMATES = ("recent", "critic", "replay")
 
 
-class SafeSAC(SAC):
+class SafeSAC(AsyncLearningMixin, SAC):
     """
     Safety-constrained Soft Actor-Critic, from *Learning to Walk in the Real World with Minimal Human
     Effort* (Ha, Xu, Tan, Levine, Tan; CoRL 2020), section "RL with Safety Constraints".
@@ -83,6 +84,11 @@ class SafeSAC(SAC):
         violating samples the chance constraint ``P(f_s < 0) <= delta`` tolerates (above)
     :param safety_window: the transitions of ``"recent"`` (and of the logged recent safety and violation rate)
     :param safety_gamma: discount of the safety critic (``None``: SAC's ``gamma``)
+    :param learning: ``"lockstep"`` (the default: SB3's loop, ``gradient_steps`` gradient steps after every control
+        step, reproducible) or ``"async"``: a learner process takes the gradient steps while this one acts with the
+        latest published actor weights (:mod:`sb3_safe.common.async_learning`; resumable, not reproducible)
+    :param async_options: the settings of ``"async"`` (:class:`~sb3_safe.common.async_learning.AsyncOptions` or a
+        dict of its fields: ``publish_every``, ``max_updates_per_step``, ``min_updates_per_step``, ...)
     :param kwargs: every other argument of SB3's :class:`~stable_baselines3.SAC` (``learning_rate``,
         ``buffer_size``, ``batch_size``, ``gamma``, ``gradient_steps``, ``ent_coef``, ``policy_kwargs``, ...).
         ``policy_kwargs=dict(n_safety_critics=2)`` gives twin safety critics with a pessimistic minimum;
@@ -96,6 +102,9 @@ class SafeSAC(SAC):
         "MultiInputPolicy": MultiInputPolicy,
     }
     policy: SafeSACPolicy
+    # What an asynchronous learner reads of what the actor writes (the recent window of lambda's estimates).
+    _async_shared_arrays: ClassVar[tuple[str, ...]] = ("_recent_safeties", "_recent_terminals")
+    _async_shared_counters: ClassVar[tuple[str, ...]] = ("_recent_count",)
 
     def __init__(
         self,
@@ -109,6 +118,8 @@ class SafeSAC(SAC):
         violation_tolerance: float | None = None,
         safety_window: int = 1000,
         safety_gamma: float | None = None,
+        learning: str = "lockstep",
+        async_options: AsyncOptions | dict[str, Any] | None = None,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ) -> None:
@@ -134,7 +145,7 @@ class SafeSAC(SAC):
             raise ValueError(f"SafeSAC needs a SafetyReplayBuffer, got replay_buffer_class={kwargs['replay_buffer_class']!r}")
         kwargs["replay_buffer_class"] = SafetyReplayBuffer
         kwargs["replay_buffer_kwargs"] = {**(kwargs.get("replay_buffer_kwargs") or {}), "safety_key": safety_key}
-        super().__init__(policy, env, _init_setup_model=False, **kwargs)
+        super().__init__(policy, env, learning=learning, async_options=async_options, _init_setup_model=False, **kwargs)
         self.safety_key = safety_key
         self.lambda_init = float(lambda_init)
         self.learn_lambda = bool(learn_lambda)
@@ -173,6 +184,8 @@ class SafeSAC(SAC):
         return float(self.lambda_tensor.item())
 
     def train(self, gradient_steps: int, batch_size: int = 64) -> None:
+        if self.learner is not None:
+            return  # asynchronous learning: the learner process takes the gradient steps, not the actor
         self.policy.set_training_mode(True)
         optimizers = [self.actor.optimizer, self.critic.optimizer]
         if self.ent_coef_optimizer is not None:
