@@ -79,7 +79,10 @@ SETTINGS_BEFORE_THEIR_FLAGS = {
     "scheduler": "paper",
     "safety_critic": "separate",
     "safety_net_arch": None,
+    "learning": "lockstep",
 }
+#: ``--learning``: lockstep, async, or auto (async on the hardware backend, lockstep in sim).
+LEARNING_CHOICES = ("lockstep", "async", "auto")
 EVAL_COLUMNS = ["timestep", "task", "task_timesteps", "steps", "fell", "speed_m_s", "yaw_rate_rad_s", "drift_m"]
 #: The checkpoint folders of a run: the latest, one being written, the one before.
 LATEST, NEW, PREVIOUS = "checkpoint", "checkpoint.new", "checkpoint.prev"
@@ -117,6 +120,12 @@ class TrainConfig:
     ``safety_critic`` and ``safety_net_arch`` are SafeSAC's policy options (:class:`~sb3_safe.safe_sac.SafeSACPolicy`):
     ``"separate"`` safety networks (``safety_net_arch``: their hidden layers; ``None``: ``net_arch``), or a
     ``"head"`` on the reward critics' networks.
+
+    ``learning`` is ``"lockstep"`` (every control step waits for ``gradient_steps`` gradient steps: reproducible, the
+    sim default), ``"async"`` (a learner process trains while the robot acts with the latest published weights, at
+    most ``gradient_steps`` updates per control step; resumable, not reproducible) or ``"auto"`` (the default: async
+    on the hardware backend, lockstep in sim); :attr:`learning_mode` is the one the run uses. A configuration saved
+    before the option resumes as lockstep.
     """
 
     algo: str = "safe_sac"
@@ -138,6 +147,7 @@ class TrainConfig:
     boundary_stopping_s: float = 0.3
     episode_s: float = 2.5
     gradient_steps: int = 2
+    learning: str = "auto"
     learning_starts: int = 1000
     batch_size: int = 256
     net_arch: tuple[int, ...] = (256, 256)
@@ -186,6 +196,10 @@ class TrainConfig:
                 )
         if self.algo != "safe_sac" and (self.safety_critic != "separate" or self.safety_net_arch is not None):
             raise ValueError(f"safety_critic and safety_net_arch are SafeSAC's, not {self.algo!r}'s")
+        if self.learning not in LEARNING_CHOICES:
+            raise ValueError(f"learning must be one of {LEARNING_CHOICES}, got {self.learning!r}")
+        if self.learning == "async" and self.algo not in OFF_POLICY:
+            raise ValueError(f"learning 'async' is for the off-policy algorithms {OFF_POLICY}, got algo {self.algo!r}")
         if self.scheduler is not None and self.scheduler not in SCHEDULERS:
             raise ValueError(f"scheduler must be one of {SCHEDULERS}, got {self.scheduler!r}")
         if self.scheduler == "room" and self.tasks != 4:
@@ -229,6 +243,18 @@ class TrainConfig:
         if self.scheduler is not None:
             return self.scheduler
         return "room" if self.tasks == 4 else "paper"
+
+    @property
+    def learning_mode(self) -> str:
+        """``"lockstep"`` or ``"async"``: ``learning``, where that is ``"auto"`` async on the hardware backend (for the
+        off-policy algorithms), lockstep in sim."""
+        if self.learning != "auto":
+            return self.learning
+        return "async" if self.backend == "hardware" and self.algo in OFF_POLICY else "lockstep"
+
+    def async_options(self) -> dict[str, Any]:
+        """The asynchronous learner's settings: no more gradient steps per control step than lockstep takes."""
+        return dict(max_updates_per_step=self.gradient_steps)
 
     @property
     def lambda_settings(self) -> dict[str, Any]:
@@ -332,6 +358,8 @@ def make_model(config: TrainConfig, env: gym.Env, log_dir: Path) -> MultiTaskSaf
         seed=config.seed,
         log_dir=log_dir,
         learner_kwargs=kwargs,
+        learning=config.learning_mode,
+        async_options=config.async_options(),
     )
 
 
@@ -370,7 +398,9 @@ def load_model(config: TrainConfig, env: gym.Env, folder: Path) -> MultiTaskSafe
         model = PPO.load(folder / "forward.zip", env=env)
         model._last_obs = None  # noqa: SLF001 (SB3 then resets the new env, which takes up the saved robot)
         return model
-    return MultiTaskSafeSAC.load(folder, env=env, learner_class=ALGOS[config.algo])
+    return MultiTaskSafeSAC.load(
+        folder, env=env, learner_class=ALGOS[config.algo], learning=config.learning_mode, async_options=config.async_options()
+    )
 
 
 def set_log_dir(model: MultiTaskSafeSAC | BaseAlgorithm, log_dir: Path) -> None:
@@ -955,6 +985,13 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
         help="hidden layers of SafeSAC's separate safety networks (default: --net-arch)",
     )
     add("--gradient-steps", type=int, default=defaults.gradient_steps, help="per control step")
+    add(
+        "--learning",
+        choices=LEARNING_CHOICES,
+        default=defaults.learning,
+        help="lockstep: each control step waits for its gradient steps (reproducible); async: a learner process "
+        "trains while the robot acts (README); auto: async on --backend hardware, lockstep in sim",
+    )
     add("--learning-starts", type=int, default=defaults.learning_starts, help="random steps per learner first")
     add("--batch-size", type=int, default=defaults.batch_size)
     add("--net-arch", type=int, nargs="+", default=list(defaults.net_arch), help="hidden layer sizes")

@@ -1,0 +1,309 @@
+"""Asynchronous learning: a learner process trains while the actor acts; weights, saves, a dead or stalled learner."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3 import TD3
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_safe import MultiTaskSafeSAC, SafeSAC
+from sb3_safe.common.async_learning import AsyncOptions, LearnerBehindWarning, LearnerError, to_async_options
+from sb3_safe.common.envs import UnsafeBandit
+from train.train import TrainConfig, TrainingRun
+
+BANDIT = dict(
+    learning_starts=100, batch_size=64, buffer_size=500, learning_rate=1e-3, policy_kwargs=dict(net_arch=[32, 32]), seed=0
+)
+TINY = dict(learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[16]), seed=0)
+#: One gradient step per control step at most, published after each: lockstep's ratio, paced by :class:`Paced`.
+PACED = dict(max_updates_per_step=1, publish_every=1)
+
+
+def wait_for(condition, timeout_s: float = 60.0, what: str = "a condition") -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+        time.sleep(0.001)
+
+
+def fingerprint(module: th.nn.Module) -> np.ndarray:
+    with th.no_grad():
+        return th.cat([p.flatten() for p in module.parameters()]).numpy().copy()
+
+
+class Paced(BaseCallback):
+    """Holds each step until the learner has taken one update per step published past ``learning_starts`` (the
+    throttle's most), so that what the test asserts does not depend on how fast this machine learns (up to
+    ``pace_until`` steps; ``None``: all). Records the weights the actor acts with at every step, then calls ``act``."""
+
+    def __init__(self, act=None, pace_until: int | None = None):
+        super().__init__()
+        self.versions, self.actors, self.critics, self.act, self.pace_until = [], [], [], act, pace_until
+
+    def _on_step(self) -> bool:
+        model = self.model
+        due = model.num_timesteps - 1 - model.learning_starts  # the steps the learner has been told of
+        if due > 0 and (self.pace_until is None or model.num_timesteps <= self.pace_until):
+            wait_for(lambda: model.learner_updates >= due, what=f"{due} updates")
+        self.versions.append(model.weights_version)
+        self.actors.append(fingerprint(model.policy.actor))
+        self.critics.append(fingerprint(model.critic))
+        return True if self.act is None else self.act(self)
+
+
+def greedy_action(model) -> float:
+    return float(model.predict(np.zeros(1, np.float32), deterministic=True)[0][0])
+
+
+# --- Options ------------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("options", "named"),
+    [
+        (dict(publish_every=0), "publish_every"),
+        (dict(max_updates_per_step=-1), "max_updates_per_step"),
+        (dict(min_updates_per_step=True), "min_updates_per_step"),
+        (dict(stale_after_s=0), "stale_after_s"),
+        (dict(threads=1.5), "threads"),
+        (dict(bogus=1), "bogus"),
+        ("fast", "fast"),
+    ],
+)
+def test_bad_async_options_raise_value_error_naming_them(options, named):
+    with pytest.raises(ValueError, match=named):
+        to_async_options(options)
+
+
+def test_learning_is_lockstep_by_default_and_checked():
+    assert SafeSAC("MlpPolicy", UnsafeBandit(), **TINY).learning == "lockstep"
+    assert MultiTaskSafeSAC("MlpPolicy", UnsafeBandit(), tasks=("a",), learner_kwargs=dict(learning_starts=50)).learning == "lockstep"
+    with pytest.raises(ValueError, match="'sometimes'"):
+        SafeSAC("MlpPolicy", UnsafeBandit(), learning="sometimes", **TINY)
+    with pytest.raises(ValueError, match="learner_kwargs"):
+        MultiTaskSafeSAC("MlpPolicy", UnsafeBandit(), tasks=("a",), learner_kwargs=dict(learning="async"))
+    assert to_async_options(None) == AsyncOptions()
+
+
+def test_train_learning_is_async_on_hardware_only_under_auto_and_old_configs_stay_lockstep():
+    config = TrainConfig()
+    assert config.learning == "auto" and config.learning_mode == "lockstep"  # sim
+    config.backend = "hardware"  # (a real hardware configuration needs the link key; the rule is all that is read)
+    assert config.learning_mode == "async"
+    config.algo = "ppo"
+    assert config.learning_mode == "lockstep"
+    assert TrainConfig(learning="async").learning_mode == "async"
+    assert TrainConfig(learning="lockstep").async_options() == dict(max_updates_per_step=2)
+    with pytest.raises(ValueError, match="'ppo'"):
+        TrainConfig(algo="ppo", tasks=1, learning="async")
+    with pytest.raises(ValueError, match="'never'"):
+        TrainConfig(learning="never")
+    from train.train import SETTINGS_BEFORE_THEIR_FLAGS
+
+    assert SETTINGS_BEFORE_THEIR_FLAGS["learning"] == "lockstep"
+
+
+# --- SafeSAC ------------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.subprocess
+def test_async_safe_sac_reaches_the_constrained_optimum_of_the_bandit():
+    # As tests/test_safe_sac.py's lockstep test: reward a, safety 0.25 - a^2, the constrained optimum a = 0.5.
+    safe = SafeSAC(
+        "MlpPolicy", UnsafeBandit(), lambda_init=1.0, lambda_learning_rate=1e-2, learning="async", async_options=PACED, **BANDIT
+    )
+    paced = Paced()
+    safe.learn(1500, callback=paced)
+    assert 1500 - 100 - 2 <= safe._n_updates <= 1500 - 100  # the learner's count, taken back at the end
+    a_safe = greedy_action(safe)
+    assert 0.25 - a_safe**2 > -0.03  # the constraint holds (to sampling noise) ...
+    assert a_safe > 0.3  # ... while it still earns reward
+    assert safe.lagrange_multiplier != 1.0
+    assert safe.learner is None and safe.replay_buffer.safeties.flags.owndata  # an ordinary model again
+
+
+@pytest.mark.subprocess
+def test_the_actor_acts_with_the_learners_weights_as_they_change_and_trains_nothing_itself():
+    model = SafeSAC("MlpPolicy", UnsafeBandit(), learning="async", async_options=PACED, **TINY)
+    before = fingerprint(model.critic)
+    paced = Paced()
+    model.learn(150, callback=paced)
+    versions = np.array(paced.versions)
+    assert np.all(np.diff(versions) >= 0) and versions[-1] >= 90  # one publication per update, taken up
+    changed = [i for i in range(1, len(versions)) if versions[i] != versions[i - 1]]
+    for i in changed:
+        assert not np.array_equal(paced.actors[i], paced.actors[i - 1])  # a new version is new weights
+    for i in set(range(1, len(versions))) - set(changed):
+        np.testing.assert_array_equal(paced.actors[i], paced.actors[i - 1])  # and only then
+    for critic in paced.critics:
+        np.testing.assert_array_equal(critic, before)  # the actor's own critic never trains ...
+    assert not np.array_equal(fingerprint(model.critic), before)  # ... the learner's comes back at the end
+    assert model._n_updates == model.learner_updates >= 150 - 50 - 2
+
+
+@pytest.mark.subprocess
+def test_a_save_in_async_mode_holds_the_learners_networks_optimizers_alpha_and_lambda(tmp_path):
+    model = SafeSAC("MlpPolicy", UnsafeBandit(), learning="async", async_options=PACED, lambda_learning_rate=0.05, **TINY)
+    critic, log_alpha, lam = fingerprint(model.critic), float(model.log_ent_coef.item()), model.lagrange_multiplier
+    seen = {}
+
+    def save_at_120(callback):
+        if model.num_timesteps == 120:
+            model.save(tmp_path / "mid")
+            seen.update(updates=model._n_updates, critic=fingerprint(model.critic), actor=fingerprint(model.policy.actor))
+            seen.update(optimizer=model.critic.optimizer.state_dict()["state"][0]["exp_avg"].clone())
+        return True
+
+    model.learn(150, callback=Paced(act=save_at_120))
+    saved = SafeSAC.load(tmp_path / "mid", env=UnsafeBandit())
+    assert saved._n_updates == seen["updates"] >= 120 - 1 - 50  # the learner's count at the save
+    np.testing.assert_array_equal(fingerprint(saved.critic), seen["critic"])
+    np.testing.assert_array_equal(fingerprint(saved.policy.actor), seen["actor"])
+    assert not np.array_equal(seen["critic"], critic)  # trained: the learner's, not the actor's untrained copy
+    th.testing.assert_close(saved.critic.optimizer.state_dict()["state"][0]["exp_avg"], seen["optimizer"])
+    assert float(saved.log_ent_coef.item()) != log_alpha and saved.lagrange_multiplier != lam
+    assert saved.learning == "async" and saved.learner is None
+
+
+@pytest.mark.subprocess
+def test_a_killed_learner_stops_the_actor_at_its_next_step_with_a_clear_error():
+    model = SafeSAC("MlpPolicy", UnsafeBandit(), learning="async", async_options=PACED, **TINY)
+    killed_at = []
+
+    def kill_at_80(callback):
+        if model.num_timesteps == 80:
+            os.kill(model.learner.process.pid, signal.SIGKILL)
+            model.learner.process.join(30)
+            killed_at.append(model.num_timesteps)
+        return True
+
+    with pytest.raises(LearnerError, match="learner process died"):
+        model.learn(200, callback=Paced(act=kill_at_80))
+    assert killed_at == [80] and model.num_timesteps == 80  # not one action on the dead learner's weights
+    assert model.learner is None and model.replay_buffer.observations.flags.owndata
+
+
+@pytest.mark.subprocess
+def test_a_stalled_learner_warns_then_counts_as_hung():
+    model = SafeSAC(
+        "MlpPolicy",
+        UnsafeBandit(),
+        learning="async",
+        async_options=dict(PACED, stale_after_s=0.3, heartbeat_timeout_s=3.0),
+        **TINY,
+    )
+    stopped = []
+
+    def stop_at_70(callback):
+        if model.num_timesteps == 70:
+            os.kill(model.learner.process.pid, signal.SIGSTOP)  # alive, but takes no step and sends no heartbeat
+            stopped.append(model.num_timesteps)
+        elif stopped:
+            time.sleep(0.01)  # a control period: the stall lasts seconds, not millions of steps
+        return True
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(LearnerError, match="no heartbeat"):
+            model.learn(100_000, callback=Paced(act=stop_at_70, pace_until=70))
+    behind_warnings = [w for w in caught if issubclass(w.category, LearnerBehindWarning)]
+    assert len(behind_warnings) == 1 and "no weights published" in str(behind_warnings[0].message)
+    assert model.learner is None
+
+
+# --- The multi-task learner and train.train -------------------------------------------------------------------------
+
+
+class TwoTaskBandit(UnsafeBandit):
+    """The bandit with two scheduled tasks: "even" and "odd" episodes, named in the reset info."""
+
+    tasks = ("even", "odd")
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.episodes = 0
+
+    def reset(self, *, seed=None, options=None):
+        obs, _ = super().reset(seed=seed)
+        self.episodes += 1
+        return obs, {"task": self.tasks[self.episodes % 2]}
+
+
+@pytest.mark.subprocess
+@pytest.mark.parametrize("learner_class", [SafeSAC, TD3])
+def test_one_learner_process_trains_every_task_in_proportion_to_its_data(tmp_path, learner_class):
+    kwargs = dict(learning_starts=20, batch_size=16, policy_kwargs=dict(net_arch=[16]))
+    model = MultiTaskSafeSAC(
+        "MlpPolicy",
+        TwoTaskBandit(),
+        learner_class=learner_class,
+        seed=0,
+        learner_kwargs=kwargs,
+        learning="async",
+        async_options=dict(max_updates_per_step=2),
+    )
+
+    class Paced2(BaseCallback):
+        def _on_step(self) -> bool:
+            acting = self.locals["self"]
+            due = 2 * (acting.num_timesteps - 1 - acting.learning_starts)
+            task = next(t for t, learner in model.learners.items() if learner is acting)
+            if due > 0:
+                wait_for(lambda: model.learner_updates(task) >= due, what=f"{due} updates of {task}")
+            return True
+
+    model.learn(120, callback=Paced2())
+    for task, learner in model.learners.items():
+        assert learner.num_timesteps == 60
+        assert 2 * 40 - 2 <= learner._n_updates <= 2 * 40  # its own steps past learning_starts, twice
+    model.save(tmp_path / "set")
+    assert json.loads((tmp_path / "set" / "multitask.json").read_text())["learning"] == "async"
+    loaded = MultiTaskSafeSAC.load(tmp_path / "set", env=TwoTaskBandit(), learner_class=learner_class)
+    assert loaded.learning == "async"
+    for task in model.tasks:
+        np.testing.assert_array_equal(
+            fingerprint(loaded.learners[task].policy), fingerprint(model.learners[task].policy)
+        )
+    assert MultiTaskSafeSAC.load(tmp_path / "set", env=TwoTaskBandit(), learner_class=learner_class, learning="lockstep").learning == "lockstep"
+
+
+@pytest.mark.subprocess
+def test_train_resumes_an_async_run_from_its_checkpoint(tmp_path):
+    tiny = dict(learning_starts=30, net_arch=(8,), batch_size=8, episode_s=0.7, threads=1, tasks=2, learning="async")
+    first = TrainingRun(TrainConfig(steps=70, checkpoint_every=1000, **tiny), out=tmp_path).learn(progress_bar=False)
+    first.close()
+    assert json.loads((first.folder / "config.json").read_text())["learning"] == "async"
+    updates = {task: learner._n_updates for task, learner in first.model.learners.items()}
+    resumed = TrainingRun(TrainConfig(steps=140, checkpoint_every=1000, **tiny), out=tmp_path, resume=True)
+    assert resumed.resumed_from == 70 and resumed.model.learning == "async"
+    assert {task: learner._n_updates for task, learner in resumed.model.learners.items()} == updates  # from the save
+    resumed.learn(progress_bar=False)
+    resumed.close()
+    assert resumed.model.num_timesteps == 140
+    for task, learner in resumed.model.learners.items():
+        assert updates[task] <= learner._n_updates <= 2 * max(0, learner.num_timesteps - 30)
+        assert learner.replay_buffer.size() == learner.num_timesteps
+
+
+def test_a_configuration_saved_before_the_option_resumes_lockstep(tmp_path):
+    config = TrainConfig(steps=40, checkpoint_every=1000, learning_starts=30, net_arch=(8,), batch_size=8, episode_s=0.7)
+    run = TrainingRun(config, out=tmp_path).learn(progress_bar=False)
+    run.close()
+    fields = json.loads((run.folder / "config.json").read_text())
+    del fields["learning"]
+    (run.folder / "config.json").write_text(json.dumps(fields))
+    resumed = TrainingRun(config, out=tmp_path, resume=True)
+    try:
+        assert resumed.config.learning == "lockstep" and resumed.model.learning == "lockstep"
+    finally:
+        resumed.close()
