@@ -8,17 +8,23 @@ import signal
 import time
 import warnings
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from stable_baselines3 import TD3
+from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.logger import KVWriter, Logger
 
 from sb3_safe import MultiTaskSafeSAC, SafeSAC
-from sb3_safe.common.async_learning import AsyncOptions, LearnerBehindWarning, LearnerError, to_async_options
+from sb3_safe.common.async_learning import (
+    AsyncLearningMixin,
+    AsyncOptions,
+    LearnerBehindWarning,
+    LearnerError,
+    to_async_options,
+)
 from sb3_safe.common.envs import UnsafeBandit
-from train.train import TrainConfig, TrainingRun
+from train.train import PREVIOUS, SETTINGS_BEFORE_THEIR_FLAGS, TrainConfig, TrainingRun, parse_args, verify_checkpoint
 
 BANDIT = dict(
     learning_starts=100, batch_size=64, buffer_size=500, learning_rate=1e-3, policy_kwargs=dict(net_arch=[32, 32]), seed=0
@@ -61,6 +67,14 @@ class Paced(BaseCallback):
         return True if self.act is None else self.act(self)
 
 
+class MemoryWriter(KVWriter):
+    def __init__(self):
+        self.rows = []
+
+    def write(self, key_values, key_excluded, step=0):
+        self.rows.append(dict(key_values))
+
+
 def greedy_action(model) -> float:
     return float(model.predict(np.zeros(1, np.float32), deterministic=True)[0][0])
 
@@ -87,7 +101,10 @@ def test_bad_async_options_raise_value_error_naming_them(options, named):
 
 def test_learning_is_lockstep_by_default_and_checked():
     assert SafeSAC("MlpPolicy", UnsafeBandit(), **TINY).learning == "lockstep"
-    assert MultiTaskSafeSAC("MlpPolicy", UnsafeBandit(), tasks=("a",), learner_kwargs=dict(learning_starts=50)).learning == "lockstep"
+    assert (
+        MultiTaskSafeSAC("MlpPolicy", UnsafeBandit(), tasks=("a",), learner_kwargs=dict(learning_starts=50)).learning
+        == "lockstep"
+    )
     with pytest.raises(ValueError, match="'sometimes'"):
         SafeSAC("MlpPolicy", UnsafeBandit(), learning="sometimes", **TINY)
     with pytest.raises(ValueError, match="learner_kwargs"):
@@ -108,9 +125,8 @@ def test_train_learning_is_async_on_hardware_only_under_auto_and_old_configs_sta
         TrainConfig(algo="ppo", tasks=1, learning="async")
     with pytest.raises(ValueError, match="'never'"):
         TrainConfig(learning="never")
-    from train.train import SETTINGS_BEFORE_THEIR_FLAGS
-
     assert SETTINGS_BEFORE_THEIR_FLAGS["learning"] == "lockstep"
+    assert parse_args([])[0].learning == "auto" and parse_args(["--learning", "async"])[0].learning == "async"
 
 
 # --- SafeSAC ------------------------------------------------------------------------------------------------------
@@ -120,7 +136,13 @@ def test_train_learning_is_async_on_hardware_only_under_auto_and_old_configs_sta
 def test_async_safe_sac_reaches_the_constrained_optimum_of_the_bandit():
     # As tests/test_safe_sac.py's lockstep test: reward a, safety 0.25 - a^2, the constrained optimum a = 0.5.
     safe = SafeSAC(
-        "MlpPolicy", UnsafeBandit(), lambda_init=1.0, lambda_learning_rate=1e-2, learning="async", async_options=PACED, **BANDIT
+        "MlpPolicy",
+        UnsafeBandit(),
+        lambda_init=1.0,
+        lambda_learning_rate=1e-2,
+        learning="async",
+        async_options=PACED,
+        **BANDIT,
     )
     paced = Paced()
     safe.learn(1500, callback=paced)
@@ -135,6 +157,8 @@ def test_async_safe_sac_reaches_the_constrained_optimum_of_the_bandit():
 @pytest.mark.subprocess
 def test_the_actor_acts_with_the_learners_weights_as_they_change_and_trains_nothing_itself():
     model = SafeSAC("MlpPolicy", UnsafeBandit(), learning="async", async_options=PACED, **TINY)
+    writer = MemoryWriter()
+    model.set_logger(Logger(None, [writer]))
     before = fingerprint(model.critic)
     paced = Paced()
     model.learn(150, callback=paced)
@@ -149,6 +173,12 @@ def test_the_actor_acts_with_the_learners_weights_as_they_change_and_trains_noth
         np.testing.assert_array_equal(critic, before)  # the actor's own critic never trains ...
     assert not np.array_equal(fingerprint(model.critic), before)  # ... the learner's comes back at the end
     assert model._n_updates == model.learner_updates >= 150 - 50 - 2
+    last = writer.rows[-1]  # dumped at the last episode end (every step ends one)
+    assert last["train/updates_per_step"] == pytest.approx(1.0, abs=0.05)  # paced at the throttle's cap
+    assert last["train/learner_updates"] >= 150 - 50 - 3 and last["train/weights_version"] >= 90
+    assert 0 <= last["train/weights_lag_updates"] <= 2 and last["train/weights_age_s"] >= 0
+    pending = model.logger.name_to_value  # what the learner recorded, taken back with its state at the end
+    assert pending["train/n_updates"] == model._n_updates and "train/actor_loss" in pending and "train/lambda" in pending
 
 
 @pytest.mark.subprocess
@@ -221,6 +251,35 @@ def test_a_stalled_learner_warns_then_counts_as_hung():
     assert model.learner is None
 
 
+@pytest.mark.subprocess
+def test_fewer_updates_per_step_than_asked_for_warn_once():
+    # The throttle allows 1 update per step, the warning asks for 3: below it whatever this machine's speed.
+    options = dict(PACED, min_updates_per_step=3, behind_window=20)
+    model = SafeSAC("MlpPolicy", UnsafeBandit(), learning="async", async_options=options, **TINY)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model.learn(100, callback=Paced())
+    behind = [str(w.message) for w in caught if issubclass(w.category, LearnerBehindWarning)]
+    assert len(behind) == 1 and "updates per step over the last 20 steps (min_updates_per_step=3)" in behind[0]
+
+
+class AsyncSAC(AsyncLearningMixin, SAC):
+    """Stock SAC with the option."""
+
+
+@pytest.mark.subprocess
+def test_the_mixin_gives_stock_sac_the_option(tmp_path):
+    model = AsyncSAC("MlpPolicy", UnsafeBandit(), learning="async", async_options=PACED, **TINY)
+    critic = fingerprint(model.critic)
+    paced = Paced()
+    model.learn(100, callback=paced)
+    assert 100 - 50 - 2 <= model._n_updates <= 100 - 50 and paced.versions[-1] > paced.versions[0]
+    for seen in paced.critics:
+        np.testing.assert_array_equal(seen, critic)  # SAC's own train stood aside in the actor
+    model.save(tmp_path / "sac")
+    np.testing.assert_array_equal(fingerprint(SAC.load(tmp_path / "sac").critic), fingerprint(model.critic))
+
+
 # --- The multi-task learner and train.train -------------------------------------------------------------------------
 
 
@@ -271,20 +330,22 @@ def test_one_learner_process_trains_every_task_in_proportion_to_its_data(tmp_pat
     loaded = MultiTaskSafeSAC.load(tmp_path / "set", env=TwoTaskBandit(), learner_class=learner_class)
     assert loaded.learning == "async"
     for task in model.tasks:
-        np.testing.assert_array_equal(
-            fingerprint(loaded.learners[task].policy), fingerprint(model.learners[task].policy)
-        )
-    assert MultiTaskSafeSAC.load(tmp_path / "set", env=TwoTaskBandit(), learner_class=learner_class, learning="lockstep").learning == "lockstep"
+        np.testing.assert_array_equal(fingerprint(loaded.learners[task].policy), fingerprint(model.learners[task].policy))
+    assert (
+        MultiTaskSafeSAC.load(tmp_path / "set", env=TwoTaskBandit(), learner_class=learner_class, learning="lockstep").learning
+        == "lockstep"
+    )
 
 
 @pytest.mark.subprocess
 def test_train_resumes_an_async_run_from_its_checkpoint(tmp_path):
     tiny = dict(learning_starts=30, net_arch=(8,), batch_size=8, episode_s=0.7, threads=1, tasks=2, learning="async")
-    first = TrainingRun(TrainConfig(steps=70, checkpoint_every=1000, **tiny), out=tmp_path).learn(progress_bar=False)
+    first = TrainingRun(TrainConfig(steps=70, checkpoint_every=30, **tiny), out=tmp_path).learn(progress_bar=False)
     first.close()
     assert json.loads((first.folder / "config.json").read_text())["learning"] == "async"
     updates = {task: learner._n_updates for task, learner in first.model.learners.items()}
-    resumed = TrainingRun(TrainConfig(steps=140, checkpoint_every=1000, **tiny), out=tmp_path, resume=True)
+    # 35-step episodes, checkpoint_every=30: checkpoints at the episode ends 35 and 105 come while the learner runs.
+    resumed = TrainingRun(TrainConfig(steps=140, checkpoint_every=30, **tiny), out=tmp_path, resume=True)
     assert resumed.resumed_from == 70 and resumed.model.learning == "async"
     assert {task: learner._n_updates for task, learner in resumed.model.learners.items()} == updates  # from the save
     resumed.learn(progress_bar=False)
@@ -293,6 +354,8 @@ def test_train_resumes_an_async_run_from_its_checkpoint(tmp_path):
     for task, learner in resumed.model.learners.items():
         assert updates[task] <= learner._n_updates <= 2 * max(0, learner.num_timesteps - 30)
         assert learner.replay_buffer.size() == learner.num_timesteps
+    middle = verify_checkpoint(resumed.folder / PREVIOUS, resumed.config)  # taken mid-run, its files whole
+    assert middle.num_timesteps == 105 and sum(middle.learner_steps.values()) == 105
 
 
 def test_a_configuration_saved_before_the_option_resumes_lockstep(tmp_path):

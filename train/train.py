@@ -20,7 +20,10 @@ robot's pose included; it refuses, with a one-line error, where there is no chec
 Usage::
 
     python -m train.train [--algo safe_sac] [--tasks 2] [--terrain flat] [--workspace large] [--seed 0]
-                          [--steps 60000] [--out runs] [--resume]
+                          [--steps 60000] [--out runs] [--resume] [--learning {lockstep,async,auto}]
+
+``--learning async`` (the default ``auto`` on ``--backend hardware``) takes the gradient steps in a learner process
+while the robot acts (the README's "Asynchronous learning"); lockstep, the sim default, is the reproducible mode.
 """
 
 from __future__ import annotations

@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 import torch as th
 from stable_baselines3.common.base_class import BaseAlgorithm
-from stable_baselines3.common.buffers import ReplayBuffer
+from stable_baselines3.common.buffers import DictReplayBuffer, ReplayBuffer
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.utils import set_random_seed
 
@@ -262,7 +262,8 @@ def _learner_main(connection, control_spec: tuple, slots: list[_Slot], options: 
             learner_table[index, L_UPDATES] = model._n_updates  # noqa: SLF001
             _publish(model, weights, learner_table[index])
             models.append((model, weights))
-        latest_stats: dict[int, dict[str, float]] = {}
+        latest_stats: dict[int, dict[str, float]] = {}  # since the last "stats" answer
+        last_stats: dict[int, dict[str, float]] = {}  # the latest of each model, for a sync
         parent = mp.parent_process()
         heartbeat[0] = time.time()
         connection.send(("ready", os.getpid()))
@@ -278,7 +279,8 @@ def _learner_main(connection, control_spec: tuple, slots: list[_Slot], options: 
                 if command[0] == "sync":
                     index = command[1]
                     model = models[index][0]
-                    connection.send(("state", index, _full_state(model), int(learner_table[index, L_SEQ])))
+                    seq = int(learner_table[index, L_SEQ])
+                    connection.send(("state", index, _full_state(model), seq, last_stats.get(index, {})))
                 elif command[0] == "stats":
                     connection.send(("stats", dict(latest_stats)))
                     latest_stats = {}
@@ -295,7 +297,7 @@ def _learner_main(connection, control_spec: tuple, slots: list[_Slot], options: 
             for offset, name in enumerate(slots[index].counters):
                 setattr(model, name, int(row[A_COUNTERS + offset]))
             model.train(gradient_steps=options.publish_every, batch_size=model.batch_size)
-            latest_stats[index] = {
+            latest_stats[index] = last_stats[index] = {
                 key: float(value) for key, value in model.logger.name_to_value.items() if np.isscalar(value)
             }
             model.logger.dump()  # no outputs: this only clears the records
@@ -380,12 +382,21 @@ class AsyncLearner:
                     kind, name = key.split(".", 1)
                     setattr(model.replay_buffer if kind == "buffer" else model, name, shared.arrays[key])
                 state = model.policy.actor.state_dict()
-                weights = _SharedArrays({name: (tuple(t.shape), t.detach().cpu().numpy().dtype.str) for name, t in state.items()})
+                weights = _SharedArrays(
+                    {name: (tuple(t.shape), t.detach().cpu().numpy().dtype.str) for name, t in state.items()}
+                )
                 self._weights.append(weights)
                 self._snapshots.append(np.empty(weights.size, dtype=np.uint8))
                 self.publish_progress(index, model)
                 slots.append(
-                    _Slot(type(model), model_bytes.getvalue(), str(model.device), shared.spec, weights.spec, _state_counters(model))
+                    _Slot(
+                        type(model),
+                        model_bytes.getvalue(),
+                        str(model.device),
+                        shared.spec,
+                        weights.spec,
+                        _state_counters(model),
+                    )
                 )
             context = mp.get_context("spawn")
             self._connection, child = context.Pipe(duplex=True)
@@ -479,7 +490,8 @@ class AsyncLearner:
         except OSError:
             self.check()
             raise LearnerError("lost the connection to the asynchronous learner process during 'sync'") from None
-        _, _, state, seq = self._receive(("state", index), self.options.heartbeat_timeout_s, "sync")
+        _, _, state, seq, stats = self._receive(("state", index), self.options.heartbeat_timeout_s, "sync")
+        self._record_stats({index: stats})  # the training records that go with the state
         state = th.load(io.BytesIO(state), map_location=model.device, weights_only=False)
         model.set_parameters(state["params"], exact_match=True, device=model.device)
         with th.no_grad():
@@ -558,12 +570,16 @@ class AsyncLearner:
         if message[0] == "error":
             raise LearnerError(f"the asynchronous learner failed:\n{message[1]}")
         if message[0] == "stats":
-            self._stats_requested_at = None
-            for index, stats in message[1].items():
-                logger = getattr(self.models[index], "_logger", None)
-                if logger is not None:
-                    for key, value in stats.items():
-                        logger.record(key, value)
+            self._stats_requested_at = None  # answered: the next request may go
+            self._record_stats(message[1])
+
+    def _record_stats(self, stats_of: dict[int, dict[str, float]]) -> None:
+        """The learner's latest training records (``train/actor_loss``, ``train/lambda``, ...) into each model's log."""
+        for index, stats in stats_of.items():
+            logger = getattr(self.models[index], "_logger", None)
+            if logger is not None:
+                for key, value in stats.items():
+                    logger.record(key, value)
 
     def _drain_error(self) -> str | None:
         with contextlib.suppress(OSError, EOFError):
@@ -636,13 +652,16 @@ class AsyncLearner:
 
 def _check_model(model: BaseAlgorithm) -> None:
     if getattr(model.policy, "actor", None) is None:
-        raise ValueError(f"asynchronous learning needs a policy with an actor network (SAC, TD3, SafeSAC), got {type(model).__name__}")
-    if not isinstance(getattr(model, "replay_buffer", None), ReplayBuffer):
         raise ValueError(
-            f"asynchronous learning shares a plain ReplayBuffer's arrays, got {type(getattr(model, 'replay_buffer', None)).__name__}"
+            f"asynchronous learning needs a policy with an actor network (SAC, TD3, SafeSAC), got {type(model).__name__}"
         )
+    buffer = getattr(model, "replay_buffer", None)
+    if not isinstance(buffer, ReplayBuffer) or isinstance(buffer, DictReplayBuffer):
+        raise ValueError(f"asynchronous learning shares a ReplayBuffer's arrays (not a dict's), got {type(buffer).__name__}")
     if getattr(model, "_vec_normalize_env", None) is not None:
-        raise ValueError("asynchronous learning does not support a VecNormalize env (the learner has no env to normalise with)")
+        raise ValueError(
+            "asynchronous learning does not support a VecNormalize env (the learner has no env to normalise with)"
+        )
 
 
 class AsyncLearningMixin:
@@ -660,7 +679,9 @@ class AsyncLearningMixin:
     :param async_options: :class:`AsyncOptions`, or a dict of its fields (``None``: the defaults)
     """
 
-    def __init__(self, *args: Any, learning: str = "lockstep", async_options: AsyncOptions | dict | None = None, **kwargs: Any) -> None:
+    def __init__(
+        self, *args: Any, learning: str = "lockstep", async_options: AsyncOptions | dict | None = None, **kwargs: Any
+    ) -> None:
         self.learning = check_learning(learning)
         self.async_options = to_async_options(async_options)
         self._async: AsyncLearner | None = None
@@ -734,4 +755,3 @@ class AsyncLearningMixin:
         if self.learner is not None:
             raise RuntimeError("load_replay_buffer while the asynchronous learner runs: load it before learn()")
         super().load_replay_buffer(*args, **kwargs)  # type: ignore[misc]
-
