@@ -36,6 +36,7 @@ import dataclasses
 import io
 import multiprocessing as mp
 import os
+import signal
 import time
 import traceback
 import warnings
@@ -244,6 +245,9 @@ def _learner_main(connection, control_spec: tuple, slots: list[_Slot], options: 
     try:
         from sb3_safe.common.threads import set_threads
 
+        # Ctrl-C in the terminal reaches the whole process group: the actor handles it (and stops this process after
+        # taking its state back), so the learner does not die under it first.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
         set_threads(options.threads)
         if seed is not None:
             set_random_seed(seed)
