@@ -4,13 +4,16 @@ Starts ``python -m minitaur_env.emulator`` as its own process (the robot), drive
 ``MinitaurReal-v0(backend="hardware")`` and measures how late each control tick starts against its
 schedule: first for ``--steps`` control steps of a policy with no learning, then for ``--steps`` steps of
 ``SafeSAC.learn`` with 2 gradient steps per control step (256-256 networks, batch 256), in the same run.
+``--learning async`` runs that phase with asynchronous learning instead (a learner process takes the gradient steps,
+at most 2 per control step; the README's "Asynchronous learning") and prints the updates per control step it
+achieved; ``--learning both`` runs the two phases one after the other.
 The goal: p99 at most 2 ms with learning on. On a virtual machine the host's steal stalls every loop
 inside it, so each phase's ticks are also split by the share of CPU time the host took in the same 0.25 s
 window. The emulator and the backend share a fresh random link key, in a file of a temporary folder.
 
 Usage::
 
-    python -m bench.control_period [--steps 1000] [--threads 1] [--no-realtime]
+    python -m bench.control_period [--steps 1000] [--threads 1] [--no-realtime] [--learning {lockstep,async,both}]
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.callbacks import BaseCallback
 
 import minitaur_env  # noqa: F401
 from sb3_safe import SafeSAC
@@ -114,6 +118,18 @@ class StealSampler(threading.Thread):
         return share[np.clip(np.searchsorted(t, at) - 1, 0, share.size - 1)]
 
 
+class StepClock(BaseCallback):
+    """The time of every control step of a learning phase."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.times: list[float] = []
+
+    def _on_step(self) -> bool:
+        self.times.append(time.perf_counter())
+        return True
+
+
 def report(name: str, backend, env_steps: int, wall_s: float, steal: StealSampler) -> None:
     timing = backend.timing
     errors = np.abs(np.asarray(timing.period_errors)) * 1000
@@ -141,6 +157,12 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1000, help="control steps per phase")
     parser.add_argument("--threads", type=int, default=1, help="torch threads of the learner")
     parser.add_argument("--no-realtime", action="store_true", help="do not ask for SCHED_FIFO (as a non-root user)")
+    parser.add_argument(
+        "--learning",
+        choices=["lockstep", "async", "both"],
+        default="lockstep",
+        help="the learning phase: gradient steps in the control loop (lockstep) or in a learner process (async)",
+    )
     args = parser.parse_args()
     set_threads(args.threads)
 
@@ -152,18 +174,32 @@ def main() -> None:
         env = gym.make("MinitaurReal-v0", backend="hardware", backend_options=options, episode_duration_s=3600.0)
         backend = env.unwrapped.backend
         obs, _ = env.reset(seed=0)
-        model = SafeSAC("MlpPolicy", env, gradient_steps=2, learning_starts=100, seed=0)
-        phases = {
-            "no learning": lambda: [env.step(np.zeros(8, dtype=np.float32)) for _ in range(args.steps)],
-            "SafeSAC, 2 grad steps": lambda: model.learn(args.steps),
-        }
+        phases = {"no learning": lambda: [env.step(np.zeros(8, dtype=np.float32)) for _ in range(args.steps)]}
+        models = {}
+        if args.learning in ("lockstep", "both"):
+            models["SafeSAC, 2 grad steps"] = SafeSAC("MlpPolicy", env, gradient_steps=2, learning_starts=100, seed=0)
+        if args.learning in ("async", "both"):
+            models["SafeSAC async, <= 2"] = SafeSAC(
+                "MlpPolicy", env, learning_starts=100, seed=0, learning="async", async_options=dict(max_updates_per_step=2)
+            )
+        clock = StepClock()
+        for name, model in models.items():
+            phases[name] = lambda model=model: model.learn(args.steps, callback=clock)
         for name, run_phase in phases.items():
             backend.reset_timing()
+            clock.times = []
             steal, started = StealSampler(), time.perf_counter()
             steal.start()
             run_phase()
             steal.stop()
-            report(name, backend, args.steps, time.perf_counter() - started, steal)
+            wall = time.perf_counter() - started
+            if len(clock.times) > 1:  # from the first step to the last: an async learner's start left out
+                wall = (clock.times[-1] - clock.times[0]) * args.steps / (len(clock.times) - 1)
+            report(name, backend, args.steps, wall, steal)
+            if name in models:
+                model = models[name]
+                per_step = model._n_updates / max(1, model.num_timesteps - model.learning_starts)
+                print(f"{'':>22}  {per_step:.2f} gradient steps per control step past learning_starts")
         env.close()
     finally:
         emulator.terminate()
