@@ -99,6 +99,20 @@ def test_bad_async_options_raise_value_error_naming_them(options, named):
         to_async_options(options)
 
 
+@pytest.mark.skipif(not os.path.isdir("/dev/shm"), reason="Linux's shared-memory file system")
+def test_replay_buffers_larger_than_the_shared_memory_room_are_refused_before_anything_starts(monkeypatch):
+    import sb3_safe.common.async_learning as async_learning
+
+    class Tiny:
+        f_bavail, f_frsize = 10, 4096  # 40 KiB free
+
+    monkeypatch.setattr(async_learning.os, "statvfs", lambda path: Tiny())
+    model = SafeSAC("MlpPolicy", UnsafeBandit(), learning="async", buffer_size=100_000, **TINY)
+    with pytest.raises(LearnerError, match=r"MiB\) in shared memory, but /dev/shm has 0 MiB free"):
+        model.learn(10)
+    assert model.learner is None and model.num_timesteps == 0
+
+
 def test_learning_is_lockstep_by_default_and_checked():
     assert SafeSAC("MlpPolicy", UnsafeBandit(), **TINY).learning == "lockstep"
     assert (

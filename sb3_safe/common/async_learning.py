@@ -230,7 +230,9 @@ def _full_state(model: BaseAlgorithm) -> bytes:
 
 
 def _publish(model: BaseAlgorithm, weights: _SharedArrays, row: np.ndarray) -> None:
-    """Write the actor network's parameters under the sequence lock: odd while writing, even when whole."""
+    """Write the actor network's parameters under the sequence lock: odd while writing, even when whole. The reader
+    checks the sequence before and after its copy, which relies on these stores reaching memory in program order
+    (as x86-64 keeps them)."""
     row[L_SEQ] += 1
     with th.no_grad():
         for name, tensor in model.policy.actor.state_dict().items():
@@ -373,6 +375,7 @@ class AsyncLearner:
         self._last_request = 0.0
         self.process = None
         slots = []
+        _check_shared_memory_room(models)
         try:
             for index, model in enumerate(models):
                 model_bytes = io.BytesIO()
@@ -652,6 +655,33 @@ class AsyncLearner:
             warnings.warn(f"the asynchronous learner falls behind the actor: {reason}", LearnerBehindWarning, stacklevel=2)
         elif not (stale or slow):
             self._warned[index] = False
+
+
+#: Where Linux keeps POSIX shared memory (a tmpfs; a container's is often small).
+SHARED_MEMORY_FOLDER = "/dev/shm"
+
+
+def _check_shared_memory_room(models: list[BaseAlgorithm]) -> None:
+    """Refuse to start where the shared-memory file system cannot hold the replay buffers: a block larger than its
+    free room is created all the same, and the first write beyond that room kills the actor with SIGBUS.
+
+    :raises LearnerError: naming the bytes needed and free
+    """
+    if not os.path.isdir(SHARED_MEMORY_FOLDER):
+        return  # another system's shared memory: no such limit to read
+    needed = sum(
+        array.nbytes
+        for model in models
+        for array in [*_buffer_arrays(model.replay_buffer).values(), *_state_arrays(model).values()]
+    )
+    room = os.statvfs(SHARED_MEMORY_FOLDER)
+    free = room.f_bavail * room.f_frsize
+    if needed > free:
+        raise LearnerError(
+            f"asynchronous learning puts the replay buffers ({needed / 2**20:.0f} MiB) in shared memory, but "
+            f"{SHARED_MEMORY_FOLDER} has {free / 2**20:.0f} MiB free: give it more room (a container: --shm-size), "
+            f"or use a smaller buffer_size"
+        )
 
 
 def _check_model(model: BaseAlgorithm) -> None:
