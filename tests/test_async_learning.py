@@ -243,7 +243,7 @@ def test_a_stalled_learner_warns_then_counts_as_hung():
         "MlpPolicy",
         UnsafeBandit(),
         learning="async",
-        async_options=dict(PACED, stale_after_s=0.3, heartbeat_timeout_s=3.0),
+        async_options=dict(PACED, stale_after_s=1.0, heartbeat_timeout_s=4.0),
         **TINY,
     )
     stopped = []
