@@ -196,6 +196,38 @@ def test_the_actor_acts_with_the_learners_weights_as_they_change_and_trains_noth
 
 
 @pytest.mark.subprocess
+def test_a_set_of_weights_being_written_or_torn_is_never_taken_up():
+    from sb3_safe.common.async_learning import L_SEQ
+
+    model = SafeSAC("MlpPolicy", UnsafeBandit(), learning="async", async_options=PACED, **TINY)
+    checked = []
+
+    def tamper_at_60(callback):
+        if model.num_timesteps != 60:
+            return True
+        learner = model.learner
+        os.kill(learner.process.pid, signal.SIGSTOP)  # the learner writes nothing meanwhile
+        try:
+            row, block = learner._learner_table[0], learner._weights[0]
+            acting, seq = fingerprint(model.policy.actor), int(row[L_SEQ])
+            row[L_SEQ] = seq + 1  # odd: a publication under way
+            checked.append(learner.pull_weights(0, model))
+            block.bytes[:64] ^= 0xFF  # a torn set: a new even sequence, but not the bytes its CRC-32 was taken of
+            row[L_SEQ] = seq + 2
+            checked.append(learner.pull_weights(0, model))
+            np.testing.assert_array_equal(fingerprint(model.policy.actor), acting)
+            block.bytes[:64] ^= 0xFF  # whole again: taken up
+            checked.append(learner.pull_weights(0, model))
+            row[L_SEQ] = seq  # (as the learner left it, so that its next publication counts on from there)
+        finally:
+            os.kill(learner.process.pid, signal.SIGCONT)
+        return False  # done
+
+    model.learn(1000, callback=Paced(act=tamper_at_60))
+    assert checked == [False, False, True]
+
+
+@pytest.mark.subprocess
 def test_a_save_in_async_mode_holds_the_learners_networks_optimizers_alpha_and_lambda(tmp_path):
     model = SafeSAC("MlpPolicy", UnsafeBandit(), learning="async", async_options=PACED, lambda_learning_rate=0.05, **TINY)
     critic, log_alpha, lam = fingerprint(model.critic), float(model.log_ent_coef.item()), model.lagrange_multiplier

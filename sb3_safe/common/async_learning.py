@@ -40,6 +40,7 @@ import signal
 import time
 import traceback
 import warnings
+import zlib
 from collections import deque
 from dataclasses import dataclass
 from multiprocessing import shared_memory
@@ -197,7 +198,7 @@ def _state_counters(model: BaseAlgorithm) -> tuple[str, ...]:
 
 # Columns of the actor's table (one row per model; written by the actor only) and of the learner's.
 A_POS, A_FULL, A_TIMESTEPS, A_PROGRESS, A_COUNTERS = range(5)
-L_SEQ, L_UPDATES, L_PUBLISHED_AT, L_PUBLISHED_UPDATES = range(4)
+L_SEQ, L_UPDATES, L_PUBLISHED_AT, L_PUBLISHED_UPDATES, L_CRC = range(5)
 
 
 # --- The learner process ----------------------------------------------------------------------------------------
@@ -231,12 +232,13 @@ def _full_state(model: BaseAlgorithm) -> bytes:
 
 def _publish(model: BaseAlgorithm, weights: _SharedArrays, row: np.ndarray) -> None:
     """Write the actor network's parameters under the sequence lock: odd while writing, even when whole. The reader
-    checks the sequence before and after its copy, which relies on these stores reaching memory in program order
-    (as x86-64 keeps them)."""
+    checks the sequence before and after its copy, and the copy's CRC-32 against the one written with it: the
+    sequence alone relies on the stores reaching memory in program order, as x86-64 keeps them and ARM need not."""
     row[L_SEQ] += 1
     with th.no_grad():
         for name, tensor in model.policy.actor.state_dict().items():
             weights.arrays[name][...] = tensor.detach().cpu().numpy()
+    row[L_CRC] = zlib.crc32(weights.bytes)
     row[L_PUBLISHED_UPDATES] = model._n_updates  # noqa: SLF001
     row[L_PUBLISHED_AT] = time.time()
     row[L_SEQ] += 1
@@ -358,7 +360,7 @@ class AsyncLearner:
         n = len(models)
         counters = max((len(_state_counters(model)) for model in models), default=0)
         self._control = _SharedArrays(
-            {"actor": ((n, A_COUNTERS + counters), "float64"), "learner": ((n, 4), "float64"), "heartbeat": ((1,), "float64")}
+            {"actor": ((n, A_COUNTERS + counters), "float64"), "learner": ((n, 5), "float64"), "heartbeat": ((1,), "float64")}
         )
         self._actor_table = self._control.arrays["actor"]
         self._learner_table = self._control.arrays["learner"]
@@ -457,8 +459,8 @@ class AsyncLearner:
             return False
         weights, snapshot = self._weights[index], self._snapshots[index]
         np.copyto(snapshot, weights.bytes)
-        published_updates = int(row[L_PUBLISHED_UPDATES])
-        if int(row[L_SEQ]) != seq:
+        published_updates, crc = int(row[L_PUBLISHED_UPDATES]), int(row[L_CRC])
+        if int(row[L_SEQ]) != seq or zlib.crc32(snapshot) != crc:
             return False  # written over while we copied: the next step takes the newer set
         with th.no_grad():
             views = weights.views_of(snapshot)
