@@ -355,6 +355,7 @@ class AsyncLearner:
     def __init__(self, models: list[BaseAlgorithm], options: AsyncOptions) -> None:
         for model in models:
             _check_model(model)
+        _check_shared_memory_room(models)  # before any block is made
         self.models = list(models)
         self.options = options
         n = len(models)
@@ -377,7 +378,6 @@ class AsyncLearner:
         self._last_request = 0.0
         self.process = None
         slots = []
-        _check_shared_memory_room(models)
         try:
             for index, model in enumerate(models):
                 model_bytes = io.BytesIO()
