@@ -545,7 +545,7 @@ class MinitaurRealEnv(gym.Env):
         time until the loss, on the wall clock, as a real robot's does)."""
         started = time.monotonic()
         try:
-            result = self._backend.stand_up(self._stand_up, toward=self._workspace.center)
+            result = self._backend.stand_up(self._stand_up, toward=self._workspace.center, clearance=self._workspace.clearance)
         except LinkLost:
             self._count_stand_up(done, time.monotonic() - started, attempts=1)
             raise

@@ -17,6 +17,8 @@ account as reset time.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from minitaur_env._validation import integer
@@ -24,6 +26,9 @@ from minitaur_env.actions import STANDING_EXTENSION, leg_pose_targets
 from minitaur_env.backends.base import RobotBackend, RobotState, StandUpResult
 from minitaur_env.robot import MAX_SAFE_PITCH, MAX_SAFE_ROLL, torso_tilt
 
+#: How far (m) the flip off the back carries the robot sideways, towards the side it rolls over (in sim it also
+#: moves it about 0.2 m forwards): in a default run a flip to the wrong side stood a robot up outside the workspace.
+FLIP_ROLL_M = 0.6
 _LEFT_LEGS = np.array([1.0, 1.0, 0.0, 0.0])
 _RIGHT_LEGS = np.array([0.0, 0.0, 1.0, 1.0])
 
@@ -76,11 +81,19 @@ class StandUpController:
             and state.position[2] - self.ground_height > self.min_height
         )
 
-    def run(self, backend: RobotBackend, toward: tuple[float, float] | None = None) -> StandUpResult:
+    def run(
+        self,
+        backend: RobotBackend,
+        toward: tuple[float, float] | None = None,
+        clearance: Callable[[np.ndarray], float] | None = None,
+    ) -> StandUpResult:
         """Stand the robot up through ``backend``; return whether it worked, the attempts and the time taken.
 
         :param toward: a point (x, y) to roll towards when flipping over, e.g. the workspace centre; the
             first attempt kicks with the side that rolls the body that way
+        :param clearance: how far a point (x, y) lies inside the workspace (negative outside); given, the first
+            attempt rolls the body to the side where it lands (``FLIP_ROLL_M`` away) with more room instead. With the
+            centre along the body both sides are as near to it, and in a long workspace one of them may be the edge.
         """
         start = backend.read_state().time
         current = backend.motor_targets
@@ -92,7 +105,7 @@ class StandUpController:
             state = self._ramp(backend, current, tucked, self.TUCK_S)
             current = tucked
             if torso_tilt(state.roll, state.pitch) > np.pi / 2:  # on its back
-                kick_left = self._roll_left(state, toward) != (attempt % 2 == 0)  # alternate sides between attempts
+                kick_left = self._roll_left(state, toward, clearance) != (attempt % 2 == 0)  # alternate between attempts
                 kicking = _LEFT_LEGS if kick_left else _RIGHT_LEGS
                 swung = leg_pose_targets(np.pi * kicking, self.tuck_extension)
                 kick = leg_pose_targets(np.pi * kicking, np.where(kicking > 0, self.kick_extension, self.tuck_extension))
@@ -109,18 +122,25 @@ class StandUpController:
         return StandUpResult(False, self.max_attempts, backend.read_state().time - start)
 
     @staticmethod
-    def _roll_left(state: RobotState, toward: tuple[float, float] | None) -> bool:
-        """Whether kicking with the left legs rolls the body towards ``toward``.
+    def _roll_left(
+        state: RobotState, toward: tuple[float, float] | None, clearance: Callable[[np.ndarray], float] | None = None
+    ) -> bool:
+        """Whether kicking with the left legs rolls the body the better way: to the side where it lands with more
+        room (``clearance``), else towards ``toward``.
 
         The kick lifts the kicking side, so the body rolls over the other side: towards where the torso's
         right (-y) axis points in the world.
         """
-        if toward is None:
-            return True
         cr, sr, cp, sp, cy, sy = (f(a) for a in (state.roll, state.pitch, state.yaw) for f in (np.cos, np.sin))
         # Horizontal part of the torso's y axis, the second column of Rz(yaw) Ry(pitch) Rx(roll).
         left_axis = np.array([cy * sp * sr - sy * cr, sy * sp * sr + cy * cr])
-        return bool(-left_axis @ (np.asarray(toward) - state.position[:2]) > 0)
+        rolls_to = -left_axis / max(float(np.linalg.norm(left_axis)), 1e-9)  # where a left kick rolls the body
+        if clearance is not None:
+            here = state.position[:2]
+            return bool(clearance(here + FLIP_ROLL_M * rolls_to) >= clearance(here - FLIP_ROLL_M * rolls_to))
+        if toward is None:
+            return True
+        return bool(rolls_to @ (np.asarray(toward) - state.position[:2]) > 0)
 
     @staticmethod
     def _ramp(backend: RobotBackend, start: np.ndarray, end: np.ndarray, duration_s: float) -> RobotState:

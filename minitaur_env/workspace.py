@@ -60,6 +60,10 @@ class Workspace:
     def half_extent(self) -> np.ndarray:
         return np.array([self.length, self.width]) / 2
 
+    def clearance(self, xy: np.ndarray) -> float:
+        """How far (m) the point lies inside the boundary, to its nearest edge (negative outside)."""
+        return float(np.min(self.half_extent - np.abs(np.asarray(xy[:2], dtype=float) - self.center)))
+
     def contains(self, xy: np.ndarray) -> bool:
         """Whether the point lies inside the boundary."""
         return bool(np.all(np.abs(np.asarray(xy[:2]) - self.center) <= self.half_extent))

@@ -5,7 +5,9 @@ import pytest
 from conftest import ZERO_ACTION, run_until_done, tip_over
 
 from minitaur_env.robot import CONTROL_PERIOD_S
+from minitaur_env.standup import StandUpController
 from minitaur_env.tasks import task_reward_terms, to_frame
+from minitaur_env.workspace import Workspace
 
 
 def test_standing_action_stays_upright_and_safe_for_a_whole_episode(make_env):
@@ -193,3 +195,27 @@ def test_a_crouching_robot_that_did_not_fall_is_not_stood_up(make_env):
     assert truncated and not terminated
     _, info = env.reset()
     assert info["reset_kind"] == "continue" and info["human_effort"]["stand_ups"] == 0
+
+
+def test_a_robot_on_its_back_by_a_long_side_flips_over_away_from_the_edge(make_env):
+    # On its back at 0.2 m from the +y side, its body along the line to the centre (as a fall left it in a default
+    # run): both sides are as near to the centre, and the flip carries the robot about 0.6 m towards one of them.
+    workspace = Workspace(5.0, 2.0)
+    env = make_env()
+    env.reset(seed=0)
+    backend = env.unwrapped.backend
+    client = backend._client
+    position = np.array([-1.1, 0.8])
+    yaw = float(np.arctan2(-position[1], -position[0]))  # facing the centre
+    for body_yaw in (yaw, yaw + np.pi):  # either end towards it
+        env.reset(seed=0)
+        backend = env.unwrapped.backend
+        client = backend._client
+        orientation = client.getQuaternionFromEuler([np.pi, 0.0, body_yaw])
+        client.resetBasePositionAndOrientation(backend.robot_id, [*position, 0.2], orientation)
+        for _ in range(50):  # it comes to rest on its back
+            backend.advance()
+        result = StandUpController().run(backend, toward=workspace.center, clearance=workspace.clearance)
+        state = backend.read_state()
+        assert result.success and result.attempts == 1
+        assert workspace.clearance(state.position) > 0.3, state.position  # rolled away from the side, not out

@@ -8,6 +8,7 @@ step"). A backend only moves motors, advances time and reports what its sensors 
 from __future__ import annotations
 
 import abc
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -138,15 +139,22 @@ class RobotBackend(abc.ABC):
         :return: the time it took (s), charged to the human-effort account
         """
 
-    def stand_up(self, controller=None, toward: tuple[float, float] | None = None) -> StandUpResult:
+    def stand_up(
+        self,
+        controller=None,
+        toward: tuple[float, float] | None = None,
+        clearance: Callable[[np.ndarray], float] | None = None,
+    ) -> StandUpResult:
         """Run the scripted stand-up controller through this interface.
 
         :param controller: a :class:`~minitaur_env.standup.StandUpController`; the default one if ``None``
         :param toward: a point to roll towards while flipping over (the workspace centre)
+        :param clearance: how far a point (x, y) lies inside the workspace; given, the flip rolls towards the side
+            where it lands with more room (:meth:`~minitaur_env.standup.StandUpController.run`)
         """
         from minitaur_env.standup import StandUpController
 
-        return (controller or StandUpController()).run(self, toward)
+        return (controller or StandUpController()).run(self, toward, clearance=clearance)
 
     def save_state(self, folder: Path) -> bool:
         """Write the robot's physical state into ``folder``, for a run that resumes from a checkpoint.
