@@ -7,7 +7,10 @@ within the safety limits.
 
 Usage::
 
-    python -m bench.standup [--trials 12] [--terrains flat mattress doormat]
+    python -m bench.standup [--trials 12] [--terrains flat mattress doormat] [--from-back]
+
+``--from-back`` starts each trial with the robot at rest on its back instead, so that every stand-up flips it over:
+"moved" is then how far the flip carries the robot (``minitaur_env.standup.FLIP_ROLL_M`` models it).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--trials", type=int, default=12)
     parser.add_argument("--terrains", nargs="+", default=sorted(TERRAINS))
+    parser.add_argument("--from-back", action="store_true", help="start on the back: every stand-up flips")
     args = parser.parse_args()
     pushes = [(0, 120, 0), (0, -120, 0), (0, 60, 0), (0, -60, 0), (0, 90, 0), (0, -90, 0), (150, 0, 0), (-150, 0, 0)]
     for name in args.terrains:
@@ -34,9 +38,14 @@ def main() -> None:
         results, moved = [], []
         for trial in range(args.trials):
             backend.manual_reset((0.0, 0.0), 0.4 * trial)
-            for _ in range(10):
-                backend.push(pushes[trial % len(pushes)])
-                backend.advance()
+            if args.from_back:
+                client = backend._client
+                on_back = client.getQuaternionFromEuler([np.pi, 0.0, 0.4 * trial])
+                client.resetBasePositionAndOrientation(backend.robot_id, [0.0, 0.0, 0.2], on_back)
+            else:
+                for _ in range(10):
+                    backend.push(pushes[trial % len(pushes)])
+                    backend.advance()
             for _ in range(50):
                 rest = backend.advance()
             result = backend.stand_up(controller, toward=(0.0, 0.0))

@@ -32,9 +32,8 @@ BACKENDS = ("sim", "hardware")
 #: How far (m) the room scheduler's turn may sway from where it began before the band stops it as it stops a walk.
 REORIENT_SWAY_M = 0.1
 #: The band's outer strip (m from the workspace's edge), where nothing moves outward unstopped: not the grace steps,
-#: not a turn's sway. In a default run an early gait that could not yet walk crept from 0.68 to 1.0 m in 20 episodes
-#: by a long side, each stopped as it moved out but only after its grace steps, and left the workspace (the README's
-#: Autonomy section).
+#: not a turn's sway. Without it an early gait that could not yet walk crept out by a side, a little in each episode
+#: (the README's Autonomy section).
 EDGE_STRIP_M = 0.1
 #: Keyword arguments of the hardware backend that the env sets itself, and why they are not ``backend_options``.
 _RESERVED_BACKEND_OPTIONS = {
@@ -484,7 +483,7 @@ class MinitaurRealEnv(gym.Env):
         in the band sways its torso outwards and back, and stopping it there for that (as a walk is stopped) left the
         robot stuck in the band, turn and walk both stopped within a few steps (the README's Autonomy section). A turn that
         travels further is stopped as a walk is, and so is one in the band's outer strip (a turn let sway there carried
-        a robot to 2 cm from the edge, and the next walk out of the workspace)."""
+        a robot to the edge, and the next walk out of the workspace)."""
         moved = float(np.linalg.norm(xy - self._start_xy))
         return self._reorienting and moved < REORIENT_SWAY_M and not self._in_edge_strip(xy)
 

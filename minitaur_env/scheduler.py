@@ -105,12 +105,12 @@ class RoomScheduler:
     walk, so that it does not hold up the walks.
 
     The turns are needed only once the walks are fast, and a turn policy learns only in the episodes it is given:
-    scheduled only where needed, the turns got 0.3-6 % of the steps and did not learn to turn (the README's
+    scheduled only where needed, the turns got a few per cent of the steps and did not learn to turn (the README's
     Autonomy section). So until a turn turns at ``competent_yaw_rate``, every ``practice_every``-th episode where
     a walk fits practises a turn instead, its episode ending at the time limit: the turn that turns best so far,
     as one turn that works faces the robot any way, and four learners in one run's steps leave each too few to
     learn two turns in time. Only in the open, ``practice_clearance`` or more inside the bands: a turn still
-    learning wanders (0.3 m in an episode), and one practised by a side carried a robot into the band it could not
+    learning wanders, and one practised by a side carried a robot into the band it could not
     yet walk out of, and out of the workspace.
 
     :param workspace: the training area

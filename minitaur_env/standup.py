@@ -26,9 +26,9 @@ from minitaur_env.actions import STANDING_EXTENSION, leg_pose_targets
 from minitaur_env.backends.base import RobotBackend, RobotState, StandUpResult
 from minitaur_env.robot import MAX_SAFE_PITCH, MAX_SAFE_ROLL, torso_tilt
 
-#: How far (m) the flip off the back carries the robot sideways, towards the side it rolls over (in sim it also
-#: moves it about 0.2 m forwards): in a default run a flip to the wrong side stood a robot up outside the workspace.
-FLIP_ROLL_M = 0.6
+#: How far (m) the flip off the back carries the robot, towards the side it rolls over (``python -m bench.standup
+#: --from-back`` measures it): in a default run a flip to the wrong side stood a robot up outside the workspace.
+FLIP_ROLL_M = 0.55
 _LEFT_LEGS = np.array([1.0, 1.0, 0.0, 0.0])
 _RIGHT_LEGS = np.array([0.0, 0.0, 1.0, 1.0])
 

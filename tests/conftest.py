@@ -1,6 +1,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+from stable_baselines3.common.logger import KVWriter
 
 import minitaur_env  # noqa: F401  (registers the env)
 
@@ -42,3 +43,18 @@ def tip_over(env, force=(0.0, 120.0, 0.0), push_steps=10):
         if terminated:
             return info
     raise AssertionError("the push did not tip the robot over")
+
+
+class MemoryWriter(KVWriter):
+    """An SB3 logger output that keeps every dumped row."""
+
+    def __init__(self):
+        self.rows = []
+
+    def write(self, key_values, key_excluded, step=0):
+        self.rows.append(dict(key_values))
+
+
+def greedy_action(model) -> float:
+    """A bandit model's deterministic action."""
+    return float(model.predict(np.zeros(1, np.float32), deterministic=True)[0][0])

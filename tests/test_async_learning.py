@@ -11,9 +11,10 @@ import warnings
 import numpy as np
 import pytest
 import torch as th
+from conftest import MemoryWriter, greedy_action
 from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.logger import KVWriter, Logger
+from stable_baselines3.common.logger import Logger
 
 from sb3_safe import MultiTaskSafeSAC, SafeSAC
 from sb3_safe.common.async_learning import (
@@ -65,18 +66,6 @@ class Paced(BaseCallback):
         self.actors.append(fingerprint(model.policy.actor))
         self.critics.append(fingerprint(model.critic))
         return True if self.act is None else self.act(self)
-
-
-class MemoryWriter(KVWriter):
-    def __init__(self):
-        self.rows = []
-
-    def write(self, key_values, key_excluded, step=0):
-        self.rows.append(dict(key_values))
-
-
-def greedy_action(model) -> float:
-    return float(model.predict(np.zeros(1, np.float32), deterministic=True)[0][0])
 
 
 # --- Options ------------------------------------------------------------------------------------------------------

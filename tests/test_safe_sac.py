@@ -4,9 +4,10 @@ import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from conftest import MemoryWriter, greedy_action
 from stable_baselines3 import SAC
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.logger import KVWriter, Logger
+from stable_baselines3.common.logger import Logger
 
 from bench.constraint_toy import LambdaTrace
 from sb3_safe import SafeSAC, SafetyPenaltyWrapper, SafetyReplayBuffer
@@ -14,18 +15,6 @@ from sb3_safe.common.buffers import SafetyReplayBufferSamples
 from sb3_safe.common.envs import LedgeWalk, LineWalk, UnsafeBandit
 
 TINY = dict(learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
-
-
-class MemoryWriter(KVWriter):
-    def __init__(self):
-        self.rows = []
-
-    def write(self, key_values, key_excluded, step=0):
-        self.rows.append(dict(key_values))
-
-
-def greedy_action(model) -> float:
-    return float(model.predict(np.zeros(1, np.float32), deterministic=True)[0][0])
 
 
 def test_safe_sac_satisfies_the_constraint_that_sac_breaks():
