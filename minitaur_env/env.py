@@ -29,8 +29,6 @@ from minitaur_env.terrain import get_terrain
 from minitaur_env.workspace import Workspace, workspace_size
 
 BACKENDS = ("sim", "hardware")
-#: How far (m) the room scheduler's turn may sway from where it began before the band stops it as it stops a walk.
-REORIENT_SWAY_M = 0.1
 #: The band's outer strip (m from the workspace's edge), where nothing moves outward unstopped: not the grace steps,
 #: not a turn's sway. Without it an early gait that could not yet walk crept out by a side, a little in each episode
 #: (the README's Autonomy section).
@@ -468,7 +466,7 @@ class MinitaurRealEnv(gym.Env):
         # momentum for a few steps, and ending each of those steps' episodes would leave a cascade of
         # one-step episodes while it coasts (bench.walking found them: 12 in a row).
         graced = self._steps <= self._grace_steps and not self._in_edge_strip(xy)
-        if not graced and self._workspace.leaving(xy, self._velocity) and not self._turning_in_place(xy):
+        if not graced and self._workspace.leaving(xy, self._velocity) and not self._turn_in_band(xy):
             return "boundary"
         # The room scheduler's turn is done once a walk fits: the turn could go on (the critics bootstrap), but the
         # robot is where the schedule needs it.
@@ -478,14 +476,13 @@ class MinitaurRealEnv(gym.Env):
             return "time_limit"
         return None
 
-    def _turning_in_place(self, xy: np.ndarray) -> bool:
-        """Whether the room scheduler's turn under way is still within ``REORIENT_SWAY_M`` of where it began: a turn
-        in the band sways its torso outwards and back, and stopping it there for that (as a walk is stopped) left the
-        robot stuck in the band, turn and walk both stopped within a few steps (the README's Autonomy section). A turn that
-        travels further is stopped as a walk is, and so is one in the band's outer strip (a turn let sway there carried
-        a robot to the edge, and the next walk out of the workspace)."""
-        moved = float(np.linalg.norm(xy - self._start_xy))
-        return self._reorienting and moved < REORIENT_SWAY_M and not self._in_edge_strip(xy)
+    def _turn_in_band(self, xy: np.ndarray) -> bool:
+        """Whether a room-scheduler turn under way may go on in the band although its torso moves outwards: a turn in
+        the band sways its torso, and the learned turns travel while they turn. Stopping it there as a walk is stopped
+        left the robot trapped in the band, its turns stopped within a few steps (the README's Autonomy section). Only
+        the band's outer strip stops it: a turn let move there carried a robot to the edge, and the next walk out of
+        the workspace."""
+        return self._reorienting and not self._in_edge_strip(xy)
 
     def _in_edge_strip(self, xy: np.ndarray) -> bool:
         """Whether ``xy`` lies within ``EDGE_STRIP_M`` of the workspace's edge."""

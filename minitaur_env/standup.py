@@ -3,6 +3,8 @@
 The Minitaur's narrow body does not rest on its side: a fall leaves it on its belly or on its back.
 Its legs turn all the way round in the sagittal plane, which the controller uses to roll it over:
 
+0. **Rest**: a robot still rolling from its fall is left to come to rest first (at most ``REST_WAIT_S``): the
+   flip's side is chosen from where it lies, and a tuck begun mid-roll chose it from where it was rolling.
 1. **Tuck**: all legs short and straight down (in the torso's frame), so the body settles.
 2. **Flip** (only if it lies on its back): the legs of one side swing half a turn, to point at the
    ground, then extend at once; the kick rolls the body over its other side onto the belly. Attempts
@@ -29,6 +31,11 @@ from minitaur_env.robot import MAX_SAFE_PITCH, MAX_SAFE_ROLL, torso_tilt
 #: How far (m) the flip off the back carries the robot, towards the side it rolls over (``python -m bench.standup
 #: --from-back`` measures it): in a default run a flip to the wrong side stood a robot up outside the workspace.
 FLIP_ROLL_M = 0.55
+#: A torso turning slower than this (rad/s, roll and pitch) and moving slower than ``REST_SPEED_M_S`` (m/s) over
+#: ``REST_HOLD_S`` (s) is at rest.
+REST_RATE_RAD_S = 0.3
+REST_SPEED_M_S = 0.05
+REST_HOLD_S = 0.1
 _LEFT_LEGS = np.array([1.0, 1.0, 0.0, 0.0])
 _RIGHT_LEGS = np.array([0.0, 0.0, 1.0, 1.0])
 
@@ -43,6 +50,7 @@ class StandUpController:
     :param ground_height: height of the ground's surface (m)
     """
 
+    REST_WAIT_S = 3.0
     TUCK_S = 0.6
     SWING_S = 1.0
     BRACE_S = 0.2
@@ -101,6 +109,7 @@ class StandUpController:
             current = backend.read_state().motor_angles
         tucked = leg_pose_targets(0.0, self.tuck_extension)
         standing = leg_pose_targets(0.0, STANDING_EXTENSION)
+        self._wait_for_rest(backend, current)
         for attempt in range(1, self.max_attempts + 1):
             state = self._ramp(backend, current, tucked, self.TUCK_S)
             current = tucked
@@ -120,6 +129,21 @@ class StandUpController:
                 if self.is_standing(state):
                     return StandUpResult(True, attempt, state.time - start)
         return StandUpResult(False, self.max_attempts, backend.read_state().time - start)
+
+    def _wait_for_rest(self, backend: RobotBackend, targets: np.ndarray) -> RobotState:
+        """Hold ``targets`` until the torso has been at rest for ``REST_HOLD_S``, or for ``REST_WAIT_S`` at most."""
+        state = backend.read_state()
+        rest_steps = max(1, int(round(REST_HOLD_S / backend.control_period_s)))
+        resting = 0
+        backend.apply_motor_targets(targets)
+        for _ in range(int(round(self.REST_WAIT_S / backend.control_period_s))):
+            previous, state = state, backend.advance()
+            speed = float(np.linalg.norm(state.position[:2] - previous.position[:2])) / max(state.time - previous.time, 1e-9)
+            still = max(abs(state.roll_rate), abs(state.pitch_rate)) < REST_RATE_RAD_S and speed < REST_SPEED_M_S
+            resting = resting + 1 if still else 0
+            if resting >= rest_steps:
+                break
+        return state
 
     @staticmethod
     def _roll_left(

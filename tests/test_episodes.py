@@ -5,7 +5,7 @@ import pytest
 from conftest import ZERO_ACTION, run_until_done, tip_over
 
 from minitaur_env.robot import CONTROL_PERIOD_S
-from minitaur_env.standup import StandUpController
+from minitaur_env.standup import REST_RATE_RAD_S, StandUpController
 from minitaur_env.tasks import task_reward_terms, to_frame
 from minitaur_env.workspace import Workspace
 
@@ -195,6 +195,28 @@ def test_a_crouching_robot_that_did_not_fall_is_not_stood_up(make_env):
     assert truncated and not terminated
     _, info = env.reset()
     assert info["reset_kind"] == "continue" and info["human_effort"]["stand_ups"] == 0
+
+
+def test_the_stand_up_lets_a_rolling_robot_come_to_rest_before_it_tucks(make_env):
+    env = make_env()
+    env.reset(seed=0)
+    backend = env.unwrapped.backend
+    client = backend._client
+    client.resetBasePositionAndOrientation(backend.robot_id, [0.0, 0.0, 0.2], client.getQuaternionFromEuler([1.2, 0, 0]))
+    client.resetBaseVelocity(backend.robot_id, [0.3, 0.0, 0.0], [4.0, 0.0, 0.0])  # falling over, rolling fast
+    held = backend.motor_targets.copy()
+    at_tuck = []  # the reading as the tuck begins: the first targets other than those the fall left
+    apply = backend.apply_motor_targets
+
+    def recording_apply(targets):
+        if not at_tuck and not np.allclose(targets, held):
+            at_tuck.append(backend.read_state())
+        apply(targets)
+
+    backend.apply_motor_targets = recording_apply
+    assert abs(backend.read_state().roll_rate) > 1.0  # precondition: it rolls as the stand-up begins
+    assert StandUpController().run(backend).success
+    assert max(abs(at_tuck[0].roll_rate), abs(at_tuck[0].pitch_rate)) < REST_RATE_RAD_S
 
 
 def test_a_robot_on_its_back_by_a_long_side_flips_over_away_from_the_edge(make_env):

@@ -375,9 +375,9 @@ def test_from_inside_the_band_only_a_walk_clearly_back_in_fits():
     assert scheduler.velocities["forward"] == pytest.approx((0.8 + 0.2 * (0.0 - 0.8), 0.2 * -0.5))
 
 
-def creeping_turn_ends(make_env, y):
+def creeping_turn_ends(make_env, y, along=0.0):
     """Where (control step) and how a room-scheduler turn begun in the band at ``y``, by the -y side, ends while its
-    torso creeps outwards at 0.2 m/s."""
+    torso creeps outwards at 0.2 m/s, and along the side at ``along`` m/s."""
     env = make_env(tasks=4, scheduler="room", boundary_stopping_s=0.3, episode_duration_s=2.5)
     env.reset(seed=0)
     scheduler = env.unwrapped._room_scheduler
@@ -389,16 +389,16 @@ def creeping_turn_ends(make_env, y):
     _, info = env.reset()
     assert info["task"] in ("left", "right")
     for k in range(1, 60):  # the torso creeps outwards at 0.2 m/s while it turns a little
-        backend.set_torso_pose((0.0, y - 0.004 * k), np.radians(0.1 * k))
+        backend.set_torso_pose((along * 0.02 * k, y - 0.004 * k), np.radians(0.1 * k))
         _, _, _, truncated, step_info = env.step(ZERO_ACTION)
         if truncated:
             return k, step_info["truncation_reason"]
     return None
 
 
-def test_a_turn_in_the_band_sways_without_being_stopped_until_it_travels_or_nears_the_edge(make_env):
-    k, reason = creeping_turn_ends(make_env, -0.8)
-    assert reason == "boundary" and k >= 25  # only once it has moved 0.1 m from its start (0.1 m from the edge)
+def test_a_turn_in_the_band_travels_without_being_stopped_until_it_nears_the_edge(make_env):
+    k, reason = creeping_turn_ends(make_env, -0.8, along=0.5)
+    assert reason == "boundary" and k >= 25  # only once it is 0.1 m from the edge, 0.25 m or more from where it began
     k, reason = creeping_turn_ends(make_env, -0.87)
     assert reason == "boundary" and k < 25  # within 0.1 m of the edge: stopped as a walk is
     assert (1.0 - 0.87 - 0.004 * k) <= 0.1 + 1e-9
