@@ -102,6 +102,19 @@ def test_replay_buffers_larger_than_the_shared_memory_room_are_refused_before_an
     assert model.learner is None and model.num_timesteps == 0
 
 
+def test_an_error_while_the_learner_is_set_up_comes_through_unchanged_and_leaves_the_model_whole(monkeypatch):
+    import sb3_safe.common.async_learning as async_learning
+
+    def failing(*args):
+        raise RuntimeError("a model it cannot send")
+
+    monkeypatch.setattr(async_learning, "_Slot", failing)  # before the learner process or its pipe exist
+    model = SafeSAC("MlpPolicy", UnsafeBandit(), learning="async", buffer_size=1000, **TINY)
+    with pytest.raises(RuntimeError, match="a model it cannot send"):
+        model.learn(10)
+    assert model.learner is None and model.num_timesteps == 0
+
+
 def test_learning_is_lockstep_by_default_and_checked():
     assert SafeSAC("MlpPolicy", UnsafeBandit(), **TINY).learning == "lockstep"
     assert (
@@ -128,6 +141,12 @@ def test_train_learning_is_async_on_hardware_only_under_auto_and_old_configs_sta
         TrainConfig(algo="ppo", tasks=1, learning="async")
     with pytest.raises(ValueError, match="'never'"):
         TrainConfig(learning="never")
+    assert TrainConfig(learning="async", unthrottled=True).async_options() == dict(max_updates_per_step=None)
+    assert parse_args(["--learning", "async", "--unthrottled"])[0].async_options() == dict(max_updates_per_step=None)
+    with pytest.raises(ValueError, match="unthrottled is for asynchronous learning"):
+        TrainConfig(unthrottled=True)  # lockstep in sim
+    with pytest.raises(ValueError, match="'yes'"):
+        TrainConfig(learning="async", unthrottled="yes")
     assert SETTINGS_BEFORE_THEIR_FLAGS["learning"] == "lockstep"
     assert parse_args([])[0].learning == "auto" and parse_args(["--learning", "async"])[0].learning == "async"
 

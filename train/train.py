@@ -40,6 +40,7 @@ import shutil
 import sys
 import time
 import zipfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -128,7 +129,8 @@ class TrainConfig:
     sim default), ``"async"`` (a learner process trains while the robot acts with the latest published weights, at
     most ``gradient_steps`` updates per control step; resumable, not reproducible) or ``"auto"`` (the default: async
     on the hardware backend, lockstep in sim); :attr:`learning_mode` is the one the run uses. A configuration saved
-    before the option resumes as lockstep.
+    before the option resumes as lockstep. ``unthrottled`` lets the asynchronous learner take as many gradient steps
+    as it can, not at most ``gradient_steps`` per control step.
     """
 
     algo: str = "safe_sac"
@@ -151,6 +153,7 @@ class TrainConfig:
     episode_s: float = 2.5
     gradient_steps: int = 2
     learning: str = "auto"
+    unthrottled: bool = False
     learning_starts: int = 1000
     batch_size: int = 256
     net_arch: tuple[int, ...] = (256, 256)
@@ -203,6 +206,12 @@ class TrainConfig:
             raise ValueError(f"learning must be one of {LEARNING_CHOICES}, got {self.learning!r}")
         if self.learning == "async" and self.algo not in OFF_POLICY:
             raise ValueError(f"learning 'async' is for the off-policy algorithms {OFF_POLICY}, got algo {self.algo!r}")
+        if not isinstance(self.unthrottled, bool):
+            raise ValueError(f"unthrottled must be True or False, got {self.unthrottled!r}")
+        if self.unthrottled and self.learning_mode != "async":
+            raise ValueError(
+                f"unthrottled is for asynchronous learning, got learning {self.learning!r} ({self.learning_mode})"
+            )
         if self.scheduler is not None and self.scheduler not in SCHEDULERS:
             raise ValueError(f"scheduler must be one of {SCHEDULERS}, got {self.scheduler!r}")
         if self.scheduler == "room" and self.tasks != 4:
@@ -256,8 +265,9 @@ class TrainConfig:
         return "async" if self.backend == "hardware" and self.algo in OFF_POLICY else "lockstep"
 
     def async_options(self) -> dict[str, Any]:
-        """The asynchronous learner's settings: no more gradient steps per control step than lockstep takes."""
-        return dict(max_updates_per_step=self.gradient_steps)
+        """The asynchronous learner's settings: no more gradient steps per control step than lockstep takes, or with
+        ``unthrottled`` as many as the learner can take."""
+        return dict(max_updates_per_step=None if self.unthrottled else self.gradient_steps)
 
     @property
     def lambda_settings(self) -> dict[str, Any]:
@@ -810,11 +820,14 @@ class TrainingRun:
         if chosen.folder.name == NEW:
             self._rotate()
 
-    def learn(self, progress_bar: bool = True) -> TrainingRun:
-        """Train up to ``config.steps`` control steps in all, then save the final models and the plots."""
+    def learn(self, progress_bar: bool = True, callbacks: Sequence[BaseCallback] = ()) -> TrainingRun:
+        """Train up to ``config.steps`` control steps in all, then save the final models and the plots.
+
+        :param callbacks: SB3 callbacks to run beside the run's own (effort, checkpoints, evaluations, timing)
+        """
         remaining = self.config.steps - self.model.num_timesteps
         if remaining > 0:
-            callbacks = [self.effort, CheckpointAndEvalCallback(self), ControlTimingCallback()]
+            callbacks = [self.effort, CheckpointAndEvalCallback(self), ControlTimingCallback(), *callbacks]
             if isinstance(self.model, MultiTaskSafeSAC):
                 self.model.learn(remaining, callback=callbacks, progress_bar=progress_bar)
             else:
@@ -994,6 +1007,11 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
         default=defaults.learning,
         help="lockstep: each control step waits for its gradient steps (reproducible); async: a learner process "
         "trains while the robot acts (README); auto: async on --backend hardware, lockstep in sim",
+    )
+    add(
+        "--unthrottled",
+        action="store_true",
+        help="async: the learner takes as many gradient steps as it can, not at most --gradient-steps per control step",
     )
     add("--learning-starts", type=int, default=defaults.learning_starts, help="random steps per learner first")
     add("--batch-size", type=int, default=defaults.batch_size)

@@ -377,6 +377,7 @@ class AsyncLearner:
         self._stats_requested_at: float | None = None
         self._last_request = 0.0
         self.process = None
+        self._connection = None  # the pipe to the learner, once it starts
         slots = []
         try:
             for index, model in enumerate(models):
@@ -591,6 +592,8 @@ class AsyncLearner:
                     logger.record(key, value)
 
     def _drain_error(self) -> str | None:
+        if self._connection is None:  # stopped before the learner started (an error while setting it up)
+            return None
         with contextlib.suppress(OSError, EOFError):
             while self._connection.poll():
                 message = self._connection.recv()

@@ -1,0 +1,107 @@
+"""Wall-clock of the default sim training per 10k control steps: lockstep against asynchronous learning, SafeSAC's
+separate safety networks against the safety head, one variant after the other in the same run.
+
+Each variant is a ``train.train`` run of the default configuration (four tasks, SafeSAC, 2 gradient steps per control
+step, 256-256 networks, the run's 1 torch thread) in a temporary folder, timed over ``--steps`` control steps from
+the first at which every task's learner is past its ``learning_starts`` (the random warm-up steps are not counted;
+no checkpoints are taken). It prints the wall-clock per 10k control steps, the gradient steps per control step taken
+in that time, and each variant's time against the first's. ``--unthrottled`` adds an asynchronous variant
+whose learner takes as many gradient steps as it can (``train.train --unthrottled``).
+
+The goal (the README's "Asynchronous learning"): at most 0.8x the lockstep, separate-networks wall-clock on 2 cores.
+Lockstep variants are reproducible; asynchronous ones are not, and their updates per step depend on the machine.
+
+Usage::
+
+    python -m bench.training_speed [--steps 4000] [--modes lockstep async] [--safety-critics separate head]
+                                   [--unthrottled] [--seed 0]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import tempfile
+import time
+
+from stable_baselines3.common.callbacks import BaseCallback
+
+from sb3_safe.safe_sac import SAFETY_CRITICS
+from train.train import TrainConfig, TrainingRun
+
+MODES = ("lockstep", "async")
+
+
+class LearningClock(BaseCallback):
+    """Times ``steps`` control steps from the first at which every learner is past its ``learning_starts``, counts
+    the gradient steps taken meanwhile; then ends the run."""
+
+    def __init__(self, steps: int) -> None:
+        super().__init__()
+        self.steps = steps
+        self.started: tuple[float, int, int] | None = None  # (wall-clock, control steps, gradient steps)
+        self.last: tuple[float, int, int] | None = None
+
+    def _on_step(self) -> bool:
+        learners = list(self.model.learners.values()) if hasattr(self.model, "learners") else [self.model]
+        if self.started is None and all(learner.num_timesteps > learner.learning_starts for learner in learners):
+            self.started = (time.perf_counter(), self.model.num_timesteps, gradient_steps(self.model))
+        if self.started is not None:
+            self.last = (time.perf_counter(), self.model.num_timesteps, gradient_steps(self.model))
+            return self.last[1] - self.started[1] < self.steps
+        return True
+
+
+def gradient_steps(model) -> int:
+    """The gradient steps a model (all of a multi-task model's learners) has taken: the learner process's count in
+    asynchronous learning."""
+    if hasattr(model, "learners"):
+        return sum(model.learner_updates(task) for task in model.learners)
+    return int(model._n_updates)  # noqa: SLF001
+
+
+def measure(config: TrainConfig, steps: int) -> dict[str, float]:
+    """A run's seconds per 10k control steps, and gradient steps per control step, over ``steps`` control steps once
+    every learner learns."""
+    clock = LearningClock(steps)
+    with tempfile.TemporaryDirectory() as out:
+        run = TrainingRun(dataclasses.replace(config, steps=10**9, checkpoint_every=10**9), out=out)
+        try:
+            run.learn(progress_bar=False, callbacks=[clock])
+        finally:
+            run.close()
+    if clock.started is None or clock.last[1] == clock.started[1]:
+        raise RuntimeError("the run ended before every learner had begun learning")
+    (t0, steps0, updates0), (t1, steps1, updates1) = clock.started, clock.last
+    return dict(s_per_10k=(t1 - t0) / (steps1 - steps0) * 10_000, updates_per_step=(updates1 - updates0) / (steps1 - steps0))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--steps", type=int, default=4000, help="control steps timed per variant, once all learners learn")
+    parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
+    parser.add_argument("--safety-critics", nargs="+", choices=SAFETY_CRITICS, default=list(SAFETY_CRITICS))
+    parser.add_argument("--unthrottled", action="store_true", help="add async with no cap on the updates per step")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    if args.steps <= 0:
+        raise SystemExit(f"error: --steps must be positive, got {args.steps}")
+    base = TrainConfig(seed=args.seed)
+    variants = [(mode, critic, False) for mode in args.modes for critic in args.safety_critics]
+    if args.unthrottled:
+        variants += [("async", critic, True) for critic in args.safety_critics]
+    print(f"{'learning':<22} {'safety critic':<14} {'s / 10k steps':>14} {'updates / step':>15} {'vs first':>9}", flush=True)
+    first = None
+    for mode, critic, unthrottled in variants:
+        result = measure(dataclasses.replace(base, learning=mode, safety_critic=critic, unthrottled=unthrottled), args.steps)
+        first = first or result["s_per_10k"]
+        label = f"{mode}{' unthrottled' if unthrottled else ''}"
+        print(
+            f"{label:<22} {critic:<14} {result['s_per_10k']:>14.0f} {result['updates_per_step']:>15.2f} "
+            f"{result['s_per_10k'] / first:>8.2f}x",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
