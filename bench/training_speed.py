@@ -3,17 +3,17 @@ separate safety networks against the safety head, one variant after the other in
 
 Each variant is a ``train.train`` run of the default configuration (four tasks, SafeSAC, 2 gradient steps per control
 step, 256-256 networks, the run's 1 torch thread) in a temporary folder, timed over ``--steps`` control steps from
-the first at which every task's learner is past its ``learning_starts`` (the random warm-up steps are not counted;
-no checkpoints are taken). It prints the wall-clock per 10k control steps, the gradient steps per control step taken
-in that time, and each variant's time against the first's. ``--unthrottled`` adds an asynchronous variant
-whose learner takes as many gradient steps as it can (``train.train --unthrottled``).
+control step ``--warmup`` (no checkpoints are taken). It prints the wall-clock per 10k control steps, the gradient
+steps per control step taken in that time (below 2 while some task's learner is still in its ``learning_starts``
+random steps: the turns start late), and each variant's time against the first's. ``--unthrottled`` adds
+asynchronous variants whose learner takes as many gradient steps as it can (``train.train --unthrottled``).
 
 The goal (the README's "Asynchronous learning"): at most 0.8x the lockstep, separate-networks wall-clock on 2 cores.
 Lockstep variants are reproducible; asynchronous ones are not, and their updates per step depend on the machine.
 
 Usage::
 
-    python -m bench.training_speed [--steps 4000] [--modes lockstep async] [--safety-critics separate head]
+    python -m bench.training_speed [--warmup 3000] [--steps 2000] [--modes lockstep async] [--safety-critics separate head]
                                    [--unthrottled] [--seed 0]
 """
 
@@ -33,23 +33,21 @@ MODES = ("lockstep", "async")
 
 
 class LearningClock(BaseCallback):
-    """Times ``steps`` control steps from the first at which every learner is past its ``learning_starts``, counts
-    the gradient steps taken meanwhile; then ends the run."""
+    """Times ``steps`` control steps from control step ``start``, counts the gradient steps taken meanwhile, then ends
+    the run."""
 
-    def __init__(self, steps: int) -> None:
+    def __init__(self, start: int, steps: int) -> None:
         super().__init__()
-        self.steps = steps
+        self.start, self.steps = start, steps
         self.started: tuple[float, int, int] | None = None  # (wall-clock, control steps, gradient steps)
         self.last: tuple[float, int, int] | None = None
 
     def _on_step(self) -> bool:
-        learners = list(self.model.learners.values()) if hasattr(self.model, "learners") else [self.model]
-        if self.started is None and all(learner.num_timesteps > learner.learning_starts for learner in learners):
-            self.started = (time.perf_counter(), self.model.num_timesteps, gradient_steps(self.model))
-        if self.started is not None:
-            self.last = (time.perf_counter(), self.model.num_timesteps, gradient_steps(self.model))
-            return self.last[1] - self.started[1] < self.steps
-        return True
+        if self.model.num_timesteps < self.start:
+            return True
+        self.last = (time.perf_counter(), self.model.num_timesteps, gradient_steps(self.model))
+        self.started = self.started or self.last
+        return self.last[1] - self.started[1] < self.steps
 
 
 def gradient_steps(model) -> int:
@@ -60,10 +58,10 @@ def gradient_steps(model) -> int:
     return int(model._n_updates)  # noqa: SLF001
 
 
-def measure(config: TrainConfig, steps: int) -> dict[str, float]:
-    """A run's seconds per 10k control steps, and gradient steps per control step, over ``steps`` control steps once
-    every learner learns."""
-    clock = LearningClock(steps)
+def measure(config: TrainConfig, warmup: int, steps: int) -> dict[str, float]:
+    """A run's seconds per 10k control steps, and gradient steps per control step, over ``steps`` control steps from
+    control step ``warmup``."""
+    clock = LearningClock(warmup, steps)
     with tempfile.TemporaryDirectory() as out:
         run = TrainingRun(dataclasses.replace(config, steps=10**9, checkpoint_every=10**9), out=out)
         try:
@@ -71,21 +69,22 @@ def measure(config: TrainConfig, steps: int) -> dict[str, float]:
         finally:
             run.close()
     if clock.started is None or clock.last[1] == clock.started[1]:
-        raise RuntimeError("the run ended before every learner had begun learning")
+        raise RuntimeError(f"the run ended before control step {warmup + 1}")
     (t0, steps0, updates0), (t1, steps1, updates1) = clock.started, clock.last
     return dict(s_per_10k=(t1 - t0) / (steps1 - steps0) * 10_000, updates_per_step=(updates1 - updates0) / (steps1 - steps0))
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--steps", type=int, default=4000, help="control steps timed per variant, once all learners learn")
+    parser.add_argument("--warmup", type=int, default=3000, help="control steps before the clock starts")
+    parser.add_argument("--steps", type=int, default=2000, help="control steps timed per variant")
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     parser.add_argument("--safety-critics", nargs="+", choices=SAFETY_CRITICS, default=list(SAFETY_CRITICS))
     parser.add_argument("--unthrottled", action="store_true", help="add async with no cap on the updates per step")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    if args.steps <= 0:
-        raise SystemExit(f"error: --steps must be positive, got {args.steps}")
+    if args.steps <= 0 or args.warmup < 0:
+        raise SystemExit(f"error: need --steps > 0 and --warmup >= 0, got {args.steps} and {args.warmup}")
     base = TrainConfig(seed=args.seed)
     variants = [(mode, critic, False) for mode in args.modes for critic in args.safety_critics]
     if args.unthrottled:
@@ -93,7 +92,9 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{'learning':<22} {'safety critic':<14} {'s / 10k steps':>14} {'updates / step':>15} {'vs first':>9}", flush=True)
     first = None
     for mode, critic, unthrottled in variants:
-        result = measure(dataclasses.replace(base, learning=mode, safety_critic=critic, unthrottled=unthrottled), args.steps)
+        result = measure(
+            dataclasses.replace(base, learning=mode, safety_critic=critic, unthrottled=unthrottled), args.warmup, args.steps
+        )
         first = first or result["s_per_10k"]
         label = f"{mode}{' unthrottled' if unthrottled else ''}"
         print(
