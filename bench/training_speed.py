@@ -3,9 +3,11 @@ separate safety networks against the safety head, one variant after the other in
 
 Each variant is a ``train.train`` run of the default configuration (four tasks, SafeSAC, 2 gradient steps per control
 step, 256-256 networks, the run's 1 torch thread) in a temporary folder, timed over ``--steps`` control steps from
-control step ``--warmup`` (no checkpoints are taken). It prints the wall-clock per 10k control steps, the gradient
-steps per control step taken in that time (below 2 while some task's learner is still in its ``learning_starts``
-random steps: the turns start late), and each variant's time against the first's. ``--unthrottled`` adds
+control step ``--warmup`` (no checkpoints are taken). Its learners take ``--learning-starts`` random steps first,
+100 and not ``train.train``'s 1000, so that all four learn within the warm-up (with 1000 the second turn's learner
+began only after 5.6k–17.5k control steps in the default runs): a control step past them costs what it costs in a
+default run. It prints the wall-clock per 10k control steps, the gradient steps per control step taken in that time
+(2 in lockstep once every learner learns), and each variant's time against the first's. ``--unthrottled`` adds
 asynchronous variants whose learner takes as many gradient steps as it can (``train.train --unthrottled``).
 
 The goal (the README's "Asynchronous learning"): at most 0.8x the lockstep, separate-networks wall-clock on 2 cores.
@@ -13,8 +15,8 @@ Lockstep variants are reproducible; asynchronous ones are not, and their updates
 
 Usage::
 
-    python -m bench.training_speed [--warmup 3000] [--steps 2000] [--modes lockstep async] [--safety-critics separate head]
-                                   [--unthrottled] [--seed 0]
+    python -m bench.training_speed [--warmup 1500] [--steps 1500] [--learning-starts 100] [--modes lockstep async]
+                                   [--safety-critics separate head] [--unthrottled] [--seed 0]
 """
 
 from __future__ import annotations
@@ -76,16 +78,22 @@ def measure(config: TrainConfig, warmup: int, steps: int) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--warmup", type=int, default=3000, help="control steps before the clock starts")
-    parser.add_argument("--steps", type=int, default=2000, help="control steps timed per variant")
+    parser.add_argument("--warmup", type=int, default=1500, help="control steps before the clock starts")
+    parser.add_argument("--steps", type=int, default=1500, help="control steps timed per variant")
+    parser.add_argument(
+        "--learning-starts", type=int, default=100, help="random steps per task's learner first (train.train: 1000)"
+    )
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     parser.add_argument("--safety-critics", nargs="+", choices=SAFETY_CRITICS, default=list(SAFETY_CRITICS))
     parser.add_argument("--unthrottled", action="store_true", help="add async with no cap on the updates per step")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    if args.steps <= 0 or args.warmup < 0:
-        raise SystemExit(f"error: need --steps > 0 and --warmup >= 0, got {args.steps} and {args.warmup}")
-    base = TrainConfig(seed=args.seed)
+    if args.steps <= 0 or args.warmup < 0 or args.learning_starts < 0:
+        raise SystemExit(
+            f"error: need --steps > 0, --warmup >= 0 and --learning-starts >= 0, got {args.steps}, {args.warmup} and "
+            f"{args.learning_starts}"
+        )
+    base = TrainConfig(seed=args.seed, learning_starts=args.learning_starts)
     variants = [(mode, critic, False) for mode in args.modes for critic in args.safety_critics]
     if args.unthrottled:
         variants += [("async", critic, True) for critic in args.safety_critics]

@@ -77,6 +77,7 @@ class Paced(BaseCallback):
         (dict(publish_every=0), "publish_every"),
         (dict(max_updates_per_step=-1), "max_updates_per_step"),
         (dict(min_updates_per_step=True), "min_updates_per_step"),
+        (dict(max_updates_per_step=1, wait_for_updates_per_step=2), "must not exceed max_updates_per_step"),
         (dict(stale_after_s=0), "stale_after_s"),
         (dict(threads=1.5), "threads"),
         (dict(bogus=1), "bogus"),
@@ -136,7 +137,10 @@ def test_train_learning_is_async_on_hardware_only_under_auto_and_old_configs_sta
     config.algo = "ppo"
     assert config.learning_mode == "lockstep"
     assert TrainConfig(learning="async").learning_mode == "async"
-    assert TrainConfig(learning="lockstep").async_options() == dict(max_updates_per_step=2)
+    assert TrainConfig(learning="lockstep").async_options() == dict(max_updates_per_step=2, wait_for_updates_per_step=2)
+    hardware = TrainConfig()
+    hardware.backend = "hardware"
+    assert hardware.async_options() == dict(max_updates_per_step=2, wait_for_updates_per_step=None)  # it cannot wait
     with pytest.raises(ValueError, match="'ppo'"):
         TrainConfig(algo="ppo", tasks=1, learning="async")
     with pytest.raises(ValueError, match="'never'"):
@@ -315,6 +319,27 @@ def test_fewer_updates_per_step_than_asked_for_warn_once():
         model.learn(100, callback=Paced())
     behind = [str(w.message) for w in caught if issubclass(w.category, LearnerBehindWarning)]
     assert len(behind) == 1 and "updates per step over the last 20 steps (min_updates_per_step=3)" in behind[0]
+
+
+@pytest.mark.subprocess
+def test_an_actor_told_to_wait_for_the_updates_steps_no_faster_than_the_learner_learns():
+    class Counting(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.behind = []  # (steps past learning_starts, learner updates) where the learner was more than a chunk behind
+
+        def _on_step(self):
+            past = self.model.num_timesteps - 1 - self.model.learning_starts  # the step just taken waited for these
+            if self.model.learner.updates(0) < past - 1:
+                self.behind.append((past, self.model.learner.updates(0)))
+            return True
+
+    options = dict(PACED, wait_for_updates_per_step=1)
+    model = SafeSAC("MlpPolicy", UnsafeBandit(), learning="async", async_options=options, **TINY)
+    counting = Counting()
+    model.learn(150, callback=counting)  # no pacing callback: the option alone holds each step
+    assert counting.behind == []
+    assert model._n_updates >= 150 - 50 - 1
 
 
 class AsyncSAC(AsyncLearningMixin, SAC):

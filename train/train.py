@@ -129,8 +129,9 @@ class TrainConfig:
     sim default), ``"async"`` (a learner process trains while the robot acts with the latest published weights, at
     most ``gradient_steps`` updates per control step; resumable, not reproducible) or ``"auto"`` (the default: async
     on the hardware backend, lockstep in sim); :attr:`learning_mode` is the one the run uses. A configuration saved
-    before the option resumes as lockstep. ``unthrottled`` lets the asynchronous learner take as many gradient steps
-    as it can, not at most ``gradient_steps`` per control step.
+    before the option resumes as lockstep. Asynchronous learning takes at most ``gradient_steps`` updates per control
+    step, and in sim the actor waits for them; ``unthrottled`` lets the learner take as many as it can while the
+    actor goes on.
     """
 
     algo: str = "safe_sac"
@@ -265,9 +266,13 @@ class TrainConfig:
         return "async" if self.backend == "hardware" and self.algo in OFF_POLICY else "lockstep"
 
     def async_options(self) -> dict[str, Any]:
-        """The asynchronous learner's settings: no more gradient steps per control step than lockstep takes, or with
-        ``unthrottled`` as many as the learner can take."""
-        return dict(max_updates_per_step=None if self.unthrottled else self.gradient_steps)
+        """The asynchronous learner's settings: no more gradient steps per control step than lockstep takes, and in
+        sim as many (the actor waits for them: a simulated robot is stepped faster than the learner learns); with
+        ``unthrottled``, as many as the learner can take while the actor goes on."""
+        if self.unthrottled:
+            return dict(max_updates_per_step=None)
+        wait = self.gradient_steps if self.backend == "sim" else None  # a real robot cannot wait
+        return dict(max_updates_per_step=self.gradient_steps, wait_for_updates_per_step=wait)
 
     @property
     def lambda_settings(self) -> dict[str, Any]:
@@ -1011,7 +1016,8 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
     add(
         "--unthrottled",
         action="store_true",
-        help="async: the learner takes as many gradient steps as it can, not at most --gradient-steps per control step",
+        help="async: the learner takes as many gradient steps as it can while the robot acts, not --gradient-steps per "
+        "control step (which the sim robot waits for)",
     )
     add("--learning-starts", type=int, default=defaults.learning_starts, help="random steps per learner first")
     add("--batch-size", type=int, default=defaults.batch_size)

@@ -73,6 +73,11 @@ class AsyncOptions:
         training chunk: it reads commands and the actor's progress between chunks)
     :param max_updates_per_step: the most gradient steps the learner takes per control step past
         ``learning_starts`` (counting the model's updates in all); ``None``: as many as it can
+    :param wait_for_updates_per_step: before each control step the actor waits until the learner has taken this many
+        gradient steps per control step past ``learning_starts`` (counting the model's updates in all, less one
+        training chunk); ``None``: it never waits. For a simulated robot, which is stepped faster than the learner
+        learns: it keeps lockstep's updates per step, with the acting overlapped with the learning. Never on a real
+        robot, which cannot wait. At most ``max_updates_per_step``
     :param min_updates_per_step: a :class:`LearnerBehindWarning` when the learner's updates per control step over the
         last ``behind_window`` steps fall below this; ``None``: no such warning (the metric is logged anyway)
     :param behind_window: the control steps over which ``train/updates_per_step`` is measured
@@ -87,6 +92,7 @@ class AsyncOptions:
 
     publish_every: int = 2
     max_updates_per_step: float | None = None
+    wait_for_updates_per_step: float | None = None
     min_updates_per_step: float | None = None
     behind_window: int = 500
     stale_after_s: float = 10.0
@@ -99,10 +105,16 @@ class AsyncOptions:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        for name in ("max_updates_per_step", "min_updates_per_step"):
+        for name in ("max_updates_per_step", "wait_for_updates_per_step", "min_updates_per_step"):
             value = getattr(self, name)
             if value is not None and (isinstance(value, bool) or not (np.isfinite(value) and value > 0)):
                 raise ValueError(f"{name} must be None or a positive number, got {value!r}")
+        wait, most = self.wait_for_updates_per_step, self.max_updates_per_step
+        if wait is not None and most is not None and wait > most:
+            raise ValueError(
+                f"wait_for_updates_per_step ({wait!r}) must not exceed max_updates_per_step ({most!r}): the actor "
+                f"would wait for updates the learner is not allowed to take"
+            )
         for name in ("stale_after_s", "heartbeat_timeout_s", "start_timeout_s"):
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, (int, float)) and value > 0):
@@ -431,7 +443,20 @@ class AsyncLearner:
         :raises LearnerError: if the learner died or hung
         """
         self.check()
+        self._wait_for_updates(index, model)
         self.pull_weights(index, model)
+
+    def _wait_for_updates(self, index: int, model: BaseAlgorithm) -> None:
+        """Wait until ``models[index]``'s learner has the updates ``wait_for_updates_per_step`` asks for (a dead or
+        hung learner raises :class:`LearnerError` meanwhile)."""
+        ratio = self.options.wait_for_updates_per_step
+        if ratio is None:
+            return
+        needed = ratio * (model.num_timesteps - model.learning_starts) - self.options.publish_every
+        while self._learner_table[index, L_UPDATES] < needed:
+            time.sleep(0.0002)
+            self._poll()
+            self.check()
 
     def after_step(self, index: int, model: BaseAlgorithm) -> None:
         """After a step of ``models[index]`` (its transition stored): publish its progress, log, and warn if behind."""
@@ -635,8 +660,10 @@ class AsyncLearner:
             if rate is not None:
                 logger.record("train/updates_per_step", rate)
         # Behind: room to learn (data, under the throttle) but no weights for stale_after_s, or too few updates.
+        # Due: more than one chunk short of the throttle. A task that is not acting sits within a chunk of it while
+        # the learner serves the acting task (the fewest updates per step), and that is not falling behind.
         due = steps > 0 and (
-            options.max_updates_per_step is None or updates + options.publish_every <= options.max_updates_per_step * steps
+            options.max_updates_per_step is None or updates + 2 * options.publish_every <= options.max_updates_per_step * steps
         )
         if not due:
             self._due_since[index] = None
