@@ -4,9 +4,9 @@ separate safety networks against the safety head, one variant after the other in
 Each variant is a ``train.train`` run of the default configuration (four tasks, SafeSAC, 2 gradient steps per control
 step, 256-256 networks, the run's 1 torch thread) in a temporary folder, timed over ``--steps`` control steps from
 control step ``--warmup`` (no checkpoints are taken). Its learners take ``--learning-starts`` random steps first,
-100 and not ``train.train``'s 1000, so that all four learn within the warm-up (with 1000 the second turn's learner
-began only after 5.6k–17.5k control steps in the default runs): a control step past them costs what it costs in a
-default run. It prints the wall-clock per 10k control steps, the gradient steps per control step taken in that time
+100 and not ``train.train``'s 1000, so that all four learn within the warm-up (with 1000 the turn that is not
+practised begins learning only once it has been needed 1000 steps' worth): a control step past them costs what it
+costs in a default run. It prints the wall-clock per 10k control steps, the gradient steps per control step taken in that time
 (2 in lockstep once every learner learns), and each variant's time against the first's. ``--unthrottled`` adds
 asynchronous variants whose learner takes as many gradient steps as it can (``train.train --unthrottled``).
 
@@ -54,10 +54,10 @@ class LearningClock(BaseCallback):
 
 def gradient_steps(model) -> int:
     """The gradient steps a model (all of a multi-task model's learners) has taken: the learner process's count in
-    asynchronous learning."""
+    asynchronous learning, where the actor's own count is the last sync's."""
     if hasattr(model, "learners"):
         return sum(model.learner_updates(task) for task in model.learners)
-    return int(model._n_updates)  # noqa: SLF001
+    return int(getattr(model, "learner_updates", model._n_updates))  # noqa: SLF001 (stock SB3: lockstep only)
 
 
 def measure(config: TrainConfig, warmup: int, steps: int) -> dict[str, float]:

@@ -24,7 +24,9 @@ and per slice of ``--every`` control steps (an episode counts in the slice its l
 - the learner's SB3 logs per task (``logs/segment*/<task>/progress.csv``, mapped from the task's own steps onto
   the run's): episode length and return (SB3's running means), critic and actor loss, entropy coefficient;
 - a summary: the boundary shares over the whole run and its last third, and the heading when trapped (the
-  boundary-ended episodes of the last third).
+  boundary-ended episodes of the last third);
+- the manual resets: each one's episode, and the episodes of at most one step that the band ended in a row before
+  it (a robot stopped again and again by the edge while it drifted out), with where they began.
 
 Usage::
 
@@ -390,6 +392,36 @@ def trap_summary(heads: pd.DataFrame) -> pd.DataFrame:
     return pd.DataFrame(rows).set_index("part")
 
 
+def manual_resets(episodes: pd.DataFrame) -> pd.DataFrame:
+    """One row per manual reset: the episode it ended (step, task, end, where), and how many episodes of at most one
+    step that the band ended came in a row up to it (``one_step_stops``, the reset's own episode counted), with
+    where the first of them began (``stops_from_x``, ``stops_from_y``; the episode before's end)."""
+    one_step_stop = (episodes["end"].isin(["boundary", "out_of_workspace"]) & (episodes["steps"] <= 1)).to_numpy()
+    rows = []
+    for i in np.flatnonzero(episodes["reset_kind"].astype(str).str.startswith("manual").to_numpy()):
+        first = i
+        while first > 0 and one_step_stop[first - 1]:
+            first -= 1
+        streak = int(i - first + 1) if one_step_stop[i] else 0
+        before = episodes.iloc[max(first - 1, 0)]
+        row = episodes.iloc[i]
+        rows.append(
+            dict(
+                timestep=int(row["timestep"]),
+                reset_kind=row["reset_kind"],
+                task=row["task"],
+                end=row["end"],
+                x_end=float(row["x_end"]),
+                y_end=float(row["y_end"]),
+                stand_up_failures=int(row["stand_up_failures"]),
+                one_step_stops=streak,
+                stops_from_x=float(before["x_end"]) if streak else float("nan"),
+                stops_from_y=float(before["y_end"]) if streak else float("nan"),
+            )
+        )
+    return pd.DataFrame(rows, columns=list(rows[0]) if rows else ["timestep"])
+
+
 def diagnose(run: Run, every: int = 10_000, short_steps: int = 50, near_steps: int = 10) -> dict[str, pd.DataFrame]:
     """All of one run's tables: ``yaw_drift``, ``heading_boundary``, ``learner``, ``summary`` and the per-episode
     ``headings``."""
@@ -400,6 +432,7 @@ def diagnose(run: Run, every: int = 10_000, short_steps: int = 50, near_steps: i
         heading_boundary=boundary_slices(heads, every, short_steps, near_steps),
         learner=learner_slices(run.logs, run.episodes, every),
         summary=trap_summary(heads),
+        manual_resets=manual_resets(run.episodes),
     )
 
 
@@ -416,6 +449,7 @@ def report(run: Run, tables: dict[str, pd.DataFrame]) -> str:
         heading_boundary="heading line to the long axis (deg) and boundary shares per slice",
         learner="learner logs per task (means over the slice's log rows)",
         summary="trap summary (bnd_: the boundary-ended episodes)",
+        manual_resets="manual resets, and the one-step stops at the band just before each",
     )
     for key, title in titles.items():
         table = tables[key]

@@ -130,7 +130,7 @@ class StandUpController:
                     return StandUpResult(True, attempt, state.time - start)
         return StandUpResult(False, self.max_attempts, backend.read_state().time - start)
 
-    def _wait_for_rest(self, backend: RobotBackend, targets: np.ndarray) -> RobotState:
+    def _wait_for_rest(self, backend: RobotBackend, targets: np.ndarray) -> None:
         """Hold ``targets`` until the torso has been at rest for ``REST_HOLD_S``, or for ``REST_WAIT_S`` at most."""
         state = backend.read_state()
         rest_steps = max(1, int(round(REST_HOLD_S / backend.control_period_s)))
@@ -142,8 +142,7 @@ class StandUpController:
             still = max(abs(state.roll_rate), abs(state.pitch_rate)) < REST_RATE_RAD_S and speed < REST_SPEED_M_S
             resting = resting + 1 if still else 0
             if resting >= rest_steps:
-                break
-        return state
+                return
 
     @staticmethod
     def _roll_left(

@@ -13,11 +13,12 @@ TINY = dict(learning_starts=30, net_arch=(8,), batch_size=8, episode_s=0.7)
 def test_a_lockstep_run_takes_its_gradient_steps_per_learning_step():
     result = measure(TrainConfig(tasks=1, **TINY), warmup=40, steps=20)
     assert result["updates_per_step"] == pytest.approx(2.0)  # 2 per control step past the 30 random steps
-    assert result["s_per_10k"] > 0
 
 
 @pytest.mark.subprocess
-def test_an_async_run_reports_the_updates_its_learner_took():
-    result = measure(TrainConfig(learning="async", tasks=2, **TINY), warmup=70, steps=20)
-    assert 0 <= result["updates_per_step"] <= 2.0 + 1e-9  # at most gradient_steps per control step
-    assert result["s_per_10k"] > 0
+@pytest.mark.parametrize("tasks", [1, 2])
+def test_an_async_sim_run_reports_the_updates_its_learner_took(tasks):
+    result = measure(TrainConfig(learning="async", tasks=tasks, **TINY), warmup=70, steps=40)
+    # In sim the robot waits for 2 updates per step, less a chunk per learner at each end of the window; a
+    # learner still in its random steps (a task not yet scheduled) takes none.
+    assert (1.5 if tasks == 1 else 0.5) <= result["updates_per_step"] <= 2.0 + 1e-9

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.trap_diagnosis import diagnose, line_angle_deg, load_run, main, motion_lines
+from bench.trap_diagnosis import diagnose, line_angle_deg, load_run, main, manual_resets, motion_lines
 from sb3_safe.common.callbacks import EPISODE_COLUMNS
 
 # Four episodes of 0.02 s steps in the large workspace (5 x 2 m, band 0.2 m: the inner edges at x = +-2.3,
@@ -112,3 +112,32 @@ def test_a_run_being_written_is_read_as_far_as_it_goes(tmp_path: Path, capsys: p
     assert (tmp_path / "trap.png").stat().st_size > 0
     with pytest.raises(ValueError, match="no config.json"):
         load_run(tmp_path)
+
+
+def test_the_one_step_stops_before_a_manual_reset_are_counted_from_where_they_began():
+    rows = [
+        ("time_limit", "continue", 125, 0.5, 0.85),
+        ("boundary", "continue", 1, 0.5, 0.91),
+        ("boundary", "continue", 1, 0.5, 0.95),
+    ]
+    rows += [("out_of_workspace", "manual_reset_out_of_workspace", 1, 0.5, 1.0), ("fall", "manual_reset_stuck", 40, 0.0, 0.2)]
+    episodes = pd.DataFrame(
+        [
+            dict(
+                timestep=100 * k,
+                task="forward",
+                end=end,
+                reset_kind=kind,
+                steps=steps,
+                x_end=x,
+                y_end=y,
+                stand_up_failures=int(k == 4),
+            )
+            for k, (end, kind, steps, x, y) in enumerate(rows)
+        ]
+    )
+    table = manual_resets(episodes)
+    assert table["timestep"].tolist() == [300, 400]
+    assert table["one_step_stops"].tolist() == [3, 0]  # the reset's own one-step episode and the two before it
+    assert (table["stops_from_x"][0], table["stops_from_y"][0]) == (0.5, 0.85)  # where the first of them began
+    assert table["stand_up_failures"].tolist() == [0, 1]
