@@ -1,14 +1,16 @@
 """The scripted stand-up controller (``../shared/DESIGN.md`` item 10).
 
-The Minitaur's narrow body does not rest on its side: a fall leaves it on its belly or on its back.
-Its legs turn all the way round in the sagittal plane, which the controller uses to roll it over:
+A fall leaves the Minitaur on its belly, on its back, or propped on its side by its legs (rolled about 65 deg,
+once it has come to rest). Its legs turn all the way round in the sagittal plane, which the controller uses to roll
+it over:
 
 0. **Rest**: a robot still rolling from its fall is left to come to rest first (at most ``REST_WAIT_S``): the
    flip's side is chosen from where it lies, and a tuck begun mid-roll chose it from where it was rolling.
 1. **Tuck**: all legs short and straight down (in the torso's frame), so the body settles.
-2. **Flip** (only if it lies on its back): the legs of one side swing half a turn, to point at the
-   ground, then extend at once; the kick rolls the body over its other side onto the belly. Attempts
-   alternate the kicking side.
+2. **Flip** (only if it lies on its back or its side): the legs of one side swing half a turn, to point at the
+   ground, then extend at once; the kick lifts that side, and the body rolls over its other side onto the belly.
+   On its side the lower side kicks (it rolls the body back onto its belly); on its back, the side chosen from the
+   room each way. Attempts alternate the kicking side.
 3. **Stand**: from the belly, the legs ramp from tucked to the standing pose.
 4. **Check**: upright (tilt and safety limits) and torso high enough; otherwise try again.
 
@@ -36,6 +38,9 @@ FLIP_ROLL_M = 0.55
 REST_RATE_RAD_S = 0.3
 REST_SPEED_M_S = 0.05
 REST_HOLD_S = 0.1
+#: A tucked robot rolled further than this (rad) lies on its side: rising from there left it on its side (a default
+#: run's only failed stand-ups, after the wait for rest let it settle there), a kick rolls it onto its belly.
+SIDE_ROLL_RAD = np.pi / 4
 _LEFT_LEGS = np.array([1.0, 1.0, 0.0, 0.0])
 _RIGHT_LEGS = np.array([0.0, 0.0, 1.0, 1.0])
 
@@ -51,6 +56,7 @@ class StandUpController:
     """
 
     REST_WAIT_S = 3.0
+    HALT_RAMP_S = 0.2
     TUCK_S = 0.6
     SWING_S = 1.0
     BRACE_S = 0.2
@@ -113,8 +119,11 @@ class StandUpController:
         for attempt in range(1, self.max_attempts + 1):
             state = self._ramp(backend, current, tucked, self.TUCK_S)
             current = tucked
-            if torso_tilt(state.roll, state.pitch) > np.pi / 2:  # on its back
-                kick_left = self._roll_left(state, toward, clearance) != (attempt % 2 == 0)  # alternate between attempts
+            on_back = torso_tilt(state.roll, state.pitch) > np.pi / 2
+            if on_back or abs(state.roll) > SIDE_ROLL_RAD:
+                # On its side, the lower side kicks: rolled by a negative angle, the torso's left (y) axis points down.
+                first_left = self._roll_left(state, toward, clearance) if on_back else bool(np.sin(state.roll) < 0)
+                kick_left = first_left != (attempt % 2 == 0)  # alternate between attempts
                 kicking = _LEFT_LEGS if kick_left else _RIGHT_LEGS
                 swung = leg_pose_targets(np.pi * kicking, self.tuck_extension)
                 kick = leg_pose_targets(np.pi * kicking, np.where(kicking > 0, self.kick_extension, self.tuck_extension))
@@ -130,13 +139,32 @@ class StandUpController:
                     return StandUpResult(True, attempt, state.time - start)
         return StandUpResult(False, self.max_attempts, backend.read_state().time - start)
 
-    def _wait_for_rest(self, backend: RobotBackend, targets: np.ndarray) -> None:
-        """Hold ``targets`` until the torso has been at rest for ``REST_HOLD_S``, or for ``REST_WAIT_S`` at most."""
+    def halt(self, backend: RobotBackend, max_wait_s: float) -> float:
+        """Bring a standing robot that is still moving to rest where it stands: the legs go to the standing pose over
+        ``HALT_RAMP_S`` and are held there until the torso has been at rest for ``REST_HOLD_S`` (``max_wait_s`` at
+        most). Return the time it took (s).
+
+        An episode that the workspace's band ended leaves a walking robot moving; it carries on into the next episode
+        (``MinitaurRealEnv``'s ``edge_halt_s``).
+        """
+        start = backend.read_state().time
+        current = backend.motor_targets
+        if current is None:
+            current = backend.read_state().motor_angles
+        standing = leg_pose_targets(0.0, STANDING_EXTENSION)
+        self._ramp(backend, current, standing, self.HALT_RAMP_S)
+        self._wait_for_rest(backend, standing, max_wait_s)
+        return backend.read_state().time - start
+
+    def _wait_for_rest(self, backend: RobotBackend, targets: np.ndarray, max_wait_s: float | None = None) -> None:
+        """Hold ``targets`` until the torso has been at rest for ``REST_HOLD_S``, or for ``max_wait_s`` at most
+        (default ``REST_WAIT_S``)."""
         state = backend.read_state()
         rest_steps = max(1, int(round(REST_HOLD_S / backend.control_period_s)))
         resting = 0
         backend.apply_motor_targets(targets)
-        for _ in range(int(round(self.REST_WAIT_S / backend.control_period_s))):
+        max_wait_s = self.REST_WAIT_S if max_wait_s is None else max_wait_s
+        for _ in range(int(round(max_wait_s / backend.control_period_s))):
             previous, state = state, backend.advance()
             speed = float(np.linalg.norm(state.position[:2] - previous.position[:2])) / max(state.time - previous.time, 1e-9)
             still = max(abs(state.roll_rate), abs(state.pitch_rate)) < REST_RATE_RAD_S and speed < REST_SPEED_M_S

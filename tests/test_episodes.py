@@ -219,6 +219,45 @@ def test_the_stand_up_lets_a_rolling_robot_come_to_rest_before_it_tucks(make_env
     assert max(abs(at_tuck[0].roll_rate), abs(at_tuck[0].pitch_rate)) < REST_RATE_RAD_S
 
 
+#: Leg angles (rad) and roll (rad) of two robots that a default run's falls left propped on a side, where the stand-up
+#: controller's rise failed three times over (seed 1, 57k steps): one rolled each way.
+PROPPED_ON_A_SIDE = {
+    -1.25: [0.676, 1.666, 1.538, 0.617, 1.59, 2.544, 1.447, 0.716],
+    1.17: [2.257, 1.894, 1.973, 1.175, 1.155, 0.954, 1.571, 0.595],
+}
+
+
+@pytest.mark.parametrize("roll", sorted(PROPPED_ON_A_SIDE))
+def test_a_robot_propped_on_its_side_is_kicked_onto_its_belly_and_stands(make_env, roll):
+    from minitaur_env.actions import STANDING_EXTENSION, leg_pose_targets
+    from minitaur_env.backends.sim import MOTOR_DIRECTIONS
+
+    angles = np.array(PROPPED_ON_A_SIDE[roll])
+    env = make_env()
+    env.reset(seed=0)
+    backend = env.unwrapped.backend
+    client = backend._client
+    client.resetBasePositionAndOrientation(backend.robot_id, [0.0, 0.0, 0.16], client.getQuaternionFromEuler([roll, 0, 0]))
+    for joint, angle, direction in zip(backend.motor_joint_ids, angles, MOTOR_DIRECTIONS):
+        client.resetJointState(backend.robot_id, joint, direction * angle, targetVelocity=0.0)
+    backend.apply_motor_targets(angles)
+    for _ in range(100):
+        state = backend.advance()
+    # Preconditions: it rests on that side, and tucking and rising (the controller's way from the belly) leave it there.
+    assert np.pi / 4 < abs(state.roll) < np.pi / 2 and np.sign(state.roll) == np.sign(roll) and abs(state.roll_rate) < 0.1
+    resting = client.saveState()
+    controller = StandUpController()
+    tucked = leg_pose_targets(0.0, controller.tuck_extension)
+    controller._ramp(backend, angles, tucked, controller.TUCK_S)
+    risen = controller._hold(backend, leg_pose_targets(0.0, STANDING_EXTENSION), controller.RISE_S + controller.SETTLE_S)
+    assert not controller.is_standing(risen) and abs(risen.roll) > np.pi / 4
+
+    client.restoreState(resting)
+    backend.apply_motor_targets(angles)
+    result = controller.run(backend)
+    assert result.success and result.attempts == 1, result
+
+
 def test_a_robot_on_its_back_by_a_long_side_flips_over_away_from_the_edge(make_env):
     # On its back at 0.2 m from the +y side, its body along the line to the centre (as a fall left it in a default
     # run): both sides are as near to the centre, and the flip carries the robot about 0.6 m towards one of them.
