@@ -19,8 +19,9 @@ passed. The targets:
 
 And, informative only: for the turn tasks (``left``, ``right``; judged in rad/s) the own steps when their
 evaluation ``|yaw_rate_rad_s|`` first reached 0.3 rad/s two in a row and their final yaw rate; the falls,
-stand-ups, stand-up failures, time spent resetting (stand-ups and manual resets, minutes), task switches, and each
-task's share of the run's steps (the steps of episodes cut short included: they were taken).
+stand-ups, stand-up failures, time spent resetting (stand-ups and manual resets, minutes), the halts after a stop by
+the edge (``reset_kind`` ``edge_halt``, no person's help) and their minutes, task switches, and each task's share of
+the run's steps (the steps of episodes cut short included: they were taken).
 
 Usage::
 
@@ -103,6 +104,7 @@ def effort(episodes: pd.DataFrame) -> dict[str, Any]:
     """The run's human effort: the sums of the rows' counters (each row holds its episode's increments, not running
     totals; the rows of episodes cut short included: their counts are real)."""
     sums = episodes[EFFORT_COUNTERS].sum()
+    halted = episodes["reset_kind"] == "edge_halt"
     return dict(
         manual_resets=int(sums["manual_resets"]),
         mr_out_of_workspace=int(sums["manual_resets_out_of_workspace"]),
@@ -111,6 +113,9 @@ def effort(episodes: pd.DataFrame) -> dict[str, Any]:
         stand_ups=int(sums["stand_ups"]),
         stand_up_failures=int(sums["stand_up_failures"]),
         reset_time_min=round(float(sums["stand_up_time_s"] + sums["manual_reset_time_s"]) / 60, 2),
+        # a halt's reset is its only work between those episodes: its row's reset time is the halt's
+        edge_halts=int(halted.sum()),
+        edge_halt_min=round(float(episodes.loc[halted, "reset_time_s"].sum()) / 60, 2),
         task_switches=int(sums["task_switches"]),
     )
 

@@ -23,6 +23,8 @@ class HumanEffort:
         and resets interrupted by one (hardware)
     :param link_restore_time_s: time an operator took to restore a link lost between episodes, or to clear an
         emergency stop (s, hardware)
+    :param edge_halts: resets that brought the robot to rest after the band stopped it by the edge (no person)
+    :param edge_halt_time_s: time those took (s)
     """
 
     falls: int = 0
@@ -37,6 +39,8 @@ class HumanEffort:
     manual_reset_time_s: float = 0.0
     link_losses: int = 0
     link_restore_time_s: float = 0.0
+    edge_halts: int = 0
+    edge_halt_time_s: float = 0.0
 
     @property
     def manual_resets(self) -> int:
@@ -44,8 +48,8 @@ class HumanEffort:
 
     @property
     def reset_time_s(self) -> float:
-        """All the time spent between episodes: standing up, manual resets, restoring a lost link."""
-        return self.stand_up_time_s + self.manual_reset_time_s + self.link_restore_time_s
+        """All the time spent between episodes: standing up, manual resets, restoring a lost link, halts by the edge."""
+        return self.stand_up_time_s + self.manual_reset_time_s + self.link_restore_time_s + self.edge_halt_time_s
 
     def as_dict(self) -> dict[str, float]:
         return {**asdict(self), "manual_resets": self.manual_resets, "reset_time_s": self.reset_time_s}

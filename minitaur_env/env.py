@@ -145,6 +145,10 @@ class MinitaurRealEnv(gym.Env):
       ``EDGE_STRIP_M`` (0.1 m) of the edge (a manual reset still follows if it leaves the workspace).
     - ``boundary_stopping_s``: s, default 0 (the paper's fixed band): the band widens by the distance the robot
       covers outward in this time, room for a fast gait to turn round (``train.train`` uses 0.3).
+    - ``edge_halt_s``: s, default 0 (the paper: the robot walks on into the next episode): after an episode the band
+      ended within ``EDGE_STRIP_M`` of the edge, the robot stands and is held until it is at rest, for at most this
+      long, before the next episode (reset ``info["reset_kind"]`` ``"edge_halt"``, counted in ``human_effort``'s
+      ``edge_halts`` and ``edge_halt_time_s``; ``train.train`` uses 1.0).
     - ``episode_duration_s``: default 5.0 (250 control steps), shorter than a stand-up on the robot.
     - ``task``: ``"forward"``, ``"backward"``, ``"left"``, ``"right"`` or a vector [w1, w2, w3].
     - ``tasks``: ``None`` (the task stays fixed: the paper's single-task baseline), ``2`` (forward, backward) or
@@ -181,6 +185,7 @@ class MinitaurRealEnv(gym.Env):
         boundary_margin: float = 0.2,
         boundary_grace_s: float = 0.2,
         boundary_stopping_s: float = 0.0,
+        edge_halt_s: float = 0.0,
         episode_duration_s: float = 5.0,
         task: str | Sequence[float] = "forward",
         tasks: int | Sequence[str] | None = None,
@@ -220,6 +225,7 @@ class MinitaurRealEnv(gym.Env):
         center = _validation.pair("workspace_center", workspace_center, what="(x, y) in metres")
         _validation.non_negative("boundary_margin", boundary_margin)  # the workspace checks it against its size
         boundary_stopping_s = _validation.non_negative("boundary_stopping_s", boundary_stopping_s)
+        edge_halt_s = _validation.non_negative("edge_halt_s", edge_halt_s)
         episode_duration_s = _validation.real(
             "episode_duration_s", episode_duration_s, low=CONTROL_PERIOD_S, why=" (one control period or more, in s)"
         )
@@ -250,6 +256,8 @@ class MinitaurRealEnv(gym.Env):
         self._workspace = Workspace(*size, center, boundary_margin, boundary_stopping_s)
         self._episode_steps = int(round(episode_duration_s / CONTROL_PERIOD_S))
         self._grace_steps = int(round(boundary_grace_s / CONTROL_PERIOD_S))
+        self._edge_halt_s = float(edge_halt_s)
+        self._halt_pending = False  # the band ended the last episode in the edge strip: the robot halts first
         self._task = task_vector(task)
         self._tasks = None if tasks is None else task_set(tasks)
         _validation.one_of("scheduler", scheduler, SCHEDULERS)
@@ -323,6 +331,7 @@ class MinitaurRealEnv(gym.Env):
         if seed is not None and self._started and self._backend_kind == "sim":  # the real world cannot be rebuilt
             self._backend.close()
             self._make_backend()
+            self._halt_pending = False  # the rebuilt robot stands still at the centre
         reset_info, state = self._recover_through_link_losses()
         self._resuming = False
         self._started = True
@@ -393,6 +402,9 @@ class MinitaurRealEnv(gym.Env):
             self.human_effort.time_limit_truncations += 1
         elif truncation_reason in ("boundary", "out_of_workspace"):
             self.human_effort.boundary_truncations += 1
+        self._halt_pending = (
+            truncation_reason == "boundary" and self._edge_halt_s > 0 and self._in_edge_strip(state.position[:2])
+        )
         if terminated or truncation_reason:
             info["truncation_reason"] = truncation_reason
             info["human_effort"] = self.human_effort.as_dict()
@@ -529,12 +541,26 @@ class MinitaurRealEnv(gym.Env):
         """Stand the robot up if it has fallen, and have a person bring it back if it must; count both, in ``done``
         too (a link lost meanwhile propagates, what was done before it counted)."""
         state = self._backend.read_state()
+        halt, self._halt_pending = self._halt_pending, False  # once: a lost link's retry walks on
         if self._fallen(state):  # only a fall: a crouched or leaning robot that did not fall walks on
             if not self._stand_up_once(done).success:
                 self.human_effort.stand_up_failures += 1
                 self._manual_reset(done, "manual_reset_stuck")
+        elif halt:
+            self._halt(done)
         if not self._workspace.contains(self._backend.read_state().position):
             self._manual_reset(done, "manual_reset_out_of_workspace")
+
+    def _halt(self, done: _Recovery) -> None:
+        """Bring the robot to rest where it stands after the band stopped it in the edge strip, and count it.
+
+        Stopping an episode does not stop the robot: it moved on into the next episode, and with no grace steps in
+        the strip that episode was stopped too, after a step, and the next, each carrying the robot a few mm further
+        out until it left the workspace (the README's Autonomy section)."""
+        spent = self._stand_up.halt(self._backend, self._edge_halt_s)
+        self.human_effort.edge_halts += 1
+        self.human_effort.edge_halt_time_s += spent
+        done.count("edge_halt", spent)
 
     def _stand_up_once(self, done: _Recovery) -> StandUpResult:
         """Run the stand-up controller and count the run (one that a lost link interrupted too: it ran, for the

@@ -27,7 +27,7 @@ EPISODES = [
     dict(task="forward", timestep=600, steps=100, end="out_of_workspace"),
     dict(task="forward", timestep=700, steps=100, end="time_limit", manual_resets=1, manual_resets_stuck=1,
          manual_reset_time_s=60.0),
-    dict(task="forward", timestep=800, steps=100, end="boundary"),
+    dict(task="forward", timestep=800, steps=100, end="boundary", reset_kind="edge_halt", reset_time_s=1.8),
     dict(task="backward", timestep=850, steps=50, end="interrupted"),
     dict(task="backward", timestep=900, steps=50, end="in_progress", falls=1),
 ]  # fmt: skip
@@ -76,6 +76,7 @@ def test_whole_run(tmp_path: Path) -> None:
     assert (row["manual_resets"], row["mr_out_of_workspace"], row["mr_stuck"]) == (2, 1, 1)
     assert (row["falls"], row["stand_ups"], row["stand_up_failures"], row["task_switches"]) == (3, 2, 1, 2)
     assert row["reset_time_min"] == pytest.approx(3.0)
+    assert row["edge_halts"] == 1 and row["edge_halt_min"] == pytest.approx(0.03)  # not the people's reset time
     assert row["ok_manual_resets"] is False
     assert (row["episodes"], row["bnd_episodes"], row["reoriented"]) == (8, 3, 1)
     assert row["bnd_share"] == pytest.approx(3 / 8, abs=1e-4) and row["ok_bnd_share"] is False

@@ -5,7 +5,7 @@ import pytest
 from conftest import ZERO_ACTION, run_until_done, tip_over
 
 from minitaur_env.robot import CONTROL_PERIOD_S
-from minitaur_env.standup import REST_RATE_RAD_S, StandUpController
+from minitaur_env.standup import REST_RATE_RAD_S, REST_SPEED_M_S, StandUpController
 from minitaur_env.tasks import task_reward_terms, to_frame
 from minitaur_env.workspace import Workspace
 
@@ -164,6 +164,40 @@ def test_in_the_bands_outer_strip_an_outward_move_is_stopped_at_once_even_at_an_
     backend.set_torso_pose((0.905, 0.0), 0.0)  # moving back in: goes on
     _, _, terminated, truncated, _ = env.step(ZERO_ACTION)
     assert not terminated and not truncated
+
+
+@pytest.mark.parametrize("edge_halt_s", [1.0, 0.0])
+def test_a_robot_the_band_stopped_in_the_outer_strip_is_halted_before_the_next_episode(make_env, edge_halt_s):
+    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, edge_halt_s=edge_halt_s)
+    env.reset(seed=0)
+    backend = env.unwrapped.backend
+    client = backend._client
+    backend.set_torso_pose((0.92, 0.0), 0.0)  # 0.08 m from the +x edge
+    client.resetBaseVelocity(backend.robot_id, [0.3, 0.0, 0.0], [0.0, 0.0, 0.0])  # moving out, as a gait leaves it
+    _, _, terminated, truncated, info = env.step(ZERO_ACTION)
+    assert truncated and not terminated and info["truncation_reason"] == "boundary"
+    _, reset_info = env.reset()
+    effort = reset_info["human_effort"]
+    speed = float(np.linalg.norm(client.getBaseVelocity(backend.robot_id)[0][:2]))
+    if edge_halt_s:
+        assert reset_info["reset_kind"] == "edge_halt" and effort["edge_halts"] == 1
+        assert 0 < effort["edge_halt_time_s"] <= edge_halt_s + StandUpController.HALT_RAMP_S
+        assert reset_info["reset_time_s"] == pytest.approx(effort["edge_halt_time_s"]) == effort["reset_time_s"]
+        assert speed < REST_SPEED_M_S and effort["stand_ups"] == effort["manual_resets"] == 0
+    else:  # the paper's: the next episode begins with the robot still moving out
+        assert reset_info["reset_kind"] == "continue" and effort["edge_halts"] == 0 and effort["reset_time_s"] == 0
+        assert speed > 0.1
+    assert env.unwrapped.workspace.contains(np.array([reset_info["x"], reset_info["y"]]))
+
+
+def test_a_stop_by_the_band_outside_the_outer_strip_is_not_halted(make_env):
+    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, boundary_grace_s=0.0, edge_halt_s=1.0)
+    env.reset(seed=0)
+    env.unwrapped.backend.set_torso_pose((0.84, 0.0), 0.0)  # moved out into the band, 0.16 m from the +x edge
+    _, _, _, truncated, info = env.step(ZERO_ACTION)
+    assert truncated and info["truncation_reason"] == "boundary"
+    _, reset_info = env.reset()
+    assert reset_info["reset_kind"] == "continue" and reset_info["human_effort"]["edge_halts"] == 0
 
 
 def test_leaving_the_workspace_truncates_and_the_next_reset_is_a_manual_one(make_env):

@@ -20,7 +20,15 @@ from sb3_safe.common.callbacks import CUT_SHORT, EPISODE_COLUMNS
 from train import plots
 from train.analysis import run_one
 from train.navigate import DirectionalController, choose_gait
-from train.train import EVAL_COLUMNS, LAMBDA_SETTINGS, SETTINGS_BEFORE_THEIR_FLAGS, TrainConfig, TrainingRun, parse_args
+from train.train import (
+    EVAL_COLUMNS,
+    LAMBDA_SETTINGS,
+    SETTINGS_BEFORE_THEIR_FLAGS,
+    TrainConfig,
+    TrainingRun,
+    make_env,
+    parse_args,
+)
 
 TINY = ["--learning-starts", "50", "--net-arch", "8", "--batch-size", "16", "--no-progress-bar"]
 ROOT = Path(__file__).resolve().parents[1]
@@ -201,6 +209,8 @@ def test_the_stock_baselines_train_with_a_fixed_safety_weight(tmp_path, algo, we
         ("safety_weight", -1.0),
         ("lambda_estimate", "latest"),
         ("lambda_learning_rate", 0.0),
+        ("edge_halt_s", -1.0),
+        ("edge_halt_s", float("nan")),
     ],
 )
 def test_bad_configurations_are_refused_naming_the_value(field, value):
@@ -401,6 +411,7 @@ def test_a_saved_configuration_without_a_later_setting_resumes_with_what_its_run
     assert saved.lambda_settings == dict(lambda_estimate="replay", lambda_learning_rate=3e-4, violation_tolerance=None)
     assert saved.scheduler == "paper" and saved.tasks == 4  # the settings it did save are its own
     assert saved.safety_critic == "separate" and saved.safety_net_arch is None  # the safety networks of before
+    assert saved.edge_halt_s == 0.0 and TrainConfig().edge_halt_s > 0  # it walked on after a stop by the edge
     assert set(LAMBDA_SETTINGS) < set(SETTINGS_BEFORE_THEIR_FLAGS)
 
 
@@ -428,3 +439,14 @@ def test_the_runs_safety_critic_reaches_every_safe_sac_learner(tmp_path):
     for setting in (dict(safety_critic="head"), dict(safety_net_arch=(8,))):
         with pytest.raises(ValueError, match="SafeSAC's"):
             TrainConfig(algo="sac", **setting)
+
+
+def test_the_halt_after_a_stop_by_the_edge_reaches_the_env_and_the_paper_s_walk_on_is_one_flag_away():
+    assert parse_args([])[0].edge_halt_s == TrainConfig().edge_halt_s == 1.0
+    paper = parse_args(["--edge-halt-s", "0"])[0]
+    assert paper.edge_halt_s == 0.0 and paper.env_kwargs()["edge_halt_s"] == 0.0
+    env = make_env(TrainConfig(edge_halt_s=0.5))
+    try:
+        assert env.unwrapped._edge_halt_s == 0.5
+    finally:
+        env.close()

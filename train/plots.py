@@ -76,12 +76,14 @@ def plot_learning_curves(episodes: pd.DataFrame, path: Path) -> Path:
 
 def plot_effort(episodes: pd.DataFrame, path: Path) -> Path:
     """Falls, stand-up failures, manual resets and boundary truncations accumulated over training, and the
-    time spent resetting."""
+    time spent resetting (and halting by the edge)."""
     fig, (ax_counts, ax_time) = plt.subplots(1, 2, figsize=(11, 4))
     for column, label in EFFORT_CURVES.items():
         ax_counts.plot(episodes["timestep"], episodes[column].cumsum(), label=label)
     ax_time.plot(episodes["timestep"], episodes["stand_up_time_s"].cumsum() / 60, label="standing up")
     ax_time.plot(episodes["timestep"], episodes["manual_reset_time_s"].cumsum() / 60, label="manual resets")
+    halts = episodes["reset_time_s"].where(episodes["reset_kind"] == "edge_halt", 0.0)  # a halt's reset is all halt
+    ax_time.plot(episodes["timestep"], halts.cumsum() / 60, label="halting by the edge (no person)")
     ax_counts.set(xlabel="control steps (all tasks)", ylabel="count", title="Human effort, accumulated")
     ax_time.set(xlabel="control steps (all tasks)", ylabel="minutes", title="Time spent resetting, accumulated")
     for ax in (ax_counts, ax_time):

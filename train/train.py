@@ -84,6 +84,7 @@ SETTINGS_BEFORE_THEIR_FLAGS = {
     "safety_critic": "separate",
     "safety_net_arch": None,
     "learning": "lockstep",
+    "edge_halt_s": 0.0,
 }
 #: ``--learning``: lockstep, async, or auto (async on the hardware backend, lockstep in sim).
 LEARNING_CHOICES = ("lockstep", "async", "auto")
@@ -108,13 +109,14 @@ class CheckpointError(RuntimeError):
 class TrainConfig:
     """One training run. ``tasks=1`` is the paper's single-task baseline: one forward policy, no scheduler.
 
-    ``reward_scale``, ``drift_weight``, ``boundary_stopping_s``, ``tasks``, ``scheduler`` and ``episode_s`` are this
-    project's defaults, not the paper's (see the README): at reward scale 1 a step's reward (a few mm) is lost
-    beside SAC's entropy bonus; the drift cost and the band that widens with the outward speed keep a fast robot
-    from leaving the workspace by a long side; the four tasks with the room scheduler (``scheduler=None``: the
-    room scheduler for four tasks, the paper's for two) and 2.5 s episodes keep a fast gait that veers from
-    trapping itself against the long sides, as two tasks did (``--tasks 2 --episode-s 5`` is the paper's
-    set-up).
+    ``reward_scale``, ``drift_weight``, ``boundary_stopping_s``, ``edge_halt_s``, ``tasks``, ``scheduler`` and
+    ``episode_s`` are this project's defaults, not the paper's (see the README): at reward scale 1 a step's reward (a
+    few mm) is lost beside SAC's entropy bonus; the drift cost and the band that widens with the outward speed keep a
+    fast robot from leaving the workspace by a long side; the halt after a stop by the edge (``0``: none, the
+    paper's) keeps a robot from coasting out through a string of one-step episodes; the four tasks with the room
+    scheduler (``scheduler=None``: the room scheduler for four tasks, the paper's for two) and 2.5 s episodes keep a
+    fast gait that veers from trapping itself against the long sides, as two tasks did (``--tasks 2 --episode-s 5``
+    is the paper's set-up).
 
     ``key_file`` (hardware) names the file of the link's shared key; ``None``: ``$MINITAUR_LINK_KEY_FILE`` or
     ``$MINITAUR_LINK_KEY`` (the README's hardware section). ``pose_key_file``, the motion capture's own key;
@@ -151,6 +153,7 @@ class TrainConfig:
     drift_weight: float = 1.0
     boundary_margin: float = 0.2
     boundary_stopping_s: float = 0.3
+    edge_halt_s: float = 1.0
     episode_s: float = 2.5
     gradient_steps: int = 2
     learning: str = "auto"
@@ -225,6 +228,8 @@ class TrainConfig:
             raise ValueError(f"unknown workspace {self.workspace!r}; choose one of {sorted(WORKSPACE_PRESETS)}")
         # the boundary band's checks, with their messages naming the value
         Workspace(*WORKSPACE_PRESETS[self.workspace], margin=self.boundary_margin, stopping_time_s=self.boundary_stopping_s)
+        if not (isinstance(self.edge_halt_s, (int, float)) and np.isfinite(self.edge_halt_s) and self.edge_halt_s >= 0):
+            raise ValueError(f"edge_halt_s must be a non-negative number of seconds, got {self.edge_halt_s!r}")
         for name in ("steps", "gradient_steps", "batch_size", "rollout_steps", "checkpoint_every", "threads"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
@@ -308,6 +313,7 @@ class TrainConfig:
             drift_weight=self.drift_weight,
             boundary_margin=self.boundary_margin,
             boundary_stopping_s=self.boundary_stopping_s,
+            edge_halt_s=self.edge_halt_s,
             episode_duration_s=self.episode_s,
         )
 
@@ -978,6 +984,13 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
     add("--drift-weight", type=float, default=defaults.drift_weight, help="cost per m of sideways drift")
     add("--boundary-margin", type=float, default=defaults.boundary_margin, help="m")
     add("--boundary-stopping-s", type=float, default=defaults.boundary_stopping_s, help="band widening, s of outward speed")
+    add(
+        "--edge-halt-s",
+        type=float,
+        default=defaults.edge_halt_s,
+        help="after a stop by the band within 0.1 m of the edge, hold the robot until at rest, at most this long (s); "
+        "0: walk on (the paper)",
+    )
     add("--episode-s", type=float, default=defaults.episode_s, help="episode time limit, s")
     add(
         "--lambda-estimate",
