@@ -251,13 +251,13 @@ class SafeSAC(AsyncLearningMixin, SAC):
             if estimate is not None:
                 estimates.append(estimate)
                 if self.learn_lambda:
-                    lambda_loss = (self.lambda_tensor * estimate).sum()
-                    self.lambda_optimizer.zero_grad()
-                    lambda_loss.backward()
+                    # J's gradient is the estimate itself: set, not back-propagated (autograd's pass through a
+                    # one-parameter graph cost more than the rest of lambda's step).
+                    lambda_losses.append(self.lagrange_multiplier * estimate)
+                    self.lambda_tensor.grad = th.full_like(self.lambda_tensor, estimate)
                     self.lambda_optimizer.step()
                     with th.no_grad():
                         self.lambda_tensor.clamp_(min=0.0)
-                    lambda_losses.append(lambda_loss.item())
             lambdas.append(self.lagrange_multiplier)
 
             if gradient_step % self.target_update_interval == 0:
