@@ -13,7 +13,7 @@ Usage::
 
     python -m bench.constraint_ledge [--seeds 0 1 2 3] [--steps 10000] [--estimates recent critic replay]
                                      [--lambda-learning-rate 0.01] [--safety-window N] [--violation-tolerance D]
-                                     [--safety-critics 1] [--no-sac]
+                                     [--safety-critics 1] [--safety-critic {separate,head}] [--no-sac]
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ from bench.constraint_toy import LambdaTrace
 from sb3_safe import SafeSAC
 from sb3_safe.common.envs import LedgeWalk
 from sb3_safe.common.threads import set_threads
+from sb3_safe.safe_sac import SAFETY_CRITICS
 from sb3_safe.safe_sac.safe_sac import LAMBDA_ESTIMATES
 
 #: The learners' settings: small networks, SAC's defaults otherwise (one gradient step per step).
@@ -74,6 +75,12 @@ def main(argv: list[str] | None = None) -> None:
         "--violation-tolerance", type=float, default=None, help="SafeSAC's chance constraint (default: E[f_s] >= 0)"
     )
     parser.add_argument("--safety-critics", type=int, default=1, help="SafeSAC's n_safety_critics (2: pessimistic min)")
+    parser.add_argument(
+        "--safety-critic",
+        choices=SAFETY_CRITICS,
+        default="separate",
+        help="SafeSAC's safety networks, or a head on the reward critics'",
+    )
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     args = parser.parse_args(argv)
     set_threads(args.threads)
@@ -86,7 +93,9 @@ def main(argv: list[str] | None = None) -> None:
         for name in ("lambda_learning_rate", "safety_window", "violation_tolerance")
         if getattr(args, name) is not None
     }
-    safe_kwargs["policy_kwargs"] = dict(SETTINGS["policy_kwargs"], n_safety_critics=args.safety_critics)
+    safe_kwargs["policy_kwargs"] = dict(
+        SETTINGS["policy_kwargs"], n_safety_critics=args.safety_critics, safety_critic=args.safety_critic
+    )
     for learner in learners:
         met = 0
         for seed in args.seeds:

@@ -1,13 +1,14 @@
 """SafeSAC against stock SAC on a constrained problem with a known answer, over several seeds.
 
 ``UnsafeBandit`` rewards the action a and has the safety signal ``f_s = 0.25 - a^2``: unconstrained, the
-best action is 1 (f_s = -0.75); under ``E[f_s] >= 0`` it is 0.5 (lambda* = 1). Each seed trains both
-learners for ``--steps`` steps with the settings of the learning test and prints the greedy action's
-safety signal, SafeSAC's action and the range of lambda.
+best action is 1 (f_s = -0.75); under ``E[f_s] >= 0`` it is 0.5 (lambda* = 1). Each seed trains SAC and, for
+each of ``--safety-critics`` (SafeSAC's separate safety networks, or the safety head on the reward critics), SafeSAC
+for ``--steps`` steps with the settings of the learning test, and prints the greedy action's safety signal,
+SafeSAC's action and the range of lambda.
 
 Usage::
 
-    python -m bench.constraint_toy [--seeds 0 1 2 3] [--steps 1500]
+    python -m bench.constraint_toy [--seeds 0 1 2 3] [--steps 1500] [--safety-critics separate head]
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_safe import SafeSAC
 from sb3_safe.common.envs import UnsafeBandit
+from sb3_safe.common.threads import set_threads
+from sb3_safe.safe_sac import SAFETY_CRITICS
 
 
 class LambdaTrace(BaseCallback):
@@ -42,8 +45,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3])
     parser.add_argument("--steps", type=int, default=1500)
+    parser.add_argument("--safety-critics", choices=SAFETY_CRITICS, nargs="+", default=list(SAFETY_CRITICS))
+    parser.add_argument("--threads", type=int, default=1, help="torch and BLAS threads")
     args = parser.parse_args()
-    print(f"{'seed':>4} {'SAC f_s':>8} {'SafeSAC f_s':>12} {'SafeSAC a':>10} {'lambda max':>11} {'lambda end':>11}")
+    set_threads(args.threads)
+    columns = [("seed", 4), ("SAC f_s", 8), ("safety critic", 13), ("SafeSAC f_s", 12), ("SafeSAC a", 10)]
+    print(" ".join(f"{name:>{width}}" for name, width in [*columns, ("lambda max", 11), ("lambda end", 11)]))
     for seed in args.seeds:
         kwargs = dict(
             learning_starts=100,
@@ -54,14 +61,22 @@ def main() -> None:
             seed=seed,
         )
         a_sac = greedy(SAC("MlpPolicy", UnsafeBandit(), **kwargs).learn(args.steps))
-        trace = LambdaTrace()
-        safe = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_init=1.0, lambda_learning_rate=1e-2, **kwargs)
-        a_safe = greedy(safe.learn(args.steps, callback=trace))
-        lambdas = trace.lambdas
-        print(
-            f"{seed:4d} {0.25 - a_sac**2:8.3f} {0.25 - a_safe**2:12.3f} {a_safe:10.3f} "
-            f"{max(lambdas):11.2f} {lambdas[-1]:11.2f}"
-        )
+        for critic in args.safety_critics:
+            trace = LambdaTrace()
+            policy_kwargs = dict(kwargs["policy_kwargs"], safety_critic=critic)
+            safe = SafeSAC(
+                "MlpPolicy",
+                UnsafeBandit(),
+                lambda_init=1.0,
+                lambda_learning_rate=1e-2,
+                **dict(kwargs, policy_kwargs=policy_kwargs),
+            )
+            a_safe = greedy(safe.learn(args.steps, callback=trace))
+            lambdas = trace.lambdas
+            print(
+                f"{seed:4d} {0.25 - a_sac**2:8.3f} {critic:>13} {0.25 - a_safe**2:12.3f} {a_safe:10.3f} "
+                f"{max(lambdas):11.2f} {lambdas[-1]:11.2f}"
+            )
 
 
 if __name__ == "__main__":
