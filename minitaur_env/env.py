@@ -149,6 +149,9 @@ class MinitaurRealEnv(gym.Env):
       ended within ``EDGE_STRIP_M`` of the edge, the robot stands and is held until it is at rest, for at most this
       long, before the next episode (reset ``info["reset_kind"]`` ``"edge_halt"``, counted in ``human_effort``'s
       ``edge_halts`` and ``edge_halt_time_s``; ``train.train`` uses 1.0).
+    - ``edge_tolerance_m``: m, default 0 (as in the rest of the band: any outward motion): within ``EDGE_STRIP_M`` of
+      the edge an episode is stopped once the robot stands more than this further out than where the episode began
+      (``train.train`` uses 0.01).
     - ``episode_duration_s``: default 5.0 (250 control steps), shorter than a stand-up on the robot.
     - ``task``: ``"forward"``, ``"backward"``, ``"left"``, ``"right"`` or a vector [w1, w2, w3].
     - ``tasks``: ``None`` (the task stays fixed: the paper's single-task baseline), ``2`` (forward, backward) or
@@ -186,6 +189,7 @@ class MinitaurRealEnv(gym.Env):
         boundary_grace_s: float = 0.2,
         boundary_stopping_s: float = 0.0,
         edge_halt_s: float = 0.0,
+        edge_tolerance_m: float = 0.0,
         episode_duration_s: float = 5.0,
         task: str | Sequence[float] = "forward",
         tasks: int | Sequence[str] | None = None,
@@ -226,6 +230,7 @@ class MinitaurRealEnv(gym.Env):
         _validation.non_negative("boundary_margin", boundary_margin)  # the workspace checks it against its size
         boundary_stopping_s = _validation.non_negative("boundary_stopping_s", boundary_stopping_s)
         edge_halt_s = _validation.non_negative("edge_halt_s", edge_halt_s)
+        edge_tolerance_m = _validation.real("edge_tolerance_m", edge_tolerance_m, low=0.0, high=EDGE_STRIP_M, why=" (m)")
         episode_duration_s = _validation.real(
             "episode_duration_s", episode_duration_s, low=CONTROL_PERIOD_S, why=" (one control period or more, in s)"
         )
@@ -257,6 +262,7 @@ class MinitaurRealEnv(gym.Env):
         self._episode_steps = int(round(episode_duration_s / CONTROL_PERIOD_S))
         self._grace_steps = int(round(boundary_grace_s / CONTROL_PERIOD_S))
         self._edge_halt_s = float(edge_halt_s)
+        self._edge_tolerance_m = float(edge_tolerance_m)
         self._halt_pending = False  # the band ended the last episode in the edge strip: the robot halts first
         self._task = task_vector(task)
         self._tasks = None if tasks is None else task_set(tasks)
@@ -477,8 +483,10 @@ class MinitaurRealEnv(gym.Env):
         # After the grace steps only: at a reset next to the boundary the robot still moves outward on its
         # momentum for a few steps, and ending each of those steps' episodes would leave a cascade of
         # one-step episodes while it coasts (bench.walking found them: 12 in a row).
-        graced = self._steps <= self._grace_steps and not self._in_edge_strip(xy)
-        if not graced and self._workspace.leaving(xy, self._velocity) and not self._turn_in_band(xy):
+        if self._in_edge_strip(xy):
+            if self._leaving_edge_strip(xy):
+                return "boundary"
+        elif self._steps > self._grace_steps and self._workspace.leaving(xy, self._velocity) and not self._turn_in_band(xy):
             return "boundary"
         # The room scheduler's turn is done once a walk fits: the turn could go on (the critics bootstrap), but the
         # robot is where the schedule needs it.
@@ -495,6 +503,18 @@ class MinitaurRealEnv(gym.Env):
         the band's outer strip stops it: a turn let move there carried a robot to the edge, and the next walk out of
         the workspace."""
         return self._reorienting and not self._in_edge_strip(xy)
+
+    def _leaving_edge_strip(self, xy: np.ndarray) -> bool:
+        """Whether the robot, within the edge strip, moves out (no grace steps, no turn's sway): with
+        ``edge_tolerance_m`` 0 at any outward speed, as in the rest of the band; else once it stands more than that
+        further out across an edge in whose strip it is than where the episode began. A gait's first steps from rest
+        sway, and stopped by the first outward one, the walk back in never began (the README's Autonomy section)."""
+        if self._edge_tolerance_m == 0:
+            return self._workspace.leaving(xy, self._velocity)
+        offset = np.asarray(xy[:2], dtype=float) - self._workspace.center
+        in_strip = self._workspace.half_extent - np.abs(offset) <= EDGE_STRIP_M
+        moved_out = np.sign(offset) * (np.asarray(xy[:2], dtype=float) - self._start_xy)
+        return bool(np.any(in_strip & (moved_out > self._edge_tolerance_m)))
 
     def _in_edge_strip(self, xy: np.ndarray) -> bool:
         """Whether ``xy`` lies within ``EDGE_STRIP_M`` of the workspace's edge."""

@@ -200,6 +200,32 @@ def test_a_stop_by_the_band_outside_the_outer_strip_is_not_halted(make_env):
     assert reset_info["reset_kind"] == "continue" and reset_info["human_effort"]["edge_halts"] == 0
 
 
+def test_in_the_outer_strip_with_a_tolerance_a_sway_goes_on_and_a_net_move_out_is_stopped(make_env):
+    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, edge_tolerance_m=0.01)
+    env.reset(seed=0)
+    backend = env.unwrapped.backend
+    backend.set_torso_pose((0.92, 0.0), 0.0)  # 0.08 m from the +x edge
+    env.step(ZERO_ACTION)
+    env.reset()  # the episode begins at x = 0.92
+    # A gait's first steps sway: out 6 mm, back in, out again; never more than 1 cm out of where it began.
+    for x in (0.924, 0.926, 0.921, 0.918, 0.925, 0.929):
+        backend.set_torso_pose((x, 0.0), 0.0)
+        _, _, terminated, truncated, _ = env.step(ZERO_ACTION)
+        assert not terminated and not truncated, x
+    backend.set_torso_pose((0.931, 0.0), 0.0)  # 11 mm out of where it began
+    _, _, _, truncated, info = env.step(ZERO_ACTION)
+    assert truncated and info["truncation_reason"] == "boundary"
+    # Without the tolerance the first outward sway stops it, as in the rest of the band.
+    strict = make_env(workspace=(2.0, 1.4), boundary_margin=0.2)
+    strict.reset(seed=0)
+    strict.unwrapped.backend.set_torso_pose((0.92, 0.0), 0.0)
+    strict.step(ZERO_ACTION)
+    strict.reset()
+    strict.unwrapped.backend.set_torso_pose((0.924, 0.0), 0.0)
+    _, _, _, truncated, info = strict.step(ZERO_ACTION)
+    assert truncated and info["truncation_reason"] == "boundary"
+
+
 def test_leaving_the_workspace_truncates_and_the_next_reset_is_a_manual_one(make_env):
     env = make_env(workspace=(2.0, 1.4))
     env.reset(seed=0)

@@ -211,6 +211,8 @@ def test_the_stock_baselines_train_with_a_fixed_safety_weight(tmp_path, algo, we
         ("lambda_learning_rate", 0.0),
         ("edge_halt_s", -1.0),
         ("edge_halt_s", float("nan")),
+        ("edge_tolerance_m", -0.01),
+        ("edge_tolerance_m", 0.5),
     ],
 )
 def test_bad_configurations_are_refused_naming_the_value(field, value):
@@ -412,6 +414,7 @@ def test_a_saved_configuration_without_a_later_setting_resumes_with_what_its_run
     assert saved.scheduler == "paper" and saved.tasks == 4  # the settings it did save are its own
     assert saved.safety_critic == "separate" and saved.safety_net_arch is None  # the safety networks of before
     assert saved.edge_halt_s == 0.0 and TrainConfig().edge_halt_s > 0  # it walked on after a stop by the edge
+    assert saved.edge_tolerance_m == 0.0 and TrainConfig().edge_tolerance_m > 0  # any move out in the strip stopped it
     assert set(LAMBDA_SETTINGS) < set(SETTINGS_BEFORE_THEIR_FLAGS)
 
 
@@ -445,6 +448,8 @@ def test_the_halt_after_a_stop_by_the_edge_reaches_the_env_and_the_paper_s_walk_
     assert parse_args([])[0].edge_halt_s == TrainConfig().edge_halt_s == 1.0
     paper = parse_args(["--edge-halt-s", "0"])[0]
     assert paper.edge_halt_s == 0.0 and paper.env_kwargs()["edge_halt_s"] == 0.0
+    strict = parse_args(["--edge-tolerance-m", "0"])[0]
+    assert strict.env_kwargs()["edge_tolerance_m"] == 0.0 and TrainConfig().env_kwargs()["edge_tolerance_m"] == 0.01
     env = make_env(TrainConfig(edge_halt_s=0.5))
     try:
         assert env.unwrapped._edge_halt_s == 0.5

@@ -56,6 +56,7 @@ from stable_baselines3.common.logger import configure
 
 import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
 from minitaur_env.backends.hardware import terminal_operator
+from minitaur_env.env import EDGE_STRIP_M
 from minitaur_env.hardware.protocol import LinkKeyError, load_key, load_pose_key
 from minitaur_env.robot import CONTROL_PERIOD_S
 from minitaur_env.scheduler import SCHEDULERS, task_set
@@ -85,6 +86,7 @@ SETTINGS_BEFORE_THEIR_FLAGS = {
     "safety_net_arch": None,
     "learning": "lockstep",
     "edge_halt_s": 0.0,
+    "edge_tolerance_m": 0.0,
 }
 #: ``--learning``: lockstep, async, or auto (async on the hardware backend, lockstep in sim).
 LEARNING_CHOICES = ("lockstep", "async", "auto")
@@ -113,7 +115,8 @@ class TrainConfig:
     ``episode_s`` are this project's defaults, not the paper's (see the README): at reward scale 1 a step's reward (a
     few mm) is lost beside SAC's entropy bonus; the drift cost and the band that widens with the outward speed keep a
     fast robot from leaving the workspace by a long side; the halt after a stop by the edge (``0``: none, the
-    paper's) keeps a robot from coasting out through a string of one-step episodes; the four tasks with the room
+    paper's) and the edge strip's tolerance (``0``: any outward motion stops, as in the rest of the band) keep a robot
+    from creeping out through a string of one-step episodes; the four tasks with the room
     scheduler (``scheduler=None``: the room scheduler for four tasks, the paper's for two) and 2.5 s episodes keep a
     fast gait that veers from trapping itself against the long sides, as two tasks did (``--tasks 2 --episode-s 5``
     is the paper's set-up).
@@ -154,6 +157,7 @@ class TrainConfig:
     boundary_margin: float = 0.2
     boundary_stopping_s: float = 0.3
     edge_halt_s: float = 1.0
+    edge_tolerance_m: float = 0.01
     episode_s: float = 2.5
     gradient_steps: int = 2
     learning: str = "auto"
@@ -230,6 +234,9 @@ class TrainConfig:
         Workspace(*WORKSPACE_PRESETS[self.workspace], margin=self.boundary_margin, stopping_time_s=self.boundary_stopping_s)
         if not (isinstance(self.edge_halt_s, (int, float)) and np.isfinite(self.edge_halt_s) and self.edge_halt_s >= 0):
             raise ValueError(f"edge_halt_s must be a non-negative number of seconds, got {self.edge_halt_s!r}")
+        tolerance = self.edge_tolerance_m
+        if not (isinstance(tolerance, (int, float)) and np.isfinite(tolerance) and 0 <= tolerance <= EDGE_STRIP_M):
+            raise ValueError(f"edge_tolerance_m must be a number of metres in [0, {EDGE_STRIP_M}], got {tolerance!r}")
         for name in ("steps", "gradient_steps", "batch_size", "rollout_steps", "checkpoint_every", "threads"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
@@ -314,6 +321,7 @@ class TrainConfig:
             boundary_margin=self.boundary_margin,
             boundary_stopping_s=self.boundary_stopping_s,
             edge_halt_s=self.edge_halt_s,
+            edge_tolerance_m=self.edge_tolerance_m,
             episode_duration_s=self.episode_s,
         )
 
@@ -990,6 +998,13 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
         default=defaults.edge_halt_s,
         help="after a stop by the band within 0.1 m of the edge, hold the robot until at rest, at most this long (s); "
         "0: walk on (the paper)",
+    )
+    add(
+        "--edge-tolerance-m",
+        type=float,
+        default=defaults.edge_tolerance_m,
+        help="within 0.1 m of the edge, stop an episode once the robot is this much further out than where it began "
+        "(m); 0: at any outward motion, as in the rest of the band",
     )
     add("--episode-s", type=float, default=defaults.episode_s, help="episode time limit, s")
     add(
