@@ -9,7 +9,7 @@ from dataclasses import asdict, dataclass
 class HumanEffort:
     """Counters of the events that cost time or a person's help, since the env was made.
 
-    :param falls: episodes that ended in a fall
+    :param falls: episodes that ended in a fall, and falls while the robot was halted by the edge (``edge_halt_s``)
     :param stand_ups: runs of the stand-up controller
     :param stand_up_failures: runs that did not get the robot upright
     :param manual_resets_out_of_workspace: a person carried the robot back into the workspace

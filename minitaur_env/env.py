@@ -148,7 +148,8 @@ class MinitaurRealEnv(gym.Env):
     - ``edge_halt_s``: s, default 0 (the paper: the robot walks on into the next episode): after an episode the band
       ended within ``EDGE_STRIP_M`` of the edge, the robot stands and is held until it is at rest, for at most this
       long, before the next episode (reset ``info["reset_kind"]`` ``"edge_halt"``, counted in ``human_effort``'s
-      ``edge_halts`` and ``edge_halt_time_s``; ``train.train`` uses 1.0).
+      ``edge_halts`` and ``edge_halt_time_s``; ``train.train`` uses 1.0). A robot stopped as it tipped over and
+      falling while held counts as a fall and is stood up.
     - ``edge_tolerance_m``: m, default 0 (as in the rest of the band: any outward motion): within ``EDGE_STRIP_M`` of
       the edge an episode is stopped once the robot stands more than this further out than where the episode began
       (``train.train`` uses 0.01).
@@ -560,14 +561,15 @@ class MinitaurRealEnv(gym.Env):
     def _recover(self, done: _Recovery) -> None:
         """Stand the robot up if it has fallen, and have a person bring it back if it must; count both, in ``done``
         too (a link lost meanwhile propagates, what was done before it counted)."""
-        state = self._backend.read_state()
         halt, self._halt_pending = self._halt_pending, False  # once: a lost link's retry walks on
-        if self._fallen(state):  # only a fall: a crouched or leaning robot that did not fall walks on
+        if halt and not self._fallen(self._backend.read_state()):
+            self._halt(done)
+            # A robot the band stopped as it tipped over falls while it is held: a fall, and stood up as any.
+            self.human_effort.falls += self._fallen(self._backend.read_state())
+        if self._fallen(self._backend.read_state()):  # only a fall: a crouched or leaning robot that did not walks on
             if not self._stand_up_once(done).success:
                 self.human_effort.stand_up_failures += 1
                 self._manual_reset(done, "manual_reset_stuck")
-        elif halt:
-            self._halt(done)
         if not self._workspace.contains(self._backend.read_state().position):
             self._manual_reset(done, "manual_reset_out_of_workspace")
 

@@ -190,6 +190,24 @@ def test_a_robot_the_band_stopped_in_the_outer_strip_is_halted_before_the_next_e
     assert env.unwrapped.workspace.contains(np.array([reset_info["x"], reset_info["y"]]))
 
 
+def test_a_robot_that_falls_while_it_is_halted_is_counted_as_fallen_and_stood_up(make_env):
+    env = make_env(workspace=(5.0, 5.0), edge_halt_s=1.0)
+    env.reset(seed=0)
+    backend = env.unwrapped.backend
+    client = backend._client
+    height = client.getBasePositionAndOrientation(backend.robot_id)[0][2]
+    # 0.08 m from the +y edge, moving out, and tipping over sideways: not yet past the fall tilt at the step's end.
+    client.resetBasePositionAndOrientation(backend.robot_id, [0.0, 2.42, height], client.getQuaternionFromEuler([-0.5, 0, 0]))
+    client.resetBaseVelocity(backend.robot_id, [0.0, 0.3, 0.0], [-4.0, 0.0, 0.0])
+    _, _, terminated, truncated, info = env.step(ZERO_ACTION)
+    assert truncated and not terminated and info["truncation_reason"] == "boundary"
+    _, reset_info = env.reset()
+    effort = reset_info["human_effort"]
+    assert effort["edge_halts"] == 1 and effort["falls"] == 1 and effort["stand_ups"] == 1
+    assert reset_info["reset_kind"] == "stand_up" and effort["manual_resets"] == 0
+    assert env.unwrapped._stand_up.is_standing(backend.read_state())
+
+
 def test_a_stop_by_the_band_outside_the_outer_strip_is_not_halted(make_env):
     env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, boundary_grace_s=0.0, edge_halt_s=1.0)
     env.reset(seed=0)
