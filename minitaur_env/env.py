@@ -566,7 +566,7 @@ class MinitaurRealEnv(gym.Env):
             self._halt(done)
             # A robot the band stopped as it tipped over falls while it is held: a fall, and stood up as any.
             self.human_effort.falls += self._fallen(self._backend.read_state())
-        if self._fallen(self._backend.read_state()):  # only a fall: a crouched or leaning robot that did not walks on
+        if self._fallen(self._backend.read_state()):  # a crouched or leaning robot that did not fall walks on
             if not self._stand_up_once(done).success:
                 self.human_effort.stand_up_failures += 1
                 self._manual_reset(done, "manual_reset_stuck")
