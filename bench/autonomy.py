@@ -17,11 +17,11 @@ passed. The targets:
 - walking: each walking task (``forward``, ``backward``) at 0.3 m/s in two evaluations in a row within 20k of its
   own control steps (``<task>_reached``: its own steps then, :func:`bench.walking.first_reached`).
 
-And, informative only: for the turn tasks (``left``, ``right``; judged in rad/s) the own steps when their
-evaluation ``|yaw_rate_rad_s|`` first reached 0.3 rad/s two in a row and their final yaw rate; the falls,
-stand-ups, stand-up failures, time spent resetting (stand-ups and manual resets, minutes), the halts after a stop by
-the edge (``reset_kind`` ``edge_halt``, no person's help) and their minutes, task switches, and each task's share of
-the run's steps (the steps of episodes cut short included: they were taken).
+And, informative only: for the turn tasks (``left``, ``right``; judged in rad/s) the own steps when their evaluation
+``|yaw_rate_rad_s|`` first reached 0.3 rad/s two in a row and their final yaw rate; the falls, stand-ups, stand-up
+failures, time spent resetting (stand-ups and manual resets, minutes), the halts after a stop by the edge (no
+person's help; :func:`sb3_safe.common.callbacks.edge_halt_time_s`) and their minutes, task switches, and each task's
+share of the run's steps (the steps of episodes cut short included: they were taken).
 
 Usage::
 
@@ -40,7 +40,7 @@ import pandas as pd
 from bench.trap_diagnosis import read_table
 from bench.walking import first_reached
 from minitaur_env.scheduler import TASK_SETS, TWO_TASKS
-from sb3_safe.common.callbacks import EFFORT_COUNTERS, EPISODE_COLUMNS, ended
+from sb3_safe.common.callbacks import EFFORT_COUNTERS, EPISODE_COLUMNS, edge_halt_time_s, ended
 from train.train import EVAL_COLUMNS
 
 #: The ``end`` of the episodes the boundary ended (the band, or out of the workspace altogether).
@@ -104,7 +104,7 @@ def effort(episodes: pd.DataFrame) -> dict[str, Any]:
     """The run's human effort: the sums of the rows' counters (each row holds its episode's increments, not running
     totals; the rows of episodes cut short included: their counts are real)."""
     sums = episodes[EFFORT_COUNTERS].sum()
-    halted = episodes["reset_kind"] == "edge_halt"
+    halting = edge_halt_time_s(episodes)
     return dict(
         manual_resets=int(sums["manual_resets"]),
         mr_out_of_workspace=int(sums["manual_resets_out_of_workspace"]),
@@ -113,9 +113,8 @@ def effort(episodes: pd.DataFrame) -> dict[str, Any]:
         stand_ups=int(sums["stand_ups"]),
         stand_up_failures=int(sums["stand_up_failures"]),
         reset_time_min=round(float(sums["stand_up_time_s"] + sums["manual_reset_time_s"]) / 60, 2),
-        # a halt's reset is its only work between those episodes: its row's reset time is the halt's
-        edge_halts=int(halted.sum()),
-        edge_halt_min=round(float(episodes.loc[halted, "reset_time_s"].sum()) / 60, 2),
+        edge_halts=int((halting > 1e-6).sum()),  # at most one halt per reset, and none takes a microsecond
+        edge_halt_min=round(float(halting.sum()) / 60, 2),
         task_switches=int(sums["task_switches"]),
     )
 

@@ -1,8 +1,7 @@
 """The scripted stand-up controller (``../shared/DESIGN.md`` item 10).
 
-A fall leaves the Minitaur on its belly, on its back, or propped on its side by its legs (rolled about 65 deg,
-once it has come to rest). Its legs turn all the way round in the sagittal plane, which the controller uses to roll
-it over:
+A fall leaves the Minitaur on its belly, on its back, or propped on its side by its legs. Its legs turn all the way
+round in the sagittal plane, which the controller uses to roll it over:
 
 0. **Rest**: a robot still rolling from its fall is left to come to rest first (at most ``REST_WAIT_S``): the
    flip's side is chosen from where it lies, and a tuck begun mid-roll chose it from where it was rolling.

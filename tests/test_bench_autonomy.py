@@ -47,6 +47,8 @@ def write_run(folder: Path, partial_rows: bool = True) -> Path:
     folder.mkdir()
     (folder / "config.json").write_text(json.dumps({"tasks": 4, "steps": 1200, "workspace": "large"}))
     rows = [{**dict.fromkeys(EPISODE_COLUMNS, 0), "episode": i, "reset_kind": "continue", **r} for i, r in enumerate(EPISODES)]
+    for row in rows:  # the env's reset time: the stand-ups', the manual resets' and (row 7) a halt's
+        row["reset_time_s"] += row["stand_up_time_s"] + row["manual_reset_time_s"]
     text = pd.DataFrame(rows, columns=EPISODE_COLUMNS).to_csv(index=False)
     (folder / "episodes.csv").write_text(text + ("10,forward,9" if partial_rows else ""))
     evals = [

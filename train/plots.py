@@ -21,7 +21,7 @@ import pandas as pd  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
 from minitaur_env.workspace import workspace_size  # noqa: E402
-from sb3_safe.common.callbacks import ended  # noqa: E402
+from sb3_safe.common.callbacks import edge_halt_time_s, ended  # noqa: E402
 
 #: One colour per task, the same in every figure.
 TASK_COLOURS = {"forward": "tab:blue", "backward": "tab:orange", "left": "tab:green", "right": "tab:red"}
@@ -82,8 +82,7 @@ def plot_effort(episodes: pd.DataFrame, path: Path) -> Path:
         ax_counts.plot(episodes["timestep"], episodes[column].cumsum(), label=label)
     ax_time.plot(episodes["timestep"], episodes["stand_up_time_s"].cumsum() / 60, label="standing up")
     ax_time.plot(episodes["timestep"], episodes["manual_reset_time_s"].cumsum() / 60, label="manual resets")
-    halts = episodes["reset_time_s"].where(episodes["reset_kind"] == "edge_halt", 0.0)  # a halt's reset is all halt
-    ax_time.plot(episodes["timestep"], halts.cumsum() / 60, label="halting by the edge (no person)")
+    ax_time.plot(episodes["timestep"], edge_halt_time_s(episodes).cumsum() / 60, label="halting by the edge (no person)")
     ax_counts.set(xlabel="control steps (all tasks)", ylabel="count", title="Human effort, accumulated")
     ax_time.set(xlabel="control steps (all tasks)", ylabel="minutes", title="Time spent resetting, accumulated")
     for ax in (ax_counts, ax_time):

@@ -55,6 +55,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.logger import configure
 
 import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
+from minitaur_env import _validation
 from minitaur_env.backends.hardware import terminal_operator
 from minitaur_env.env import EDGE_STRIP_M
 from minitaur_env.hardware.protocol import LinkKeyError, load_key, load_pose_key
@@ -111,32 +112,32 @@ class CheckpointError(RuntimeError):
 class TrainConfig:
     """One training run. ``tasks=1`` is the paper's single-task baseline: one forward policy, no scheduler.
 
-    ``reward_scale``, ``drift_weight``, ``boundary_stopping_s``, ``edge_halt_s``, ``tasks``, ``scheduler`` and
-    ``episode_s`` are this project's defaults, not the paper's (see the README): at reward scale 1 a step's reward (a
-    few mm) is lost beside SAC's entropy bonus; the drift cost and the band that widens with the outward speed keep a
-    fast robot from leaving the workspace by a long side; the halt after a stop by the edge (``0``: none, the
-    paper's) and the edge strip's tolerance (``0``: any outward motion stops, as in the rest of the band) keep a robot
-    from creeping out through a string of one-step episodes; the four tasks with the room
+    ``reward_scale``, ``drift_weight``, ``boundary_stopping_s``, ``edge_halt_s``, ``edge_tolerance_m``, ``tasks``,
+    ``scheduler`` and ``episode_s`` are this project's defaults, not the paper's (see the README): at reward scale 1
+    a step's reward (a few mm) is lost beside SAC's entropy bonus; the drift cost and the band that widens with the
+    outward speed keep a fast robot from leaving the workspace by a long side; the halt after a stop by the edge
+    (``0``: none, the paper's) and the edge strip's tolerance (``0``: any outward motion stops, as in the rest of
+    the band) keep a robot from creeping out through a string of one-step episodes; the four tasks with the room
     scheduler (``scheduler=None``: the room scheduler for four tasks, the paper's for two) and 2.5 s episodes keep a
     fast gait that veers from trapping itself against the long sides, as two tasks did (``--tasks 2 --episode-s 5``
     is the paper's set-up).
 
-    ``key_file`` (hardware) names the file of the link's shared key; ``None``: ``$MINITAUR_LINK_KEY_FILE`` or
-    ``$MINITAUR_LINK_KEY`` (the README's hardware section). ``pose_key_file``, the motion capture's own key;
-    ``None``: ``$MINITAUR_POSE_KEY_FILE``, else the link's key. The keys themselves are never stored in
-    ``config.json``.
+        ``key_file`` (hardware) names the file of the link's shared key; ``None``: ``$MINITAUR_LINK_KEY_FILE`` or
+        ``$MINITAUR_LINK_KEY`` (the README's hardware section). ``pose_key_file``, the motion capture's own key;
+        ``None``: ``$MINITAUR_POSE_KEY_FILE``, else the link's key. The keys themselves are never stored in
+        ``config.json``.
 
-    ``safety_critic`` and ``safety_net_arch`` are SafeSAC's policy options (:class:`~sb3_safe.safe_sac.SafeSACPolicy`):
-    ``"separate"`` safety networks (``safety_net_arch``: their hidden layers; ``None``: ``net_arch``), or a
-    ``"head"`` on the reward critics' networks.
+        ``safety_critic`` and ``safety_net_arch`` are SafeSAC's policy options (:class:`~sb3_safe.safe_sac.SafeSACPolicy`):
+        ``"separate"`` safety networks (``safety_net_arch``: their hidden layers; ``None``: ``net_arch``), or a
+        ``"head"`` on the reward critics' networks.
 
-    ``learning`` is ``"lockstep"`` (every control step waits for ``gradient_steps`` gradient steps: reproducible, the
-    sim default), ``"async"`` (a learner process trains while the robot acts with the latest published weights, at
-    most ``gradient_steps`` updates per control step; resumable, not reproducible) or ``"auto"`` (the default: async
-    on the hardware backend, lockstep in sim); :attr:`learning_mode` is the one the run uses. A configuration saved
-    before the option resumes as lockstep. Asynchronous learning takes at most ``gradient_steps`` updates per control
-    step, and in sim the actor waits for them; ``unthrottled`` lets the learner take as many as it can while the
-    actor goes on.
+        ``learning`` is ``"lockstep"`` (every control step waits for ``gradient_steps`` gradient steps: reproducible, the
+        sim default), ``"async"`` (a learner process trains while the robot acts with the latest published weights, at
+        most ``gradient_steps`` updates per control step; resumable, not reproducible) or ``"auto"`` (the default: async
+        on the hardware backend, lockstep in sim); :attr:`learning_mode` is the one the run uses. A configuration saved
+        before the option resumes as lockstep. Asynchronous learning takes at most ``gradient_steps`` updates per control
+        step, and in sim the actor waits for them; ``unthrottled`` lets the learner take as many as it can while the
+        actor goes on.
     """
 
     algo: str = "safe_sac"
@@ -232,11 +233,9 @@ class TrainConfig:
             raise ValueError(f"unknown workspace {self.workspace!r}; choose one of {sorted(WORKSPACE_PRESETS)}")
         # the boundary band's checks, with their messages naming the value
         Workspace(*WORKSPACE_PRESETS[self.workspace], margin=self.boundary_margin, stopping_time_s=self.boundary_stopping_s)
-        if not (isinstance(self.edge_halt_s, (int, float)) and np.isfinite(self.edge_halt_s) and self.edge_halt_s >= 0):
-            raise ValueError(f"edge_halt_s must be a non-negative number of seconds, got {self.edge_halt_s!r}")
-        tolerance = self.edge_tolerance_m
-        if not (isinstance(tolerance, (int, float)) and np.isfinite(tolerance) and 0 <= tolerance <= EDGE_STRIP_M):
-            raise ValueError(f"edge_tolerance_m must be a number of metres in [0, {EDGE_STRIP_M}], got {tolerance!r}")
+        # the env's own checks of its edge knobs, with their messages
+        _validation.non_negative("edge_halt_s", self.edge_halt_s)
+        _validation.real("edge_tolerance_m", self.edge_tolerance_m, low=0.0, high=EDGE_STRIP_M, why=" (m)")
         for name in ("steps", "gradient_steps", "batch_size", "rollout_steps", "checkpoint_every", "threads"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")

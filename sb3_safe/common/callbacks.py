@@ -58,6 +58,14 @@ CUT_SHORT = (IN_PROGRESS, UNFINISHED, INTERRUPTED)
 SUMMARY_COLUMNS = ["steps", *EFFORT_COUNTERS, "episodes", "cut_short"]
 
 
+def edge_halt_time_s(episodes: pd.DataFrame) -> pd.Series:
+    """Each row's time (s) spent halting the robot by the edge (``MinitaurReal-v0``'s ``edge_halt_s``): its reset time
+    less the stand-ups', manual resets' and link restores' (``reset_time_s`` is their sum and the halt's). The halt's
+    own counters are not columns of the table, whose columns a saved run's must match."""
+    others = episodes[["stand_up_time_s", "manual_reset_time_s", "link_restore_time_s"]].sum(axis=1)
+    return (episodes["reset_time_s"] - others).clip(lower=0.0)  # clipped: the sum's rounding, a few 1e-12 s
+
+
 def ended(episodes: pd.DataFrame) -> pd.DataFrame:
     """The rows of the episodes the env ended: without those under way when a run stopped or was resumed (their
     return, length and speed are of a part of an episode; their effort counters are real and stay in the sums)."""
