@@ -122,3 +122,18 @@ def test_main_prints_the_tally_and_writes_the_csv(tmp_path: Path, capsys: pytest
     assert len(table) == 2 and list(table["backward_reached"]) == [8000, 8000]
     main([str(folder), "--at-steps", "150"])
     assert "passed in 0 of 1 runs (1 with nothing to judge)" in capsys.readouterr().out
+
+
+def test_the_halting_time_is_what_a_reset_took_beyond_its_stand_ups_manual_resets_and_link_restores():
+    from sb3_safe.common.callbacks import edge_halt_time_s
+
+    rows = pd.DataFrame(
+        dict(
+            reset_kind=["edge_halt", "stand_up", "continue", "manual_reset_out_of_workspace"],
+            reset_time_s=[0.6, 6.0 + 0.8, 0.0, 30.0 + 1.2],  # a halt; a fall while halted; nothing; a halt, then out
+            stand_up_time_s=[0.0, 6.0, 0.0, 0.0],
+            manual_reset_time_s=[0.0, 0.0, 0.0, 30.0],
+            link_restore_time_s=[0.0, 0.0, 0.0, 0.0],
+        )
+    )
+    assert edge_halt_time_s(rows).tolist() == pytest.approx([0.6, 0.8, 0.0, 1.2])
