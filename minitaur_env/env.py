@@ -151,8 +151,8 @@ class MinitaurRealEnv(gym.Env):
       ``edge_halts`` and ``edge_halt_time_s``; ``train.train`` uses 1.0). A robot stopped as it tipped over and
       falling while held counts as a fall and is stood up.
     - ``edge_tolerance_m``: m, default 0 (as in the rest of the band: any outward motion): within ``EDGE_STRIP_M`` of
-      the edge an episode is stopped once the robot stands more than this further out than where the episode began
-      (``train.train`` uses 0.01).
+      the edge an episode is stopped once the robot stands more than this further out than where the episode began,
+      or more than half the way from there to the edge (``train.train`` uses 0.01).
     - ``episode_duration_s``: default 5.0 (250 control steps), shorter than a stand-up on the robot.
     - ``task``: ``"forward"``, ``"backward"``, ``"left"``, ``"right"`` or a vector [w1, w2, w3].
     - ``tasks``: ``None`` (the task stays fixed: the paper's single-task baseline), ``2`` (forward, backward) or
@@ -514,8 +514,13 @@ class MinitaurRealEnv(gym.Env):
             return self._workspace.leaving(xy, self._velocity)
         offset = np.asarray(xy[:2], dtype=float) - self._workspace.center
         in_strip = self._workspace.half_extent - np.abs(offset) <= EDGE_STRIP_M
-        moved_out = np.sign(offset) * (np.asarray(xy[:2], dtype=float) - self._start_xy)
-        return bool(np.any(in_strip & (moved_out > self._edge_tolerance_m)))
+        outward = np.sign(offset)
+        moved_out = outward * (np.asarray(xy[:2], dtype=float) - self._start_xy)
+        # At most half the room the episode began with: each episode's allowance taken from where it began would
+        # ratchet a robot stopped again and again along an edge out of the workspace (a few mm an episode).
+        room_at_start = self._workspace.half_extent - outward * (self._start_xy - self._workspace.center)
+        tolerance = np.minimum(self._edge_tolerance_m, 0.5 * np.maximum(room_at_start, 0.0))
+        return bool(np.any(in_strip & (moved_out > tolerance)))
 
     def _in_edge_strip(self, xy: np.ndarray) -> bool:
         """Whether ``xy`` lies within ``EDGE_STRIP_M`` of the workspace's edge."""

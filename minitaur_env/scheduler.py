@@ -107,11 +107,17 @@ class RoomScheduler:
     The turns are needed only once the walks are fast, and a turn policy learns only in the episodes it is given:
     scheduled only where needed, the turns got a few per cent of the steps and did not learn to turn (the README's
     Autonomy section). So until a turn turns at ``competent_yaw_rate``, every ``practice_every``-th episode where
-    a walk fits practises a turn instead, its episode ending at the time limit: the turn that turns best so far,
-    as one turn that works faces the robot any way, and four learners in one run's steps leave each too few to
-    learn two turns in time. Only in the open, ``practice_clearance`` or more inside the bands: a turn still
-    learning wanders, and one practised by a side carried a robot into the band it could not
-    yet walk out of, and out of the workspace.
+    a walk fits practises ``practice_turn`` instead, its episode ending at the time limit: one turn that works
+    faces the robot any way, and four learners in one run's steps leave each too few to learn two turns in time
+    (practising the turn that turned best so far flipped between the two on noise and split their steps). Only in
+    the open, ``practice_clearance`` or more inside the bands: a turn still learning wanders, and one practised by
+    a side carried a robot into the band it could not yet walk out of, and out of the workspace.
+
+    For the same reason, within the band's fixed margin of an edge only a competent turn is sent where no walk
+    fits (unless ``turn_before_competent``): a turn still learning there reached its target heading once in three
+    runs, fell, and was stopped again and again in the edge strip until it left the workspace (the README's
+    Autonomy section). Until one turns, the walk with more room goes instead. Further in, a turn still learning
+    is sent as before: in a workspace too small for open floor those are the only steps the turns get.
 
     :param workspace: the training area
     :param episode_duration_s: the episodes' time limit (s)
@@ -130,6 +136,9 @@ class RoomScheduler:
         practised any more
     :param practice_clearance: how far (m) inside the band's inner edge, on every side, the robot must be for a turn
         to be practised
+    :param practice_turn: the turn practised, ``"left"`` or ``"right"``
+    :param turn_before_competent: whether a turn is sent where no walk fits within the band's margin of an edge
+        before it turns at ``competent_yaw_rate`` (``False``: the walk with more room goes instead)
     """
 
     def __init__(
@@ -146,6 +155,8 @@ class RoomScheduler:
         practice_every: int | None = 3,
         competent_yaw_rate: float = 0.15,
         practice_clearance: float = 0.3,
+        practice_turn: str = "left",
+        turn_before_competent: bool = False,
     ) -> None:
         for name, value in dict(fit=fit, smoothing=smoothing).items():
             if not (np.isfinite(value) and 0 < value <= 1):
@@ -161,6 +172,10 @@ class RoomScheduler:
                 raise ValueError(f"{name} must be positive, got {value!r}")
         if not (np.isfinite(practice_clearance) and practice_clearance >= 0):
             raise ValueError(f"practice_clearance must be a non-negative number, got {practice_clearance!r}")
+        if practice_turn not in TURNS:
+            raise ValueError(f"practice_turn must be one of {TURNS}, got {practice_turn!r}")
+        if not isinstance(turn_before_competent, (bool, np.bool_)):
+            raise ValueError(f"turn_before_competent must be True or False, got {turn_before_competent!r}")
         counts = dict(min_steps=min_steps, headings=headings, points=points)
         if practice_every is not None:
             counts.update(practice_every=practice_every)
@@ -178,6 +193,7 @@ class RoomScheduler:
         self.min_progress, self.competent_yaw_rate = float(min_progress), float(competent_yaw_rate)
         self.practice_every = None if practice_every is None else int(practice_every)
         self.practice_clearance = float(practice_clearance)
+        self.practice_turn, self.turn_before_competent = practice_turn, bool(turn_before_competent)
         self._fractions = np.linspace(0.0, 1.0, int(points) + 1)[1:]  # of the reach, along the path
         #: each walking task's running velocity in the robot's frame (ahead, left; m/s) and yaw rate (rad/s, left
         #: positive)
@@ -282,20 +298,25 @@ class RoomScheduler:
         if walk is not None:
             practice = self._turn_to_practise(position)
             return self._walk(walk) if practice is None else self._turn(practice)
+        # The turns that may go: by an edge only the competent ones (unless turn_before_competent).
+        competent_only = not self.turn_before_competent and self._by_an_edge(position)
+        allowed = [turn for turn in TURNS if not competent_only or self.turn_rates[turn] >= self.competent_yaw_rate]
+        if not allowed:
+            return self._walk(self._better_walk(position, yaw))
         needed = self._needed({task: float(room.max()) for task, room in self.rooms(position, self._headings).items()})
         # Each heading's walk with the most room against what it needs, the room measured past the reach too, so
         # that the headings with room to spare rank above those that just fit; of the best (within 5 %, and fitting
         # where any fits: a turn onto a heading a few degrees on that still does not fit changes nothing), the one
-        # the turns reach soonest, each at its running yaw rate (at least RATE_FLOOR: the nearer way round while
-        # neither turns).
+        # the turns that may go reach soonest, each at its running yaw rate (at least RATE_FLOOR: the nearer way round
+        # while neither turns).
         rooms = self.rooms(position, self._headings, beyond_reach=True)
         score = np.max([rooms[task] / max(needed[task], 1e-9) for task in WALKS], axis=0)
         best = score.max()
         candidates = self._headings[score >= (max(0.95 * best, 1.0) if best >= 1.0 else 0.95 * best)]
         left = np.array([_angle_to(heading, yaw) for heading in candidates]) % (2 * np.pi)  # turned left
-        times = np.stack([left, (2 * np.pi - left) % (2 * np.pi)]) / np.array(
-            [[max(self.turn_rates[turn], RATE_FLOOR)] for turn in TURNS]
-        )
+        rates = [max(self.turn_rates[turn], RATE_FLOOR) if turn in allowed else 0.0 for turn in TURNS]
+        with np.errstate(divide="ignore"):  # a turn that may not go takes forever
+            times = np.stack([left, (2 * np.pi - left) % (2 * np.pi)]) / np.array([[rate] for rate in rates])
         way, best = np.unravel_index(int(np.argmin(times)), times.shape)
         self.target_heading, self._direction, self._reached = float(candidates[best]), (1, -1)[way], False
         self._start_remaining = self._remaining = self._to_turn(yaw)
@@ -314,16 +335,26 @@ class RoomScheduler:
         return float((self._direction * _angle_to(self.target_heading, yaw)) % (2 * np.pi))
 
     def _turn_to_practise(self, position: Sequence[float]) -> str | None:
-        """The turn that is due for practice from ``position`` instead of a walk that fits, if any: the one that
-        turns best so far, in the open only."""
+        """The turn that is due for practice from ``position`` instead of a walk that fits, if any: ``practice_turn``
+        while no turn is competent, in the open only."""
         if self.practice_every is None or self.walks_since_turn < self.practice_every - 1:
             return None
-        fastest = max(self.speed(task) for task in WALKS)
-        open_half_extent = self.workspace.half_extent - self.workspace.band_inset(fastest) - self.practice_clearance
-        if np.any(np.abs(np.asarray(position[:2], dtype=float) - self.workspace.center) > open_half_extent):
+        if np.any(np.abs(np.asarray(position[:2], dtype=float) - self.workspace.center) > self._open_half_extent()):
             return None
-        best = max(TURNS, key=lambda turn: self.turn_rates[turn])  # left on a tie
-        return best if self.turn_rates[best] < self.competent_yaw_rate else None
+        if max(self.turn_rates.values()) >= self.competent_yaw_rate:
+            return None
+        return self.practice_turn
+
+    def _open_half_extent(self) -> np.ndarray:
+        """The half extent (m) of the open floor where turns are practised: ``practice_clearance`` inside the band
+        for the faster walk."""
+        fastest = max(self.speed(task) for task in WALKS)
+        return self.workspace.half_extent - self.workspace.band_inset(fastest) - self.practice_clearance
+
+    def _by_an_edge(self, position: Sequence[float]) -> bool:
+        """Whether ``position`` lies within the band's fixed margin of an edge."""
+        to_edge = self.workspace.half_extent - np.abs(np.asarray(position[:2], dtype=float) - self.workspace.center)
+        return bool(np.any(to_edge < self.workspace.margin))
 
     def _walk(self, task: str) -> str:
         self.walks_since_turn += 1

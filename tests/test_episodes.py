@@ -244,6 +244,22 @@ def test_in_the_outer_strip_with_a_tolerance_a_sway_goes_on_and_a_net_move_out_i
     assert truncated and info["truncation_reason"] == "boundary"
 
 
+def test_close_to_the_edge_an_episode_may_move_out_at_most_half_its_room(make_env):
+    # Stopped again and again along an edge, each episode's full tolerance would ratchet the robot out.
+    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, edge_tolerance_m=0.01)
+    env.reset(seed=0)
+    backend = env.unwrapped.backend
+    backend.set_torso_pose((0.992, 0.0), 0.0)  # 8 mm from the +x edge
+    env.step(ZERO_ACTION)
+    env.reset()  # the episode begins there: it may move out 4 mm, not 10
+    backend.set_torso_pose((0.9955, 0.0), 0.0)
+    _, _, _, truncated, _ = env.step(ZERO_ACTION)
+    assert not truncated
+    backend.set_torso_pose((0.9965, 0.0), 0.0)
+    _, _, _, truncated, info = env.step(ZERO_ACTION)
+    assert truncated and info["truncation_reason"] == "boundary"
+
+
 def test_leaving_the_workspace_truncates_and_the_next_reset_is_a_manual_one(make_env):
     env = make_env(workspace=(2.0, 1.4))
     env.reset(seed=0)

@@ -195,9 +195,11 @@ def test_room_with_an_inset_ends_at_the_line_that_far_inside_and_is_0_past_it():
     assert ws.band_inset(0.8) == 0.2 and Workspace(5.0, 2.0, margin=0.2, stopping_time_s=0.3).band_inset(0.8) == 0.44
 
 
-def trained_scheduler(speed=0.8, yaw_rate=0.0, episode_duration_s=2.5, **workspace):
+def trained_scheduler(speed=0.8, yaw_rate=0.0, episode_duration_s=2.5, turn_before_competent=True, **workspace):
+    """A scheduler whose walks went ``speed`` (m/s) veering at ``yaw_rate``; by default it sends the turns where no walk
+    fits whatever they learned, for the tests of where they go."""
     ws = Workspace(*WORKSPACE_PRESETS["large"], margin=0.2, stopping_time_s=0.3, **workspace)
-    scheduler = RoomScheduler(ws, episode_duration_s, smoothing=1.0)
+    scheduler = RoomScheduler(ws, episode_duration_s, smoothing=1.0, turn_before_competent=turn_before_competent)
     for task, sign in (("forward", 1), ("backward", -1)):
         scheduler.record_episode(task, (sign * speed, 0.0), yaw_rate, steps=125)
     return scheduler
@@ -248,19 +250,46 @@ def test_the_room_scheduler_state_round_trips_and_bad_settings_are_refused():
             RoomScheduler(scheduler.workspace, 2.5, **kwargs)
 
 
-def test_the_best_turn_is_practised_in_every_third_episode_until_one_turns():
+def test_the_practice_turn_is_practised_in_every_third_episode_until_a_turn_turns():
     scheduler = trained_scheduler()
     tasks = [scheduler.schedule((0.0, 0.0), 0.0) for _ in range(6)]  # on the long axis: the walks fit
-    assert tasks == ["forward", "forward", "left", "forward", "forward", "left"]  # both at 0 rad/s: left on a tie
+    assert tasks == ["forward", "forward", "left", "forward", "forward", "left"]
     scheduler.record_episode("left", (0.0, 0.0), 0.1, steps=125)  # turns left, slowly
-    scheduler.record_episode("right", (0.0, 0.0), -0.12, steps=125)  # turns right a little faster: practised
-    assert [scheduler.schedule((0.0, 0.0), 0.0) for _ in range(3)] == ["forward", "forward", "right"]
+    scheduler.record_episode("right", (0.0, 0.0), -0.12, steps=125)  # turns right a little faster: still left
+    assert [scheduler.schedule((0.0, 0.0), 0.0) for _ in range(3)] == ["forward", "forward", "left"]
+    rightwards = RoomScheduler(scheduler.workspace, 2.5, practice_turn="right")
+    assert [rightwards.schedule((0.0, 0.0), 0.0) for _ in range(3)] == ["forward", "forward", "right"]
     scheduler.record_episode("right", (0.0, 0.0), -0.2, steps=125)  # 0.15 rad/s or more: no more practice
     assert {scheduler.schedule((0.0, 0.0), 0.0) for _ in range(6)} == {"forward"}
     unpractised = RoomScheduler(scheduler.workspace, 2.5, practice_every=None)
     assert {unpractised.schedule((0.0, 0.0), 0.0) for _ in range(6)} == {"forward"}
     with pytest.raises(ValueError, match="practice_every"):
         RoomScheduler(scheduler.workspace, 2.5, practice_every=0)
+    with pytest.raises(ValueError, match="practice_turn"):
+        RoomScheduler(scheduler.workspace, 2.5, practice_turn="forward")
+    with pytest.raises(ValueError, match="turn_before_competent"):
+        RoomScheduler(scheduler.workspace, 2.5, turn_before_competent="no")
+
+
+def test_by_an_edge_where_no_walk_fits_only_a_competent_turn_is_sent():
+    scheduler = trained_scheduler(turn_before_competent=False)
+    steep, by_the_edge = np.radians(80), (0.0, 0.85)  # 0.15 m from the +y edge; neither way fits
+    assert scheduler.fitting_walk(by_the_edge, steep) is None and scheduler.fitting_walk((0.0, 0.0), steep) is None
+    # Neither turn turns yet: the walk with more room (back in) goes, and no turn is under way.
+    assert scheduler.schedule(by_the_edge, steep) == "backward" and scheduler.target_heading is None
+    scheduler.record_episode("right", (0.0, 0.0), -0.14, steps=125)  # turns right, not yet competently
+    assert scheduler.schedule(by_the_edge, steep) == "backward"
+    assert scheduler.schedule((0.0, 0.0), steep) == "right"  # in the open it is sent, as it still learns
+    scheduler.turned(steep)
+    scheduler.schedule((0.0, 0.0), steep)  # that turn ended where it began: a walk
+    scheduler.record_episode("left", (0.0, 0.0), 0.16, steps=125)  # a left turn that turns
+    # By the edge the left goes (about 65 degrees, to a heading back in), although the right would get to the
+    # mirrored heading sooner (about 45 degrees at 0.14 rad/s), as it does where any turn is sent.
+    assert scheduler.schedule(by_the_edge, steep) == "left" and scheduler.target_heading is not None
+    anyway = trained_scheduler(turn_before_competent=True)
+    anyway.restore(scheduler.state())
+    anyway.target_heading = None
+    assert anyway.schedule(by_the_edge, steep) == "right"
 
 
 def test_a_turn_that_works_is_taken_the_long_way_round_where_it_gets_there_sooner():
@@ -383,6 +412,7 @@ def creeping_turn_ends(make_env, y, along=0.0):
     scheduler = env.unwrapped._room_scheduler
     for task, sign in (("forward", 1), ("backward", -1)):
         scheduler.record_episode(task, (sign * 0.8, 0.0), 0.0, steps=125)
+    scheduler.turn_rates = {"left": 0.3, "right": 0.3}  # turns that turn: by an edge the scheduler sends no other
     backend = env.unwrapped.backend
     backend.set_torso_pose((0.0, y), 0.0)  # in the band by the -y side, facing along it
     env.step(ZERO_ACTION)
