@@ -21,7 +21,13 @@ import numpy as np
 import pytest
 
 import minitaur_env  # noqa: F401
-from minitaur_env.backends.hardware import HardwareBackend, LinkLost, local_address_toward
+from minitaur_env.backends.hardware import (
+    MANUAL_RESET_REQUEST,
+    HardwareBackend,
+    LinkLost,
+    local_address_toward,
+    manual_reset_pose,
+)
 from minitaur_env.hardware.emulator import NetworkFaults, RobotEmulator
 from minitaur_env.hardware.protocol import (
     KEY_ENV,
@@ -750,6 +756,14 @@ def test_a_link_that_stays_lost_ends_the_reset_after_bounded_restorations(emulat
 
 def test_the_control_process_listens_on_the_interface_toward_the_robot():
     assert local_address_toward(("127.0.0.1", 9870)) == "127.0.0.1"
+
+
+def test_a_manual_reset_request_reads_back_as_the_pose_it_asks_for():
+    request = MANUAL_RESET_REQUEST.format(x=-1.234, y=0.5, yaw_deg=-90.4)
+    assert request == "put the robot upright at x=-1.23 m, y=0.50 m, facing -90 deg"
+    position, yaw = manual_reset_pose(request)
+    assert position == (-1.23, 0.5) and yaw == pytest.approx(-np.pi / 2)
+    assert manual_reset_pose("the link to the robot is lost (stale_pose): check the robot, then confirm") is None
 
 
 @pytest.mark.realtime

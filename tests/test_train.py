@@ -16,6 +16,7 @@ import pandas as pd
 import pytest
 from stable_baselines3.common.save_util import load_from_pkl
 
+from minitaur_env.backends.hardware import terminal_operator
 from sb3_safe.common.callbacks import CUT_SHORT, EPISODE_COLUMNS
 from train import plots
 from train.analysis import run_one
@@ -32,6 +33,15 @@ from train.train import (
 
 TINY = ["--learning-starts", "50", "--net-arch", "8", "--batch-size", "16", "--no-progress-bar"]
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_a_hardware_run_hands_its_operator_hook_to_the_backend():
+    config = TrainConfig()
+    config.backend = "hardware"  # (a real hardware configuration needs the link key; only the options are read)
+    requests = []
+    assert config.env_kwargs(requests.append)["backend_options"]["operator"] == requests.append
+    assert config.env_kwargs()["backend_options"]["operator"] is terminal_operator  # a prompt in this terminal
+    assert "backend_options" not in TrainConfig().env_kwargs(requests.append)  # sim: no person is asked
 
 
 def train_command(out: Path, *args: str) -> list[str]:

@@ -56,7 +56,7 @@ from stable_baselines3.common.logger import configure
 
 import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
 from minitaur_env import _validation
-from minitaur_env.backends.hardware import terminal_operator
+from minitaur_env.backends.hardware import Operator, terminal_operator
 from minitaur_env.env import EDGE_STRIP_M
 from minitaur_env.hardware.protocol import LinkKeyError, load_key, load_pose_key
 from minitaur_env.robot import CONTROL_PERIOD_S
@@ -295,7 +295,9 @@ class TrainConfig:
         algo = self.algo if self.algo == "safe_sac" else f"{self.algo}_w{self.safety_weight:g}"
         return f"{algo}-{self.tasks}task-{self.terrain}-{self.workspace}-seed{self.seed}"
 
-    def env_kwargs(self) -> dict[str, Any]:
+    def env_kwargs(self, operator: Operator = terminal_operator) -> dict[str, Any]:
+        """The env's keyword arguments; ``operator`` is the hardware backend's hook for a person (manual resets, lost
+        links)."""
         hardware = {}
         if self.backend == "hardware":
             hardware = dict(
@@ -303,7 +305,7 @@ class TrainConfig:
                 backend_options=dict(
                     robot_address=_address(self.robot_address, "robot_address"),
                     pose_address=_address(self.pose_address, "pose_address"),
-                    operator=terminal_operator,  # manual resets, lost links: a prompt in this terminal
+                    operator=operator,
                     key_file=self.key_file,
                     pose_key_file=self.pose_key_file,
                 ),
@@ -349,9 +351,10 @@ def _tolerance(text: str) -> float | None:
     return None if text.lower() == "none" else float(text)
 
 
-def make_env(config: TrainConfig, **overrides: Any) -> gym.Env:
-    """The training env: ``MinitaurReal-v0`` with the run's knobs, and the fixed safety penalty for the baselines."""
-    kwargs = {**config.env_kwargs(), **overrides}
+def make_env(config: TrainConfig, operator: Operator = terminal_operator, **overrides: Any) -> gym.Env:
+    """The training env: ``MinitaurReal-v0`` with the run's knobs, and the fixed safety penalty for the baselines;
+    ``operator``: the hardware backend's hook for a person (default: a prompt in this terminal)."""
+    kwargs = {**config.env_kwargs(operator), **overrides}
     if kwargs.get("tasks") is None:  # one fixed task (an evaluation's): nothing to schedule
         kwargs.pop("scheduler", None)
     env = gym.make("MinitaurReal-v0", **kwargs)
@@ -699,13 +702,22 @@ class TrainingRun:
     :param resume: continue the run in ``out/<config.run_name>`` from its checkpoint; the saved configuration is
         the run's, ``config.steps`` its new length (``keep_steps``: the saved length)
     :param keep_steps: with ``resume``, keep the saved run's steps (``--resume`` without ``--steps``)
+    :param operator: on the hardware backend, the hook called when a person must act (a manual reset, a lost
+        link); default: a prompt in this terminal
     :raises FileExistsError: without ``resume``, if the folder holds a run or run files already
     :raises FileNotFoundError: with ``resume``, if there is no configuration or no checkpoint
     :raises CheckpointError: with ``resume``, if no checkpoint is whole, or the saved configuration is damaged
         or cannot be taken up (a hardware run without its link key)
     """
 
-    def __init__(self, config: TrainConfig, out: str | Path = "runs", resume: bool = False, keep_steps: bool = False) -> None:
+    def __init__(
+        self,
+        config: TrainConfig,
+        out: str | Path = "runs",
+        resume: bool = False,
+        keep_steps: bool = False,
+        operator: Operator = terminal_operator,
+    ) -> None:
         self.folder = Path(out) / config.run_name
         config_file = self.folder / "config.json"
         if resume:
@@ -727,7 +739,7 @@ class TrainingRun:
         self.config = config
         set_threads(config.threads)
         log_dir = self.folder / "logs" / f"segment{_next_segment(self.folder / 'logs')}"  # SB3's CSV writer truncates
-        self.env = make_env(config)
+        self.env = make_env(config, operator)
         self.effort = HumanEffortCallback(log_dir=self.folder)
         self.eval_rows: list[dict[str, Any]] = []
         self._eval_envs: dict[str, gym.Env] = {}

@@ -20,6 +20,7 @@ motion capture's link may have a key of its own (``pose_key_file``, ``$MINITAUR_
 from __future__ import annotations
 
 import os
+import re
 import socket
 import time
 import weakref
@@ -41,6 +42,21 @@ START_TIMEOUT_S = 60.0
 #: ``operator(request)`` is called when a person must act (a manual reset, a lost link, an emergency stop to
 #: clear); it returns once they have.
 Operator = Callable[[str], None]
+
+#: What :meth:`HardwareBackend.manual_reset` asks of the operator (:func:`manual_reset_pose` reads it back).
+MANUAL_RESET_REQUEST = "put the robot upright at x={x:.2f} m, y={y:.2f} m, facing {yaw_deg:.0f} deg"
+_MANUAL_RESET_PATTERN = re.compile(r"put the robot upright at x=(-?[\d.]+) m, y=(-?[\d.]+) m, facing (-?\d+) deg")
+
+
+def manual_reset_pose(request: str) -> tuple[tuple[float, float], float] | None:
+    """The position (m) and yaw (rad) a manual-reset request asks for, or ``None`` for another request: for an
+    operator that is not a person (an emulated robot's, placing it)."""
+    match = _MANUAL_RESET_PATTERN.fullmatch(request)
+    if match is None:
+        return None
+    x, y, yaw_deg = (float(group) for group in match.groups())
+    return (x, y), float(np.radians(yaw_deg))
+
 
 #: How long :meth:`HardwareBackend.clear_emergency_stop` waits for the robot to confirm (s).
 CLEAR_TIMEOUT_S = 1.5
@@ -348,9 +364,7 @@ class HardwareBackend(RobotBackend):
             raise RuntimeError("a manual reset needs a person: make the backend with an operator hook")
         started = time.monotonic()
         self._relax()  # no commands while a person handles the robot: the watchdog relaxes the motors
-        self.operator(
-            f"put the robot upright at x={position[0]:.2f} m, y={position[1]:.2f} m, facing {np.rad2deg(yaw):.0f} deg"
-        )
+        self.operator(MANUAL_RESET_REQUEST.format(x=position[0], y=position[1], yaw_deg=np.rad2deg(yaw)))
         self.apply_motor_targets(np.full(NUM_MOTORS, STANDING_MOTOR_ANGLE))  # the person lets go: it stands
         return time.monotonic() - started
 
