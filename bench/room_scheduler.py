@@ -4,7 +4,8 @@ The scripted walker (``minitaur_env.testing.ScriptedWalker``) moves the simulate
 ``--speed``, reversing in ``--turnaround-s``, turning at ``--yaw-drift`` rad/s and moving ``--drift`` m/s to its
 left while it walks (as learned gaits veer and crab), and turning at 1 rad/s in a turn task; no learning is involved,
 so the figures isolate the scheduling. For each workspace, veer and setting it walks ``--steps`` control steps from
-the centre (band widened by 0.3 s of outward speed, as ``train.train`` does) and prints the episodes, the share that
+the centre, with ``train.train``'s band (``boundary_margin``, ``boundary_stopping_s``) and edge strip
+(``edge_halt_s``, ``edge_tolerance_m``), and prints the episodes, the share that
 ended at the band (``boundary`` or ``out_of_workspace``), the turns the room scheduler ended (``reoriented``) and the
 manual resets. The settings: the paper's two tasks towards the centre in 5 s episodes (the first releases'
 default), and the room scheduler with four tasks in 5 s and in 2.5 s episodes (today's default).
@@ -24,6 +25,16 @@ import gymnasium as gym
 
 import minitaur_env  # noqa: F401
 from minitaur_env.testing import ScriptedWalker
+from train.train import TrainConfig
+
+TRAINING = TrainConfig()
+#: ``train.train``'s band and edge strip, for every setting.
+EDGES = dict(
+    boundary_margin=TRAINING.boundary_margin,
+    boundary_stopping_s=TRAINING.boundary_stopping_s,
+    edge_halt_s=TRAINING.edge_halt_s,
+    edge_tolerance_m=TRAINING.edge_tolerance_m,
+)
 
 #: The settings compared: (name, env keyword arguments).
 SETTINGS = (
@@ -58,7 +69,7 @@ def main(argv: list[str] | None = None) -> None:
     for workspace in args.workspaces:
         for yaw_drift in args.yaw_drifts:
             for name, settings in SETTINGS:
-                env = gym.make("MinitaurReal-v0", workspace=workspace, boundary_stopping_s=0.3, **settings)
+                env = gym.make("MinitaurReal-v0", workspace=workspace, **EDGES, **settings)
                 walker = ScriptedWalker(
                     speed=args.speed, drift=args.drift, yaw_drift=yaw_drift, turnaround_s=args.turnaround_s
                 )
