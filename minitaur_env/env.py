@@ -265,6 +265,7 @@ class MinitaurRealEnv(gym.Env):
         self._edge_halt_s = float(edge_halt_s)
         self._edge_tolerance_m = float(edge_tolerance_m)
         self._halt_pending = False  # the band ended the last episode in the edge strip: the robot halts first
+        self._stopped_by_band = False  # the band ended the last episode
         self._task = task_vector(task)
         self._tasks = None if tasks is None else task_set(tasks)
         _validation.one_of("scheduler", scheduler, SCHEDULERS)
@@ -332,7 +333,9 @@ class MinitaurRealEnv(gym.Env):
             duration = self._steps * CONTROL_PERIOD_S
             covered = to_frame(self._last_xy - self._start_xy, self._start_yaw)  # ahead, left of where it started
             turned = wrap_angle(self._last_yaw - self._start_yaw)
-            self._room_scheduler.record_episode(self._task_name, covered / duration, turned / duration, self._steps)
+            self._room_scheduler.record_episode(
+                self._task_name, covered / duration, turned / duration, self._steps, stopped_by_band=self._stopped_by_band
+            )
         super().reset(seed=seed)
         self._task = task
         if seed is not None and self._started and self._backend_kind == "sim":  # the real world cannot be rebuilt
@@ -409,9 +412,8 @@ class MinitaurRealEnv(gym.Env):
             self.human_effort.time_limit_truncations += 1
         elif truncation_reason in ("boundary", "out_of_workspace"):
             self.human_effort.boundary_truncations += 1
-        self._halt_pending = (
-            truncation_reason == "boundary" and self._edge_halt_s > 0 and self._in_edge_strip(state.position[:2])
-        )
+        self._stopped_by_band = truncation_reason == "boundary"
+        self._halt_pending = self._stopped_by_band and self._edge_halt_s > 0 and self._in_edge_strip(state.position[:2])
         if terminated or truncation_reason:
             info["truncation_reason"] = truncation_reason
             info["human_effort"] = self.human_effort.as_dict()

@@ -209,10 +209,16 @@ class RoomScheduler:
         self._reached = False
         #: walks scheduled since the last turn
         self.walks_since_turn = 0
+        #: the walk the band stopped in the episode just ended, if it was one
+        self.stopped_walk: str | None = None
 
-    def record_episode(self, task: str, velocity: Sequence[float], yaw_rate: float, steps: int) -> None:
+    def record_episode(
+        self, task: str, velocity: Sequence[float], yaw_rate: float, steps: int, stopped_by_band: bool = False
+    ) -> None:
         """Take a finished episode's mean velocity in the frame the robot had at its start (ahead, left; m/s) and
-        its yaw rate (rad/s) into the task's running values."""
+        its yaw rate (rad/s) into the task's running values; ``stopped_by_band``: the band ended it (a walk so
+        stopped is not sent again next: :meth:`schedule`)."""
+        self.stopped_walk = task if stopped_by_band and task in WALKS else None
         if steps <= 0:
             return
         # A short episode (a stop at the band) counts less: its few steps are noisy, but where it went matters.
@@ -275,26 +281,36 @@ class RoomScheduler:
             needed[task] = reach if best_rooms[task] >= reach else self.fit * best_rooms[task]
         return needed
 
-    def fitting_walk(self, position: Sequence[float], yaw: float) -> str | None:
-        """The walk that fits from ``position`` facing ``yaw`` (the one with more room to spare if both do), or
-        ``None``."""
+    def fitting_walk(self, position: Sequence[float], yaw: float, exclude: str | None = None) -> str | None:
+        """The walk that fits from ``position`` facing ``yaw`` (the one with more room to spare if both do), other
+        than ``exclude``, or ``None``."""
         here = self.rooms(position, np.array([yaw]))
         best = {task: float(rooms.max()) for task, rooms in self.rooms(position, self._headings).items()}
         needed = self._needed(best)
-        spare = {task: here[task][0] - needed[task] for task in WALKS if here[task][0] > 0 and here[task][0] >= needed[task]}
+        spare = {
+            task: here[task][0] - needed[task]
+            for task in WALKS
+            if task != exclude and here[task][0] > 0 and here[task][0] >= needed[task]
+        }
         return max(spare, key=spare.get) if spare else None
 
     def schedule(self, position: Sequence[float], yaw: float) -> str:
         """The task to practise from ``position`` facing ``yaw``: the walk that fits (or, now and then, a turn to
         practise), else the turn, the nearer way round, towards the heading with the most room (which
         :meth:`turned` then watches). After a turn that reached its target, or ran out of time having made less
-        than ``min_progress``, the walk with more room, fitting or not (:meth:`_better_walk`)."""
+        than ``min_progress``, the walk with more room, fitting or not (:meth:`_better_walk`).
+
+        A walk the band has just stopped is not sent again at once: it went out where its running velocity said it
+        would go in (a gait still learning walks differently from rest by an edge than on average), and sent again
+        and again it was stopped each time, the robot creeping out with every halt until it left the workspace
+        (the README's Autonomy section). The other walk goes instead where the schedule would send that one."""
+        stopped, self.stopped_walk = self.stopped_walk, None
         if self.target_heading is not None:  # a turn has just ended
             progress = self._start_remaining - self._to_turn(yaw)
             reached, self.target_heading = self._reached, None
             if reached or progress < self.min_progress:  # it did what it could: walk the better way now
                 return self._walk(self._better_walk(position, yaw))
-        walk = self.fitting_walk(position, yaw)
+        walk = self.fitting_walk(position, yaw, exclude=stopped)
         if walk is not None:
             practice = self._turn_to_practise(position)
             return self._walk(walk) if practice is None else self._turn(practice)
@@ -302,7 +318,7 @@ class RoomScheduler:
         competent_only = not self.turn_before_competent and self._by_an_edge(position)
         allowed = [turn for turn in TURNS if not competent_only or self.turn_rates[turn] >= self.competent_yaw_rate]
         if not allowed:
-            return self._walk(self._better_walk(position, yaw))
+            return self._walk(self._better_walk(position, yaw, exclude=stopped))
         needed = self._needed({task: float(room.max()) for task, room in self.rooms(position, self._headings).items()})
         # Each heading's walk with the most room against what it needs, the room measured past the reach too, so
         # that the headings with room to spare rank above those that just fit; of the best (within 5 %, and fitting
@@ -322,9 +338,12 @@ class RoomScheduler:
         self._start_remaining = self._remaining = self._to_turn(yaw)
         return self._turn(TURNS[way])
 
-    def _better_walk(self, position: Sequence[float], yaw: float) -> str:
+    def _better_walk(self, position: Sequence[float], yaw: float, exclude: str | None = None) -> str:
         """The walk with more room from ``position`` facing ``yaw``, fitting or not; where neither has any (deep in
-        the band of a small workspace), the one towards the centre, as the paper's rule picks."""
+        the band of a small workspace), the one towards the centre, as the paper's rule picks; the other one if
+        that is ``exclude``."""
+        if exclude is not None:
+            return next(task for task in WALKS if task != exclude)
         here = self.rooms(position, np.array([yaw]))
         if max(here[task][0] for task in WALKS) > 0:
             return max(WALKS, key=lambda task: here[task][0])
@@ -387,6 +406,7 @@ class RoomScheduler:
             remaining=self._remaining,
             reached=self._reached,
             walks_since_turn=self.walks_since_turn,
+            stopped_walk=self.stopped_walk,
         )
 
     def restore(self, state: dict[str, Any]) -> None:
@@ -415,6 +435,10 @@ class RoomScheduler:
             raise ValueError(f"scheduler turn direction must be 1 or -1, got {state['direction']!r}")
         self._reached = bool(state.get("reached", False))
         self.walks_since_turn = int(state.get("walks_since_turn", 0))
+        stopped_walk = state.get("stopped_walk")
+        if stopped_walk is not None and stopped_walk not in WALKS:
+            raise ValueError(f"scheduler stopped_walk must be one of {WALKS} or None, got {stopped_walk!r}")
+        self.stopped_walk = stopped_walk
 
 
 def _angle_to(target: float, yaw: float) -> float:

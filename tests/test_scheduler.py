@@ -271,6 +271,44 @@ def test_the_practice_turn_is_practised_in_every_third_episode_until_a_turn_turn
         RoomScheduler(scheduler.workspace, 2.5, turn_before_competent="no")
 
 
+def test_a_walk_the_band_just_stopped_is_not_sent_again_at_once():
+    scheduler = trained_scheduler(turn_before_competent=False)
+    along = (2.35, 0.0), 0.0  # on the long axis, 0.15 m from the +x end: backward fits, forward has no room
+    assert scheduler.schedule(*along) == "backward"
+    scheduler.record_episode("backward", (-0.8, 0.0), 0.0, steps=20, stopped_by_band=True)
+    assert scheduler.stopped_walk == "backward"
+    assert scheduler.schedule(*along) == "forward"  # the other walk, though it does not fit
+    assert scheduler.stopped_walk is None
+    assert scheduler.schedule(*along) == "backward"  # once only
+    scheduler.record_episode("backward", (-0.8, 0.0), 0.0, steps=125)  # ended at its time limit
+    assert scheduler.schedule(*along) == "backward"
+    # Where a walk fits after the stop, the other one that fits goes (both fit from the centre).
+    scheduler.record_episode("forward", (0.8, 0.0), 0.0, steps=20, stopped_by_band=True)
+    scheduler.walks_since_turn = 0  # no turn practice due
+    assert scheduler.schedule((0.0, 0.0), 0.0) == "backward"
+    scheduler.record_episode("left", (0.0, 0.0), 0.0, steps=20, stopped_by_band=True)  # a turn: nothing excluded
+    assert scheduler.stopped_walk is None
+    scheduler.record_episode("forward", (0.8, 0.0), 0.0, steps=20, stopped_by_band=True)
+    copy = RoomScheduler(scheduler.workspace, 2.5)
+    copy.restore(json.loads(json.dumps(scheduler.state())))
+    assert copy.stopped_walk == "forward"
+    with pytest.raises(ValueError, match="stopped_walk"):
+        copy.restore({**scheduler.state(), "stopped_walk": "left"})
+
+
+def test_the_env_tells_the_room_scheduler_which_walk_the_band_stopped(make_env):
+    env = make_env(tasks=4, scheduler="room", boundary_grace_s=0.0)
+    _, info = env.reset(seed=0)
+    assert info["task"] == "forward"  # from the centre, facing along the long axis
+    # It went the wrong way, out into the band at the -x end, facing +x: forward would fit from there.
+    env.unwrapped.backend.set_torso_pose((-2.4, 0.0), 0.0)
+    _, _, _, truncated, step_info = env.step(np.zeros(8, dtype=np.float32))
+    assert truncated and step_info["truncation_reason"] == "boundary"
+    assert env.unwrapped._room_scheduler.fitting_walk((-2.4, 0.0), 0.0) == "forward"
+    _, info = env.reset()
+    assert info["task"] == "backward"
+
+
 def test_by_an_edge_where_no_walk_fits_only_a_competent_turn_is_sent():
     scheduler = trained_scheduler(turn_before_competent=False)
     steep, by_the_edge = np.radians(80), (0.0, 0.85)  # 0.15 m from the +y edge; neither way fits
