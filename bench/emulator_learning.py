@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import multiprocessing
-import secrets
 import tempfile
 import time
 from multiprocessing.connection import Connection
@@ -36,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from bench.control_period import write_key
 from minitaur_env.backends.hardware import manual_reset_pose
 from minitaur_env.hardware.protocol import load_key
 from sb3_safe.common.callbacks import ended
@@ -79,14 +79,6 @@ class EmulatorOperator:
         if pose is not None:
             self.connection.send(pose)
             self.connection.recv()
-
-
-def write_key(folder: Path) -> Path:
-    """A fresh random link key in ``folder``, readable by its owner only."""
-    path = folder / "link.key"
-    path.touch(mode=0o600, exist_ok=False)
-    path.write_text(secrets.token_hex(32))
-    return path
 
 
 def config_for(mode: str, steps: int, seed: int) -> TrainConfig:
