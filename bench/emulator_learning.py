@@ -12,14 +12,16 @@ the gait learns as fast as it can and nothing else shares its steps. Both runs a
 (``--out``). For each it prints the wall-clock time, the control steps per second of it (stand-ups and manual
 resets included), the gradient steps per control step, the falls and manual resets, and the control step at which
 the forward gait's training speed (the mean of ``--window`` episodes in a row, ``episodes.csv``) first reached
-``--target`` m/s. The goal: the emulator's run reaches it in the same order of steps as the sim's.
+each of ``--targets`` m/s, and its last such mean. The goal: the emulator's run reaches 0.3 m/s in the same order of
+steps as the sim's. (A run on the robot has no evaluation episodes, which need a second robot: the training
+episodes' stochastic policy is slower than the deterministic one ``train.train --eval-every`` evaluates in sim.)
 
 Run it on an otherwise idle machine: the emulator keeps real time only with the cores to itself.
 
 Usage::
 
-    python -m bench.emulator_learning [--steps 20000] [--seed 0] [--out runs/emulator_learning] [--modes emulator sim]
-        [--summarise-only]
+    python -m bench.emulator_learning [--steps 25000] [--seed 0] [--out runs/emulator_learning] [--modes emulator sim]
+        [--targets 0.2 0.3] [--window 10] [--summarise-only]
 """
 
 from __future__ import annotations
@@ -140,7 +142,7 @@ def updates_per_step(folder: Path, mode: str) -> float:
     return float(np.mean(values)) if len(values) else float("nan")
 
 
-def summarise(out: Path, mode: str, seed: int, wall_s: float | None, target: float, window: int) -> dict[str, object]:
+def summarise(out: Path, mode: str, seed: int, wall_s: float | None, targets: list[float], window: int) -> dict[str, object]:
     folder = out / mode / config_for(mode, 1, seed).run_name
     episodes = pd.read_csv(folder / "episodes.csv")
     steps = int(episodes["steps"].sum())
@@ -151,19 +153,19 @@ def summarise(out: Path, mode: str, seed: int, wall_s: float | None, target: flo
         updates_per_step=round(updates_per_step(folder, mode), 2),
         falls=int(episodes["falls"].sum()),
         manual_resets=int(episodes["manual_resets"].sum()),
-        reached_at=first_reached(episodes, target, window),
-        last_speed=round(float(episodes["speed_m_s"].tail(window).mean()), 3),
+        **{f"reached_{target:g}_at": first_reached(episodes, target, window) for target in targets},
+        last_speed=round(float(ended(episodes)["speed_m_s"].tail(window).mean()), 3),
     )
     return row
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--steps", type=int, default=20_000)
+    parser.add_argument("--steps", type=int, default=25_000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path("runs/emulator_learning"))
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
-    parser.add_argument("--target", type=float, default=0.3, help="training speed (m/s) to reach")
+    parser.add_argument("--targets", type=float, nargs="+", default=[0.2, 0.3], help="training speeds (m/s) to reach")
     parser.add_argument("--window", type=int, default=10, help="episodes in a row whose mean speed must reach it")
     parser.add_argument("--summarise-only", action="store_true", help="print the table of runs already in --out")
     args = parser.parse_args(argv)
@@ -171,7 +173,8 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--steps and --window must be positive, got {args.steps} and {args.window}")
     set_threads(1)
     walls = {mode: None if args.summarise_only else run(mode, args.steps, args.seed, args.out) for mode in args.modes}
-    table = pd.DataFrame([summarise(args.out, mode, args.seed, walls[mode], args.target, args.window) for mode in args.modes])
+    rows = [summarise(args.out, mode, args.seed, walls[mode], args.targets, args.window) for mode in args.modes]
+    table = pd.DataFrame(rows)
     print(table.to_string(index=False))
 
 
