@@ -303,7 +303,8 @@ class RoomScheduler:
         A walk the band has just stopped is not sent again at once: it went out where its running velocity said it
         would go in (a gait still learning walks differently from rest by an edge than on average), and sent again
         and again it was stopped each time, the robot creeping out with every halt until it left the workspace
-        (the README's Autonomy section). The other walk goes instead where the schedule would send that one."""
+        (the README's Autonomy section). So the next schedule leaves it out: the other walk if that fits, else as
+        where no walk fits (a turn, or the other walk)."""
         stopped, self.stopped_walk = self.stopped_walk, None
         if self.target_heading is not None:  # a turn has just ended
             progress = self._start_remaining - self._to_turn(yaw)
