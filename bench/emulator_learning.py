@@ -10,11 +10,12 @@ the same configuration in sim with the paper's lockstep learning (2 gradient ste
 The task is the single-task baseline's (``--tasks 1``: forward, a manual reset whenever it leaves), so that
 the gait learns as fast as it can and nothing else shares its steps. Both runs are ``train.train`` run folders
 (``--out``). For each it prints the wall-clock time, the control steps per second of it (stand-ups and manual
-resets included), the gradient steps per control step, the falls and manual resets, and the control step at which
+resets included), the gradient steps per control step, the falls and manual resets, the control step at which
 the forward gait's training speed (the mean of ``--window`` episodes in a row, ``episodes.csv``) first reached
-each of ``--targets`` m/s, and its last such mean. The goal: the emulator's run reaches 0.3 m/s in the same order of
-steps as the sim's. (A run on the robot has no evaluation episodes, which need a second robot: the training
-episodes' stochastic policy is slower than the deterministic one ``train.train --eval-every`` evaluates in sim.)
+each of ``--targets`` m/s and the learner's gradient steps by then (its SB3 log), and its last such mean. The
+goal: the emulator's run reaches 0.3 m/s in the same order of steps as the sim's. (A run on the robot has no
+evaluation episodes, which need a second robot: the training episodes' stochastic policy is slower than the
+deterministic one ``train.train --eval-every`` evaluates in sim.)
 
 Run it on an otherwise idle machine: the emulator keeps real time only with the cores to itself.
 
@@ -91,8 +92,8 @@ def config_for(mode: str, steps: int, seed: int) -> TrainConfig:
 def run(mode: str, steps: int, seed: int, out: Path) -> float:
     """Train one run; its wall-clock time (s)."""
     config = config_for(mode, steps, seed)
-    started = time.monotonic()
     if mode == "sim":
+        started = time.monotonic()
         TrainingRun(config, out / mode).learn(progress_bar=False)
         return time.monotonic() - started
     context = multiprocessing.get_context("spawn")
@@ -128,32 +129,47 @@ def first_reached(episodes: pd.DataFrame, target: float, window: int) -> int | N
     return int(reached.iloc[0]) if len(reached) else None
 
 
-def updates_per_step(folder: Path, mode: str) -> float:
+def learner_log(folder: Path) -> pd.DataFrame:
+    """The learner's SB3 log rows (``progress.csv`` of every segment that has its gradient steps, ``train/n_updates``)
+    in the order of their control steps."""
+    tables = [pd.read_csv(path) for path in sorted((folder / "logs").glob("**/progress.csv"))]
+    logged = [table for table in tables if "train/n_updates" in table]
+    return pd.concat(logged).sort_values("time/total_timesteps") if logged else pd.DataFrame()
+
+
+def updates_per_step(log: pd.DataFrame, mode: str) -> float:
     """The learner's gradient steps per control step: the lockstep learner's configured rate, the async learner's
     logged one (the mean of its log rows; NaN before it logged any)."""
     if mode == "sim":
         return float(TrainConfig().gradient_steps)
-    logged = [
-        table["train/updates_per_step"].dropna()
-        for table in (pd.read_csv(path) for path in sorted((folder / "logs").glob("**/progress.csv")))
-        if "train/updates_per_step" in table
-    ]
-    values = pd.concat(logged) if logged else pd.Series(dtype=float)
+    values = log["train/updates_per_step"].dropna() if "train/updates_per_step" in log else pd.Series(dtype=float)
     return float(np.mean(values)) if len(values) else float("nan")
+
+
+def updates_at(log: pd.DataFrame, step: int | None) -> int | None:
+    """The learner's gradient steps in all at its first log row from control step ``step`` on."""
+    if step is None or log.empty:
+        return None
+    rows = log[log["time/total_timesteps"] >= step]
+    return int(rows["train/n_updates"].iloc[0]) if len(rows) else None
 
 
 def summarise(out: Path, mode: str, seed: int, wall_s: float | None, targets: list[float], window: int) -> dict[str, object]:
     folder = out / mode / config_for(mode, 1, seed).run_name
-    episodes = pd.read_csv(folder / "episodes.csv")
+    episodes, log = pd.read_csv(folder / "episodes.csv"), learner_log(folder)
     steps = int(episodes["steps"].sum())
     row: dict[str, object] = dict(mode=mode, steps=steps)
     if wall_s is not None:
         row.update(wall_min=round(wall_s / 60, 1), steps_per_wall_s=round(steps / wall_s, 1))
     row.update(
-        updates_per_step=round(updates_per_step(folder, mode), 2),
+        updates_per_step=round(updates_per_step(log, mode), 2),
         falls=int(episodes["falls"].sum()),
         manual_resets=int(episodes["manual_resets"].sum()),
-        **{f"reached_{target:g}_at": first_reached(episodes, target, window) for target in targets},
+    )
+    for target in targets:
+        reached = first_reached(episodes, target, window)
+        row.update({f"reached_{target:g}_at": reached, f"updates_then_{target:g}": updates_at(log, reached)})
+    row.update(
         last_speed=round(float(ended(episodes)["speed_m_s"].tail(window).mean()), 3),
     )
     return row

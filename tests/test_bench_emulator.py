@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.emulator_learning import EmulatorOperator, first_reached
+from bench.emulator_learning import EmulatorOperator, first_reached, learner_log, updates_at
 from minitaur_env.backends.hardware import MANUAL_RESET_REQUEST
 
 
@@ -45,3 +45,15 @@ def test_the_speed_is_reached_where_a_window_of_whole_episodes_first_averages_it
     assert first_reached(episodes, 0.3, window=2) == 200  # (0.1 + 0.5) / 2
     assert first_reached(episodes, 0.32, window=2) == 500  # (0.35 + 0.3) / 2; not 600's cut-short 0.9
     assert first_reached(episodes, 0.5, window=2) is None
+
+
+def test_the_gradient_steps_by_a_step_are_read_from_the_learners_log(tmp_path):
+    segment = tmp_path / "logs" / "segment0"
+    (segment / "forward").mkdir(parents=True)
+    # The run's own table has no gradient steps; the learner's has them, every 500 control steps.
+    pd.DataFrame({"time/total_timesteps": [500, 1000], "effort/falls": [0, 1]}).to_csv(segment / "progress.csv", index=False)
+    rows = {"time/total_timesteps": [1000, 1500, 2000], "train/n_updates": [10, 900, 1800]}
+    pd.DataFrame(rows).to_csv(segment / "forward" / "progress.csv", index=False)
+    log = learner_log(tmp_path)
+    assert updates_at(log, 1200) == 900  # the first row from step 1200 on
+    assert updates_at(log, 2500) is None and updates_at(log, None) is None

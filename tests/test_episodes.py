@@ -218,13 +218,20 @@ def test_a_stop_by_the_band_outside_the_outer_strip_is_not_halted(make_env):
     assert reset_info["reset_kind"] == "continue" and reset_info["human_effort"]["edge_halts"] == 0
 
 
-def test_in_the_outer_strip_with_a_tolerance_a_sway_goes_on_and_a_net_move_out_is_stopped(make_env):
-    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, edge_tolerance_m=0.01)
+def _begin_episode_at(env, x: float):
+    """Begin an episode with the torso at (``x``, 0), facing +x (put there, one step, reset: the robot walks on from
+    where it stands); returns the sim backend."""
     env.reset(seed=0)
     backend = env.unwrapped.backend
-    backend.set_torso_pose((0.92, 0.0), 0.0)  # 0.08 m from the +x edge
+    backend.set_torso_pose((x, 0.0), 0.0)
     env.step(ZERO_ACTION)
-    env.reset()  # the episode begins at x = 0.92
+    env.reset()
+    return backend
+
+
+def test_in_the_outer_strip_with_a_tolerance_a_sway_goes_on_and_a_net_move_out_is_stopped(make_env):
+    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, edge_tolerance_m=0.01)
+    backend = _begin_episode_at(env, 0.92)  # 0.08 m from the +x edge
     # A gait's first steps sway: out 6 mm, back in, out again; never more than 1 cm out of where it began.
     for x in (0.924, 0.926, 0.921, 0.918, 0.925, 0.929):
         backend.set_torso_pose((x, 0.0), 0.0)
@@ -235,11 +242,7 @@ def test_in_the_outer_strip_with_a_tolerance_a_sway_goes_on_and_a_net_move_out_i
     assert truncated and info["truncation_reason"] == "boundary"
     # Without the tolerance the first outward sway stops it, as in the rest of the band.
     strict = make_env(workspace=(2.0, 1.4), boundary_margin=0.2)
-    strict.reset(seed=0)
-    strict.unwrapped.backend.set_torso_pose((0.92, 0.0), 0.0)
-    strict.step(ZERO_ACTION)
-    strict.reset()
-    strict.unwrapped.backend.set_torso_pose((0.924, 0.0), 0.0)
+    _begin_episode_at(strict, 0.92).set_torso_pose((0.924, 0.0), 0.0)
     _, _, _, truncated, info = strict.step(ZERO_ACTION)
     assert truncated and info["truncation_reason"] == "boundary"
 
@@ -247,11 +250,7 @@ def test_in_the_outer_strip_with_a_tolerance_a_sway_goes_on_and_a_net_move_out_i
 def test_close_to_the_edge_an_episode_may_move_out_at_most_half_its_room(make_env):
     # Stopped again and again along an edge, each episode's full tolerance would ratchet the robot out.
     env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, edge_tolerance_m=0.01)
-    env.reset(seed=0)
-    backend = env.unwrapped.backend
-    backend.set_torso_pose((0.992, 0.0), 0.0)  # 8 mm from the +x edge
-    env.step(ZERO_ACTION)
-    env.reset()  # the episode begins there: it may move out 4 mm, not 10
+    backend = _begin_episode_at(env, 0.992)  # 8 mm from the +x edge: it may move out 4 mm, not 10
     backend.set_torso_pose((0.9955, 0.0), 0.0)
     _, _, _, truncated, _ = env.step(ZERO_ACTION)
     assert not truncated

@@ -122,22 +122,22 @@ class TrainConfig:
     fast gait that veers from trapping itself against the long sides, as two tasks did (``--tasks 2 --episode-s 5``
     is the paper's set-up).
 
-        ``key_file`` (hardware) names the file of the link's shared key; ``None``: ``$MINITAUR_LINK_KEY_FILE`` or
-        ``$MINITAUR_LINK_KEY`` (the README's hardware section). ``pose_key_file``, the motion capture's own key;
-        ``None``: ``$MINITAUR_POSE_KEY_FILE``, else the link's key. The keys themselves are never stored in
-        ``config.json``.
+    ``key_file`` (hardware) names the file of the link's shared key; ``None``: ``$MINITAUR_LINK_KEY_FILE`` or
+    ``$MINITAUR_LINK_KEY`` (the README's hardware section). ``pose_key_file``, the motion capture's own key;
+    ``None``: ``$MINITAUR_POSE_KEY_FILE``, else the link's key. The keys themselves are never stored in
+    ``config.json``.
 
-        ``safety_critic`` and ``safety_net_arch`` are SafeSAC's policy options (:class:`~sb3_safe.safe_sac.SafeSACPolicy`):
-        ``"separate"`` safety networks (``safety_net_arch``: their hidden layers; ``None``: ``net_arch``), or a
-        ``"head"`` on the reward critics' networks.
+    ``safety_critic`` and ``safety_net_arch`` are SafeSAC's policy options (:class:`~sb3_safe.safe_sac.SafeSACPolicy`):
+    ``"separate"`` safety networks (``safety_net_arch``: their hidden layers; ``None``: ``net_arch``), or a
+    ``"head"`` on the reward critics' networks.
 
-        ``learning`` is ``"lockstep"`` (every control step waits for ``gradient_steps`` gradient steps: reproducible, the
-        sim default), ``"async"`` (a learner process trains while the robot acts with the latest published weights, at
-        most ``gradient_steps`` updates per control step; resumable, not reproducible) or ``"auto"`` (the default: async
-        on the hardware backend, lockstep in sim); :attr:`learning_mode` is the one the run uses. A configuration saved
-        before the option resumes as lockstep. Asynchronous learning takes at most ``gradient_steps`` updates per control
-        step, and in sim the actor waits for them; ``unthrottled`` lets the learner take as many as it can while the
-        actor goes on.
+    ``learning`` is ``"lockstep"`` (every control step waits for ``gradient_steps`` gradient steps: reproducible, the
+    sim default), ``"async"`` (a learner process trains while the robot acts with the latest published weights, at
+    most ``gradient_steps`` updates per control step; resumable, not reproducible) or ``"auto"`` (the default: async
+    on the hardware backend, lockstep in sim); :attr:`learning_mode` is the one the run uses. A configuration saved
+    before the option resumes as lockstep. Asynchronous learning takes at most ``gradient_steps`` updates per control
+    step, and in sim the actor waits for them; ``unthrottled`` lets the learner take as many as it can while the
+    actor goes on.
     """
 
     algo: str = "safe_sac"
