@@ -55,17 +55,31 @@ def corner_poses(half_extent: np.ndarray, count: int, seed: int) -> list[tuple[f
     return poses
 
 
+def edge_poses(
+    half_extent: np.ndarray, count: int, seed: int, within: tuple[float, float]
+) -> list[tuple[float, float, float]]:
+    """``count`` poses (x, y, yaw) by a random long side, ``within`` m (low, high) from it and at least 0.5 m from
+    the short sides, facing any way: where an early gait that cannot walk yet has to get back in by itself."""
+    rng = np.random.default_rng(seed)
+    poses = []
+    for _ in range(count):
+        x = rng.uniform(-1.0, 1.0) * (half_extent[0] - 0.5)
+        y = rng.choice([-1.0, 1.0]) * (half_extent[1] - rng.uniform(*within))
+        poses.append((x, y, rng.uniform(-np.pi, np.pi)))
+    return poses
+
+
 def run_from(
     env: gym.Env, model: MultiTaskSafeSAC, pose: tuple[float, float, float], steps: int, short_steps: int
-) -> tuple[int, int, np.ndarray]:
-    """Walk ``steps`` control steps from ``pose``: the manual resets, episodes, and the room ahead and behind at
-    the end of every short boundary episode."""
+) -> tuple[int, int, np.ndarray, float, int]:
+    """Walk ``steps`` control steps from ``pose``: the manual resets, episodes, the room ahead and behind at the end
+    of every short boundary episode, the clearance (m) to the nearest edge at the end, and the halts by the edge."""
     backend, effort = env.unwrapped.backend, env.unwrapped.human_effort
     workspace = env.unwrapped.workspace
     env.step(np.zeros(env.action_space.shape, dtype=np.float32))  # standing: the next reset sees no velocity
     backend.manual_reset(pose[:2], pose[2])
     obs, info = env.reset()
-    before, episodes, length, rooms = effort.manual_resets, 0, 0, []
+    before, halts_before, episodes, length, rooms = effort.manual_resets, effort.edge_halts, 0, 0, []
     for _ in range(steps):
         action, _ = model.predict(obs, task=info["task"], deterministic=False)
         obs, _, terminated, truncated, step_info = env.step(action)
@@ -77,7 +91,8 @@ def run_from(
                 rooms.append((workspace.room(xy, heading), workspace.room(xy, -heading)))
             episodes, length = episodes + 1, 0
             obs, info = env.reset()
-    return effort.manual_resets - before, episodes, np.array(rooms).reshape(-1, 2)
+    clearance = workspace.clearance(backend.read_state().position)
+    return effort.manual_resets - before, episodes, np.array(rooms).reshape(-1, 2), clearance, effort.edge_halts - halts_before
 
 
 def main() -> None:
@@ -87,11 +102,20 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=750, help="control steps from each start")
     parser.add_argument("--short-steps", type=int, default=11)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--edge",
+        type=float,
+        nargs=2,
+        metavar=("LOW", "HIGH"),
+        help="start by a long side, LOW-HIGH m from it, instead of in a corner",
+    )
     parser.add_argument("--env", type=env_override, nargs="*", default=[], help="env keyword overrides, KEY=VALUE")
     args = parser.parse_args()
     config = TrainConfig.load(args.run / "config.json")
     if config.tasks == 1 or config.algo == "ppo":
         parser.error("corner starts need a multi-task off-policy run")
+    if args.edge is not None and not (0 < args.edge[0] <= args.edge[1]):
+        parser.error(f"--edge takes 0 < LOW <= HIGH, got {args.edge}")
     folder = next((args.run / name for name in ("final", "checkpoint") if (args.run / name / "multitask.json").exists()), None)
     if folder is None:
         parser.error(f"no saved models in {args.run}/final or {args.run}/checkpoint")
@@ -100,20 +124,41 @@ def main() -> None:
     if not isinstance(env.unwrapped.backend, PyBulletBackend):
         parser.error("corner starts place the robot by hand: simulation only")
     model = MultiTaskSafeSAC.load(folder, env=env, learner_class=ALGOS[config.algo])
+    # The room scheduler starts from what the run had learned of its gaits (a fresh one knows nothing of them).
+    scheduler_state = _saved_scheduler_state(args.run / "checkpoint" / "env" / "env.json")
     half_extent = env.unwrapped.workspace.half_extent
-    total_resets = total_short = 0
-    for i, pose in enumerate(corner_poses(half_extent, args.starts, args.seed)):
+    if args.edge is None:
+        poses = corner_poses(half_extent, args.starts, args.seed)
+    else:
+        poses = edge_poses(half_extent, args.starts, args.seed, tuple(args.edge))
+    total_resets = total_short = total_halts = 0
+    clearances = []
+    for i, pose in enumerate(poses):
         env.reset(seed=args.seed + i)
-        resets, episodes, rooms = run_from(env, model, pose, args.steps, args.short_steps)
-        total_resets, total_short = total_resets + resets, total_short + len(rooms)
+        if scheduler_state is not None and env.unwrapped.room_scheduler is not None:
+            env.unwrapped.room_scheduler.restore(scheduler_state)
+        resets, episodes, rooms, clearance, halts = run_from(env, model, pose, args.steps, args.short_steps)
+        total_resets, total_short, total_halts = total_resets + resets, total_short + len(rooms), total_halts + halts
+        clearances.append(clearance)
         ahead, behind = np.median(rooms, axis=0) if len(rooms) else (np.nan, np.nan)
         room = f"; room ahead / behind at their ends (median) {ahead:.2f} / {behind:.2f} m" if len(rooms) else ""
         print(
             f"start {i:2d} at ({pose[0]:+.2f}, {pose[1]:+.2f}) heading {np.degrees(pose[2]):+4.0f} deg: "
-            f"{resets} manual resets, {episodes} episodes, {len(rooms)} short boundary episodes{room}",
+            f"{resets} manual resets, {episodes} episodes, {len(rooms)} short boundary episodes, {halts} halts, "
+            f"{clearance:.2f} m from the edge at the end{room}",
             flush=True,
         )
-    print(f"{total_resets} manual resets and {total_short} short boundary episodes in {args.starts} x {args.steps} steps")
+    print(
+        f"{total_resets} manual resets, {total_short} short boundary episodes and {total_halts} halts in "
+        f"{args.starts} x {args.steps} steps; from the edge at the end: median {np.median(clearances):.2f} m"
+    )
+
+
+def _saved_scheduler_state(path: Path) -> dict | None:
+    """The room scheduler's state in a run's saved env state, if any."""
+    if not path.exists():
+        return None
+    return json.loads(path.read_text()).get("room_scheduler")
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ EDGES = dict(
     boundary_stopping_s=TRAINING.boundary_stopping_s,
     edge_halt_s=TRAINING.edge_halt_s,
     edge_tolerance_m=TRAINING.edge_tolerance_m,
+    edge_walk_in_s=TRAINING.edge_walk_in_s,
 )
 
 #: The settings compared: (name, env keyword arguments).

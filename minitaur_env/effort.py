@@ -24,7 +24,8 @@ class HumanEffort:
     :param link_restore_time_s: time an operator took to restore a link lost between episodes, or to clear an
         emergency stop (s, hardware)
     :param edge_halts: resets that brought the robot to rest after the band stopped it by the edge (no person)
-    :param edge_halt_time_s: time those took (s)
+    :param edge_halt_time_s: time those took (s), the walks in included
+    :param edge_walk_ins: halts after which the scripted trot walked the robot back in (``edge_walk_in_s``)
     """
 
     falls: int = 0
@@ -41,6 +42,7 @@ class HumanEffort:
     link_restore_time_s: float = 0.0
     edge_halts: int = 0
     edge_halt_time_s: float = 0.0
+    edge_walk_ins: int = 0
 
     @property
     def manual_resets(self) -> int:

@@ -26,6 +26,7 @@ from minitaur_env.scheduler import FOUR_TASKS, SCHEDULERS, RoomScheduler, centre
 from minitaur_env.standup import StandUpController
 from minitaur_env.tasks import task_name, task_reward_terms, task_vector, to_frame, wrap_angle
 from minitaur_env.terrain import get_terrain
+from minitaur_env.trot import trot
 from minitaur_env.workspace import Workspace, workspace_size
 
 BACKENDS = ("sim", "hardware")
@@ -33,6 +34,8 @@ BACKENDS = ("sim", "hardware")
 #: not a turn's sway. Without it an early gait that could not yet walk crept out by a side, a little in each episode
 #: (the README's Autonomy section).
 EDGE_STRIP_M = 0.1
+#: How far (m) inside the band's inner edge the scripted walk in (``edge_walk_in_s``) takes the robot.
+WALK_IN_PAST_BAND_M = 0.05
 #: Keyword arguments of the hardware backend that the env sets itself, and why they are not ``backend_options``.
 _RESERVED_BACKEND_OPTIONS = {
     "kp": "the PD gains are the env's knobs kp and kd",
@@ -150,6 +153,11 @@ class MinitaurRealEnv(gym.Env):
       long, before the next episode (reset ``info["reset_kind"]`` ``"edge_halt"``, counted in ``human_effort``'s
       ``edge_halts`` and ``edge_halt_time_s``; ``train.train`` uses 1.0). A robot stopped as it tipped over and
       falling while held counts as a fall and is stood up.
+    - ``edge_walk_in_s``: s, default 0 (not the paper's): after such a halt (none without ``edge_halt_s``), the scripted trot
+      (:mod:`minitaur_env.trot`) walks the robot, the way along its heading line with more room, until it is
+      ``WALK_IN_PAST_BAND_M`` inside the band's inner edge, for at most this long, and it is halted again (counted in
+      ``edge_walk_ins``, its time in ``edge_halt_time_s``; ``train.train`` uses 4.0). An early gait has no way back in
+      from the edge.
     - ``edge_tolerance_m``: m, default 0 (as in the rest of the band: any outward motion): within ``EDGE_STRIP_M`` of
       the edge an episode is stopped once the robot stands more than this further out than where the episode began,
       or more than half the way from there to the edge (``train.train`` uses 0.01).
@@ -191,6 +199,7 @@ class MinitaurRealEnv(gym.Env):
         boundary_stopping_s: float = 0.0,
         edge_halt_s: float = 0.0,
         edge_tolerance_m: float = 0.0,
+        edge_walk_in_s: float = 0.0,
         episode_duration_s: float = 5.0,
         task: str | Sequence[float] = "forward",
         tasks: int | Sequence[str] | None = None,
@@ -232,6 +241,7 @@ class MinitaurRealEnv(gym.Env):
         boundary_stopping_s = _validation.non_negative("boundary_stopping_s", boundary_stopping_s)
         edge_halt_s = _validation.non_negative("edge_halt_s", edge_halt_s)
         edge_tolerance_m = _validation.real("edge_tolerance_m", edge_tolerance_m, low=0.0, high=EDGE_STRIP_M, why=" (m)")
+        edge_walk_in_s = _validation.non_negative("edge_walk_in_s", edge_walk_in_s)
         episode_duration_s = _validation.real(
             "episode_duration_s", episode_duration_s, low=CONTROL_PERIOD_S, why=" (one control period or more, in s)"
         )
@@ -264,6 +274,7 @@ class MinitaurRealEnv(gym.Env):
         self._grace_steps = int(round(boundary_grace_s / CONTROL_PERIOD_S))
         self._edge_halt_s = float(edge_halt_s)
         self._edge_tolerance_m = float(edge_tolerance_m)
+        self._edge_walk_in_s = float(edge_walk_in_s)
         self._halt_pending = False  # the band ended the last episode in the edge strip: the robot halts first
         self._stopped_by_band = False  # the band ended the last episode
         self._task = task_vector(task)
@@ -313,6 +324,11 @@ class MinitaurRealEnv(gym.Env):
     @property
     def workspace(self) -> Workspace:
         return self._workspace
+
+    @property
+    def room_scheduler(self) -> RoomScheduler | None:
+        """The room scheduler (``scheduler="room"``), else ``None``."""
+        return self._room_scheduler
 
     @property
     def task(self) -> np.ndarray:
@@ -581,15 +597,43 @@ class MinitaurRealEnv(gym.Env):
             self._manual_reset(done, "manual_reset_out_of_workspace")
 
     def _halt(self, done: _Recovery) -> None:
-        """Bring the robot to rest where it stands after the band stopped it in the edge strip, and count it.
+        """Bring the robot to rest where it stands after the band stopped it in the edge strip, walk it back in with
+        ``edge_walk_in_s``, and count both.
 
         Stopping an episode does not stop the robot: it moved on into the next episode, and with no grace steps in
         the strip that episode was stopped too, after a step, and the next, each carrying the robot a few mm further
         out until it left the workspace (the README's Autonomy section)."""
         spent = self._stand_up.halt(self._backend, self._edge_halt_s)
+        halted = self._backend.read_state()
+        # Not from outside the workspace: a robot that left it needs a person (a manual reset), wherever it could walk.
+        if self._edge_walk_in_s > 0 and not self._fallen(halted) and self._workspace.contains(halted.position):
+            spent += self._walk_in()
         self.human_effort.edge_halts += 1
         self.human_effort.edge_halt_time_s += spent
         done.count("edge_halt", spent)
+
+    def _walk_in(self) -> float:
+        """Trot the halted robot, the way along its heading line with more room, until it is ``WALK_IN_PAST_BAND_M``
+        inside the band's inner edge, ``edge_walk_in_s`` at most, and halt it again; return the time it took (s).
+        The trot stops early where the robot falls, or has no more than the band's margin of room ahead (a heading
+        along an edge walks along it, towards a corner)."""
+        state = self._backend.read_state()
+        start = state.time
+        heading = np.array([np.cos(state.yaw), np.sin(state.yaw)])
+        ahead, behind = (self._workspace.room(state.position[:2], way * heading) for way in (1.0, -1.0))
+        direction = 1 if ahead >= behind else -1
+        inside = self._workspace.margin + WALK_IN_PAST_BAND_M
+
+        def keep_going(now: RobotState) -> bool:
+            way = direction * np.array([np.cos(now.yaw), np.sin(now.yaw)])
+            room = self._workspace.room(now.position[:2], way)
+            return self._workspace.clearance(now.position) < inside and room > self._workspace.margin and not self._fallen(now)
+
+        trot(self._backend, direction, self._edge_walk_in_s, keep_going)
+        if not self._fallen(self._backend.read_state()):
+            self._stand_up.halt(self._backend, self._edge_halt_s)
+        self.human_effort.edge_walk_ins += 1
+        return self._backend.read_state().time - start
 
     def _stand_up_once(self, done: _Recovery) -> StandUpResult:
         """Run the stand-up controller and count the run (one that a lost link interrupted too: it ran, for the

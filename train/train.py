@@ -88,6 +88,7 @@ SETTINGS_BEFORE_THEIR_FLAGS = {
     "learning": "lockstep",
     "edge_halt_s": 0.0,
     "edge_tolerance_m": 0.0,
+    "edge_walk_in_s": 0.0,
 }
 #: ``--learning``: lockstep, async, or auto (async on the hardware backend, lockstep in sim).
 LEARNING_CHOICES = ("lockstep", "async", "auto")
@@ -159,6 +160,7 @@ class TrainConfig:
     boundary_stopping_s: float = 0.3
     edge_halt_s: float = 1.0
     edge_tolerance_m: float = 0.01
+    edge_walk_in_s: float = 4.0
     episode_s: float = 2.5
     gradient_steps: int = 2
     learning: str = "auto"
@@ -236,6 +238,7 @@ class TrainConfig:
         # the env's own checks of its edge knobs, with their messages
         _validation.non_negative("edge_halt_s", self.edge_halt_s)
         _validation.real("edge_tolerance_m", self.edge_tolerance_m, low=0.0, high=EDGE_STRIP_M, why=" (m)")
+        _validation.non_negative("edge_walk_in_s", self.edge_walk_in_s)
         for name in ("steps", "gradient_steps", "batch_size", "rollout_steps", "checkpoint_every", "threads"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
@@ -323,6 +326,7 @@ class TrainConfig:
             boundary_stopping_s=self.boundary_stopping_s,
             edge_halt_s=self.edge_halt_s,
             edge_tolerance_m=self.edge_tolerance_m,
+            edge_walk_in_s=self.edge_walk_in_s,
             episode_duration_s=self.episode_s,
         )
 
@@ -1016,6 +1020,13 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
         default=defaults.edge_tolerance_m,
         help="within 0.1 m of the edge, stop an episode once the robot is this much further out than where it began "
         "(m); 0: at any outward motion, as in the rest of the band",
+    )
+    add(
+        "--edge-walk-in-s",
+        type=float,
+        default=defaults.edge_walk_in_s,
+        help="after a halt by the edge, trot the robot back in (scripted) for at most this long (s); 0: the paper's "
+        "robot has no way in but its learned gaits",
     )
     add("--episode-s", type=float, default=defaults.episode_s, help="episode time limit, s")
     add(
