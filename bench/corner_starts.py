@@ -1,22 +1,24 @@
-"""A trained two-task run's policies started in the workspace's corners: how often they leave, and why.
+"""A trained multi-task run's policies started in the workspace's corners, or by a side: how often they leave, and why.
 
-Loads the final models of a ``train.train`` run (its checkpoint while it still trains) and its env
-configuration, puts the simulated robot down at ``--starts`` seeded random poses within 0.5 m of two sides
-(a manual reset, so at rest), and runs the policies (stochastic, as in training; no learning) for
-``--steps`` control steps from each. Per start it prints the manual resets, the episodes, the short
-boundary episodes (``--short-steps`` steps or fewer: ended as soon as the grace period let them) and, at the
-end of those, the room along the robot's heading line (:meth:`~minitaur_env.workspace.Workspace.room`),
-ahead and behind. Two tasks move the robot only along that line: where both ways meet a side within a few
-tenths of a metre, neither forward nor backward gets it out of the band, and it dithers until its gait
-turns it or it leaves.
+Loads the final models of a ``train.train`` run (its checkpoint while it still trains), its env configuration and
+the room scheduler's state from its checkpoint, puts the simulated robot down at ``--starts`` seeded random poses
+within 0.5 m of two sides (with ``--edge LOW HIGH``: LOW-HIGH m from a long side, facing any way; a manual reset,
+so at rest), and runs the policies (stochastic, as in training; no learning) for ``--steps`` control steps from each.
+Per start it prints the manual resets, the episodes, the short boundary episodes (``--short-steps`` steps or fewer:
+ended as soon as the grace period let them), the halts by the edge, the clearance to the nearest edge at the end
+and, at the end of the short episodes, the room along the robot's heading line
+(:meth:`~minitaur_env.workspace.Workspace.room`), ahead and behind. Two tasks move the robot only along that line:
+where both ways meet a side within a few tenths of a metre, neither forward nor backward gets it out of the band,
+and it dithers until its gait turns it or it leaves. ``--trace`` prints every episode's clearance to the edge at its
+start and end and after the reset that followed it.
 
 Usage::
 
     python -m bench.corner_starts RUN_FOLDER [--starts 12] [--steps 750] [--short-steps 11] [--seed 0]
-        [--env KEY=VALUE ...]
+        [--edge LOW HIGH] [--trace] [--env KEY=VALUE ...]
 
 ``--env`` overrides the run's env keyword arguments (values as JSON, else strings), to try a boundary or
-scheduling variant on the same policies: ``--env boundary_grace_s=0.4``.
+scheduling variant on the same policies: ``--env boundary_grace_s=0.4``, ``--env edge_walk_in_s=4.0``.
 """
 
 from __future__ import annotations
@@ -70,27 +72,43 @@ def edge_poses(
 
 
 def run_from(
-    env: gym.Env, model: MultiTaskSafeSAC, pose: tuple[float, float, float], steps: int, short_steps: int
+    env: gym.Env,
+    model: MultiTaskSafeSAC,
+    pose: tuple[float, float, float],
+    steps: int,
+    short_steps: int,
+    trace: bool = False,
 ) -> tuple[int, int, np.ndarray, float, int]:
     """Walk ``steps`` control steps from ``pose``: the manual resets, episodes, the room ahead and behind at the end
-    of every short boundary episode, the clearance (m) to the nearest edge at the end, and the halts by the edge."""
+    of every short boundary episode, the clearance (m) to the nearest edge at the end, and the halts by the edge.
+    ``trace``: print each episode's task, steps, end, and the clearance at its start, at its end and after the reset
+    that followed it (a halt, a walk in, a stand-up or a manual reset moves the robot too)."""
     backend, effort = env.unwrapped.backend, env.unwrapped.human_effort
     workspace = env.unwrapped.workspace
     env.step(np.zeros(env.action_space.shape, dtype=np.float32))  # standing: the next reset sees no velocity
     backend.manual_reset(pose[:2], pose[2])
     obs, info = env.reset()
     before, halts_before, episodes, length, rooms = effort.manual_resets, effort.edge_halts, 0, 0, []
+    began = workspace.clearance(backend.read_state().position)
     for _ in range(steps):
         action, _ = model.predict(obs, task=info["task"], deterministic=False)
         obs, _, terminated, truncated, step_info = env.step(action)
         length += 1
         if terminated or truncated:
+            ended, task = workspace.clearance(backend.read_state().position), info["task"]
             if step_info.get("truncation_reason") == "boundary" and length <= short_steps:
                 heading = np.array([np.cos(step_info["yaw"]), np.sin(step_info["yaw"])])
                 xy = np.array([step_info["x"], step_info["y"]])
                 rooms.append((workspace.room(xy, heading), workspace.room(xy, -heading)))
-            episodes, length = episodes + 1, 0
             obs, info = env.reset()
+            after = workspace.clearance(backend.read_state().position)
+            if trace:
+                end = step_info.get("truncation_reason") or "fall"
+                print(
+                    f"    {task:8s} {length:4d} steps, {end:16s} from the edge {began:+.3f} -> {ended:+.3f} m, "
+                    f"after the reset ({info['reset_kind']}) {after:+.3f} m"
+                )
+            episodes, length, began = episodes + 1, 0, after
     clearance = workspace.clearance(backend.read_state().position)
     return effort.manual_resets - before, episodes, np.array(rooms).reshape(-1, 2), clearance, effort.edge_halts - halts_before
 
@@ -109,6 +127,7 @@ def main() -> None:
         metavar=("LOW", "HIGH"),
         help="start by a long side, LOW-HIGH m from it, instead of in a corner",
     )
+    parser.add_argument("--trace", action="store_true", help="print every episode's clearance to the edge")
     parser.add_argument("--env", type=env_override, nargs="*", default=[], help="env keyword overrides, KEY=VALUE")
     args = parser.parse_args()
     config = TrainConfig.load(args.run / "config.json")
@@ -137,7 +156,7 @@ def main() -> None:
         env.reset(seed=args.seed + i)
         if scheduler_state is not None and env.unwrapped.room_scheduler is not None:
             env.unwrapped.room_scheduler.restore(scheduler_state)
-        resets, episodes, rooms, clearance, halts = run_from(env, model, pose, args.steps, args.short_steps)
+        resets, episodes, rooms, clearance, halts = run_from(env, model, pose, args.steps, args.short_steps, args.trace)
         total_resets, total_short, total_halts = total_resets + resets, total_short + len(rooms), total_halts + halts
         clearances.append(clearance)
         ahead, behind = np.median(rooms, axis=0) if len(rooms) else (np.nan, np.nan)

@@ -626,7 +626,9 @@ class MinitaurRealEnv(gym.Env):
 
         def keep_going(now: RobotState) -> bool:
             way = direction * np.array([np.cos(now.yaw), np.sin(now.yaw)])
-            room = self._workspace.room(now.position[:2], way)
+            # From the edge it wobbled across (the trot's first steps may sway a robot not quite at rest) the room ahead
+            # is the room from the edge.
+            room = self._workspace.room(np.clip(now.position[:2], *self._workspace.bounds), way)
             return self._workspace.clearance(now.position) < inside and room > self._workspace.margin and not self._fallen(now)
 
         trot(self._backend, direction, self._edge_walk_in_s, keep_going)

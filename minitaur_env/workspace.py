@@ -60,6 +60,11 @@ class Workspace:
     def half_extent(self) -> np.ndarray:
         return np.array([self.length, self.width]) / 2
 
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """The lowest and the highest (x, y) inside the boundary."""
+        return self.center - self.half_extent, self.center + self.half_extent
+
     def clearance(self, xy: np.ndarray) -> float:
         """How far (m) the point lies inside the boundary, to its nearest edge (negative outside)."""
         return float(np.min(self.half_extent - np.abs(np.asarray(xy[:2], dtype=float) - self.center)))

@@ -190,6 +190,63 @@ def test_a_robot_the_band_stopped_in_the_outer_strip_is_halted_before_the_next_e
     assert env.unwrapped.workspace.contains(np.array([reset_info["x"], reset_info["y"]]))
 
 
+def _stopped_in_the_strip(env, xy, yaw, outward_velocity):
+    """Put the robot at ``xy`` facing ``yaw``, moving at ``outward_velocity`` (m/s, world frame), and step: the band
+    stops the episode there."""
+    env.reset(seed=0)
+    backend = env.unwrapped.backend
+    backend.set_torso_pose(xy, yaw)
+    backend._client.resetBaseVelocity(backend.robot_id, [*outward_velocity, 0.0], [0.0, 0.0, 0.0])
+    _, _, terminated, truncated, info = env.step(ZERO_ACTION)
+    assert truncated and not terminated and info["truncation_reason"] == "boundary"
+    return backend
+
+
+@pytest.mark.parametrize(("yaw", "way"), [(np.pi - 0.5, "forward"), (0.5, "backward")])
+@pytest.mark.parametrize("edge_walk_in_s", [4.0, 0.0])
+def test_a_robot_halted_in_the_outer_strip_is_walked_back_in_past_the_band(make_env, yaw, way, edge_walk_in_s):
+    # 0.08 m from the +x edge, its heading line 0.5 rad off the edge's normal: facing in (forward goes in) or out.
+    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, edge_halt_s=1.0, edge_walk_in_s=edge_walk_in_s)
+    _stopped_in_the_strip(env, (0.92, 0.0), yaw, (0.3, 0.0))
+    _, reset_info = env.reset()
+    effort, workspace = reset_info["human_effort"], env.unwrapped.workspace
+    clearance = workspace.clearance(np.array([reset_info["x"], reset_info["y"]]))
+    assert reset_info["reset_kind"] == "edge_halt" and effort["edge_halts"] == 1
+    assert effort["manual_resets"] == effort["falls"] == 0
+    if edge_walk_in_s:
+        assert effort["edge_walk_ins"] == 1 and clearance > workspace.margin  # out of the band, whichever way it faced
+        assert reset_info["reset_time_s"] <= 2 * (1.0 + StandUpController.HALT_RAMP_S) + edge_walk_in_s
+    else:  # only the halt: still in the strip
+        assert effort["edge_walk_ins"] == 0 and clearance < 0.1
+
+
+def test_a_robot_halted_facing_along_the_edge_walks_along_it_towards_the_room_and_stays_inside(make_env):
+    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, edge_halt_s=1.0, edge_walk_in_s=4.0)
+    _stopped_in_the_strip(env, (0.92, 0.3), np.pi / 2, (0.3, 0.0))  # facing +y, 0.4 m of room ahead, 1.0 m behind
+    _, reset_info = env.reset()
+    assert reset_info["reset_kind"] == "edge_halt" and reset_info["human_effort"]["edge_walk_ins"] == 1
+    assert reset_info["y"] < 0.3 - 0.2  # backward, the way with more room
+    assert 0.05 < 1.0 - reset_info["x"] < 0.12  # along the edge: no closer to it, and no further in
+    assert env.unwrapped.workspace.room(np.array([reset_info["x"], reset_info["y"]]), np.array([0.0, -1.0])) > 0.1
+
+
+def test_a_robot_that_its_halt_leaves_outside_the_workspace_is_carried_back_not_walked(make_env, monkeypatch):
+    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, edge_halt_s=1.0, edge_walk_in_s=4.0)
+    backend = _stopped_in_the_strip(env, (0.95, 0.0), np.pi, (0.3, 0.0))
+    controller = env.unwrapped._stand_up
+
+    def halt_that_slides_out(backend_, max_wait_s):  # a halt whose robot slid on out, 1 cm past the edge
+        backend_.set_torso_pose((1.01, 0.0), np.pi)
+        return 0.5
+
+    monkeypatch.setattr(controller, "halt", halt_that_slides_out)
+    _, reset_info = env.reset()
+    effort = reset_info["human_effort"]
+    assert reset_info["reset_kind"] == "manual_reset_out_of_workspace" and effort["manual_resets_out_of_workspace"] == 1
+    assert effort["edge_halts"] == 1 and effort["edge_walk_ins"] == 0  # a person's job, not the trot's
+    assert backend.read_state().position[0] < 0.5  # carried back in
+
+
 def test_a_robot_that_falls_while_it_is_halted_is_counted_as_fallen_and_stood_up(make_env):
     env = make_env(workspace=(5.0, 5.0), edge_halt_s=1.0)
     env.reset(seed=0)

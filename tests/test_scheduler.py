@@ -478,3 +478,34 @@ def test_turns_are_practised_only_in_the_open():
     assert scheduler.schedule((0.0, 0.2), 0.0) == "left"  # in the open: the turn that was due
     with pytest.raises(ValueError, match="practice_clearance"):
         RoomScheduler(scheduler.workspace, 2.5, practice_clearance=-1.0)
+
+
+def creeping_early_gait(env, episodes, yaw):
+    """Drive ``env`` from 0.25 m inside its -y side, facing ``yaw``, with an early gait that cannot walk yet: every task
+    crabs to the robot's right at 0.05 m/s, and the turns do not turn. Return the human effort after ``episodes``."""
+    env.reset(seed=0)
+    env.unwrapped.backend.manual_reset((0.0, -0.75), yaw)
+    env.reset()
+    walker, ended = ScriptedWalker(speed=0.0, turn_rate=0.0, drift=-0.05), 0
+    while ended < episodes:
+        _, _, terminated, truncated, _ = walker.step(env)
+        if terminated or truncated:
+            ended += 1
+            env.reset()
+    return env.unwrapped.human_effort
+
+
+@pytest.mark.slow
+def test_an_early_gait_creeping_out_by_a_side_is_walked_back_in_and_never_leaves(make_env):
+    # The manual resets of the default runs at 8.5k and 9.8k steps: gaits that cannot walk yet, both moving the robot
+    # out by a long side, stopped and halted there again and again until it left. The scripted walk back in after each
+    # halt keeps it inside; without it, nothing brings the robot in. Heading 40 degrees off the side: the walk in goes
+    # along the heading line, and moves the robot in.
+    from train.train import TrainConfig
+
+    edges = {key: value for key, value in TrainConfig().env_kwargs().items() if key.startswith(("edge_", "boundary_"))}
+    settings = dict(workspace="large", tasks=4, scheduler="room", episode_duration_s=2.5, **edges)
+    walked = creeping_early_gait(make_env(**settings), 200, yaw=np.radians(40))
+    assert walked.manual_resets == 0 and walked.edge_walk_ins >= 5 and walked.falls == 0
+    left_alone = creeping_early_gait(make_env(**{**settings, "edge_walk_in_s": 0.0}), 200, yaw=np.radians(40))
+    assert left_alone.manual_resets >= 1 and left_alone.edge_walk_ins == 0

@@ -223,6 +223,8 @@ def test_the_stock_baselines_train_with_a_fixed_safety_weight(tmp_path, algo, we
         ("edge_halt_s", float("nan")),
         ("edge_tolerance_m", -0.01),
         ("edge_tolerance_m", 0.5),
+        ("edge_walk_in_s", -1.0),
+        ("edge_walk_in_s", float("inf")),
     ],
 )
 def test_bad_configurations_are_refused_naming_the_value(field, value):
@@ -425,6 +427,7 @@ def test_a_saved_configuration_without_a_later_setting_resumes_with_what_its_run
     assert saved.safety_critic == "separate" and saved.safety_net_arch is None  # the safety networks of before
     assert saved.edge_halt_s == 0.0 and TrainConfig().edge_halt_s > 0  # it walked on after a stop by the edge
     assert saved.edge_tolerance_m == 0.0 and TrainConfig().edge_tolerance_m > 0  # any move out in the strip stopped it
+    assert saved.edge_walk_in_s == 0.0 and TrainConfig().edge_walk_in_s > 0  # no scripted walk back in
     assert set(LAMBDA_SETTINGS) < set(SETTINGS_BEFORE_THEIR_FLAGS)
 
 
@@ -460,8 +463,10 @@ def test_the_halt_after_a_stop_by_the_edge_reaches_the_env_and_the_paper_s_walk_
     assert paper.edge_halt_s == 0.0 and paper.env_kwargs()["edge_halt_s"] == 0.0
     strict = parse_args(["--edge-tolerance-m", "0"])[0]
     assert strict.env_kwargs()["edge_tolerance_m"] == 0.0 and TrainConfig().env_kwargs()["edge_tolerance_m"] == 0.01
-    env = make_env(TrainConfig(edge_halt_s=0.5))
+    assert TrainConfig().env_kwargs()["edge_walk_in_s"] == 4.0
+    assert parse_args(["--edge-walk-in-s", "0"])[0].env_kwargs()["edge_walk_in_s"] == 0.0  # the learned gaits alone
+    env = make_env(TrainConfig(edge_halt_s=0.5, edge_walk_in_s=2.0))
     try:
-        assert env.unwrapped._edge_halt_s == 0.5
+        assert env.unwrapped._edge_halt_s == 0.5 and env.unwrapped._edge_walk_in_s == 2.0
     finally:
         env.close()
