@@ -29,6 +29,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from stable_baselines3.common.utils import set_random_seed
 
 from minitaur_env.backends.sim import PyBulletBackend
 from sb3_safe import MultiTaskSafeSAC
@@ -143,6 +144,7 @@ def main() -> None:
     if not isinstance(env.unwrapped.backend, PyBulletBackend):
         parser.error("corner starts place the robot by hand: simulation only")
     model = MultiTaskSafeSAC.load(folder, env=env, learner_class=ALGOS[config.algo])
+    set_random_seed(args.seed)  # the policies' sampled actions: the same figures on every run of the same command
     # The room scheduler starts from what the run had learned of its gaits (a fresh one knows nothing of them).
     scheduler_state = _saved_scheduler_state(args.run / "checkpoint" / "env" / "env.json")
     half_extent = env.unwrapped.workspace.half_extent
