@@ -19,8 +19,8 @@ from stable_baselines3.common.save_util import load_from_pkl
 from minitaur_env.backends.hardware import terminal_operator
 from sb3_safe.common.callbacks import CUT_SHORT, EPISODE_COLUMNS
 from train import plots
-from train.analysis import run_one
 from train.navigate import DirectionalController, choose_gait
+from train.sweep import run_one
 from train.train import (
     EVAL_COLUMNS,
     LAMBDA_SETTINGS,

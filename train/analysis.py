@@ -8,15 +8,17 @@
     Task reward and falls over training, single-task forward: SafeSAC against stock SAC with a fixed safety
     weight w = 0, 1, 100, TD3 and PPO (w = 1). The paper: SafeSAC about 40 falls, SAC with w = 0 over 100.
 
-Each (variant, seed) is one ``train.train`` run folder under ``--out``, run ``--jobs`` at a time as separate
-processes (each with its configuration's ``threads``, 1 by default: the README's Threads); a finished run is not
-run again and a killed one resumes, so rerunning the command completes an interrupted analysis. The figure (PNG)
-shows the mean over seeds with the min/max range shaded; the CSV tables behind it (final figures per run, and the
-curves) lie beside it.
+Each (variant, seed) is one ``train.train`` run folder under ``--out``; the runs are a sweep (``train.sweep``):
+Ray tasks on a local Ray instance, ``--jobs`` at a time (each with one CPU and its configuration's ``threads``, 1 by
+default: the README's Threads), or on an existing Ray cluster (``--address``). A finished run is not run again
+and a killed one resumes, so rerunning the command completes an interrupted analysis; ``sweep.csv`` beside the
+figures is the runs' status table, rewritten as each finishes. The figure (PNG) shows the mean over seeds with the
+min/max range shaded; the CSV tables behind it (final figures per run, and the curves) lie beside it.
 
 Usage::
 
-    python -m train.analysis workspace [--seeds 0 1 2 3 4] [--steps 20000] [--jobs 2] [--out runs/analysis] [--small]
+    python -m train.analysis workspace [--seeds 0 1 2 3 4] [--steps 20000] [--jobs 2] [--address auto]
+                                                [--out runs/analysis] [--small]
     python -m train.analysis algorithms [...]
 
 ``--small`` is a configuration that finishes in minutes (2 seeds, 1500 steps, small networks): it shows that
@@ -27,11 +29,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import multiprocessing
-import os
-import shutil
 import sys
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Callable
 
@@ -43,8 +41,8 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from sb3_safe.common.callbacks import ended  # noqa: E402
-from sb3_safe.common.threads import set_threads  # noqa: E402
-from train.train import LATEST, CheckpointError, TrainConfig, TrainingRun, verify_checkpoint  # noqa: E402
+from train.sweep import SweepFailed, SweepRun, run_sweep  # noqa: E402
+from train.train import TrainConfig  # noqa: E402
 
 #: variant label -> TrainConfig fields
 WORKSPACE_VARIANTS: dict[str, dict[str, Any]] = {
@@ -61,59 +59,6 @@ ALGORITHM_VARIANTS: dict[str, dict[str, Any]] = {
     "PPO w=1": dict(algo="ppo", safety_weight=1.0, tasks=1),
 }
 SMALL = dict(steps=1500, net_arch=(32, 32), learning_starts=200, batch_size=64, rollout_steps=256, checkpoint_every=500)
-
-
-def run_one(config: TrainConfig, out: Path) -> Path:
-    """Train one run to its steps: a finished run is left as it is, a killed one resumes from its latest whole
-    checkpoint, and one with none to resume from (killed before its first checkpoint, or its checkpoints damaged)
-    starts again in a cleared folder (the analysis owns the run folders under ``out``), saying so in one line.
-    The process takes the run's ``threads`` first (a worker of :func:`run_all` runs one configuration after another)."""
-    set_threads(config.threads)
-    folder = out / config.run_name
-    if _finished(config, folder):
-        return folder
-    run = None
-    if (folder / "config.json").exists():
-        try:
-            run = TrainingRun(config, out=out, resume=True)
-        except (FileNotFoundError, CheckpointError) as error:
-            print(f"{folder}: {error}: starting it again", file=sys.stderr, flush=True)
-    if run is None:
-        shutil.rmtree(folder, ignore_errors=True)
-        run = TrainingRun(config, out=out)
-    run.learn(progress_bar=False)
-    run.close()
-    return folder
-
-
-def _finished(config: TrainConfig, folder: Path) -> bool:
-    """Whether the run's final models and a whole latest checkpoint at (or past) its steps are there."""
-    if not (folder / "final").is_dir():
-        return False
-    try:
-        return verify_checkpoint(folder / LATEST, config).num_timesteps >= config.steps
-    except CheckpointError:
-        return False
-
-
-def run_all(configs: list[TrainConfig], out: Path, jobs: int) -> list[Path]:
-    """The runs as ``jobs`` parallel processes (spawned: a fresh interpreter per worker, no shared torch state).
-
-    The workers start with the runs' threads in their environment (set here first, so that NumPy's BLAS reads them
-    when a worker imports it), and each sets its run's own (:func:`run_one`). ``jobs`` times the threads is best
-    kept within the cores (a warning says where it is not)."""
-    threads, running = max((config.threads for config in configs), default=1), min(jobs, len(configs))
-    set_threads(threads)
-    cores = os.cpu_count() or 1
-    if running * threads > cores:
-        print(
-            f"warning: {running} jobs x {threads} threads is more than the {cores} cores: the runs slow each other down "
-            f"(README: Threads)",
-            file=sys.stderr,
-            flush=True,
-        )
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-        return list(pool.map(run_one, configs, [out] * len(configs)))
 
 
 def curve(episodes: pd.DataFrame, column: str, grid: np.ndarray, cumulative: bool) -> np.ndarray:
@@ -136,13 +81,19 @@ def band(ax: plt.Axes, grid: np.ndarray, runs: np.ndarray, label: str) -> None:
     ax.fill_between(grid, np.nanmin(runs, axis=0), np.nanmax(runs, axis=0), color=line.get_color(), alpha=0.2)
 
 
-def collect(variants: dict[str, dict[str, Any]], base: TrainConfig, seeds: list[int], out: Path, jobs: int):
-    """Run every (variant, seed) and read back the episode tables: ``{variant: [episodes per seed]}``."""
-    configs = {
-        (label, seed): dataclasses.replace(base, seed=seed, **fields) for label, fields in variants.items() for seed in seeds
+def collect(variants: dict[str, dict[str, Any]], base: TrainConfig, seeds: list[int], out: Path, sweep: dict[str, Any]):
+    """Run every (variant, seed) as a sweep (:func:`~train.sweep.run_sweep` with the ``sweep`` options; its status
+    table is ``out/sweep.csv``) and read back the episode tables: ``{variant: [episodes per seed]}``."""
+    runs = [
+        SweepRun(label, dataclasses.replace(base, seed=seed, **fields), out)
+        for label, fields in variants.items()
+        for seed in seeds
+    ]
+    run_sweep(runs, table=out / "sweep.csv", **sweep)
+    return {
+        label: [pd.read_csv(out / run.config.run_name / "episodes.csv") for run in runs if run.variant == label]
+        for label in variants
     }
-    folders = dict(zip(configs, run_all(list(configs.values()), out, jobs)))
-    return {label: [pd.read_csv(folders[label, seed] / "episodes.csv") for seed in seeds] for label in variants}
 
 
 def _curves_table(tables, grid: np.ndarray, seeds: list[int], columns: dict[str, tuple[str, bool]]) -> pd.DataFrame:
@@ -166,9 +117,11 @@ def _per_run(tables, seeds: list[int], figures: Callable[[pd.DataFrame], dict[st
     return pd.DataFrame(rows)
 
 
-def workspace_analysis(base: TrainConfig, seeds: list[int], out: Path, jobs: int) -> pd.DataFrame:
-    """Out-of-workspace failures, multi-task vs single-task, per workspace size: figure, tables, summary."""
-    tables = collect(WORKSPACE_VARIANTS, base, seeds, out, jobs)
+def workspace_analysis(base: TrainConfig, seeds: list[int], out: Path, **sweep: Any) -> pd.DataFrame:
+    """Out-of-workspace failures, multi-task vs single-task, per workspace size: figure, tables, summary.
+
+    :param sweep: :func:`~train.sweep.run_sweep`'s options (``address``, ``max_parallel``, ...)"""
+    tables = collect(WORKSPACE_VARIANTS, base, seeds, out, sweep)
     grid = np.linspace(0, base.steps, 51)
     curves = _curves_table(tables, grid, seeds, {"out_of_workspace": ("manual_resets_out_of_workspace", True)})
     curves.to_csv(out / "workspace_failures_curves.csv", index=False)
@@ -205,9 +158,11 @@ def workspace_analysis(base: TrainConfig, seeds: list[int], out: Path, jobs: int
     return final.groupby("variant", sort=False)[["out_of_workspace", "boundary_truncations", "falls"]].mean()
 
 
-def algorithms_analysis(base: TrainConfig, seeds: list[int], out: Path, jobs: int) -> pd.DataFrame:
-    """Task reward and falls over training for SafeSAC and the fixed-weight baselines: figure, tables, summary."""
-    tables = collect(ALGORITHM_VARIANTS, base, seeds, out, jobs)
+def algorithms_analysis(base: TrainConfig, seeds: list[int], out: Path, **sweep: Any) -> pd.DataFrame:
+    """Task reward and falls over training for SafeSAC and the fixed-weight baselines: figure, tables, summary.
+
+    :param sweep: :func:`~train.sweep.run_sweep`'s options (``address``, ``max_parallel``, ...)"""
+    tables = collect(ALGORITHM_VARIANTS, base, seeds, out, sweep)
     grid = np.linspace(0, base.steps, 51)
     curves = _curves_table(tables, grid, seeds, {"task_return": ("task_return", False), "falls": ("falls", True)})
     curves.to_csv(out / "algorithms_curves.csv", index=False)
@@ -243,7 +198,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("experiment", choices=["workspace", "algorithms"])
     parser.add_argument("--seeds", type=int, nargs="+", help="default: 0 1 2 3 4 (with --small: 0 1)")
     parser.add_argument("--steps", type=int, help="control steps per run (default: 20000; with --small: 1500)")
-    parser.add_argument("--jobs", type=int, default=2, help="runs at a time (one process each, with the runs' threads)")
+    parser.add_argument("--jobs", type=int, default=2, help="local Ray: runs at a time (one CPU each, the runs' threads)")
+    parser.add_argument("--address", help="an existing Ray cluster: auto, or ray://<head>:10001 (default: a local Ray)")
     parser.add_argument("--out", type=Path, default=Path("runs/analysis"))
     parser.add_argument("--small", action="store_true", help="a configuration that finishes in minutes")
     args = parser.parse_args(argv)
@@ -256,7 +212,10 @@ def main(argv: list[str] | None = None) -> None:
     out = args.out / args.experiment
     out.mkdir(parents=True, exist_ok=True)
     analysis = workspace_analysis if args.experiment == "workspace" else algorithms_analysis
-    summary = analysis(base, seeds, out, args.jobs)
+    try:
+        summary = analysis(base, seeds, out, address=args.address, max_parallel=args.jobs)
+    except SweepFailed as error:
+        sys.exit(f"{error}\nthe figures need every run; the table: {out / 'sweep.csv'}")
     print(f"{out}: mean over seeds {seeds}, {base.steps} control steps per run")
     print(summary.to_string())
 
