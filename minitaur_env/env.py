@@ -443,6 +443,14 @@ class MinitaurRealEnv(gym.Env):
         info.update(truncation_reason=lost.reason, link_lost=str(lost), human_effort=self.human_effort.as_dict())
         return self._get_obs(), 0.0, False, True, info
 
+    def __getstate__(self) -> dict[str, Any]:
+        # A pickled copy would hold a dead physics client (or a second controller of one robot): refuse, clearly.
+        raise TypeError(
+            "a MinitaurReal-v0 env cannot be pickled or deep-copied: it holds a live connection to its physics server "
+            "(or to the robot). Make another with gymnasium.make('MinitaurReal-v0', ...); vector envs "
+            "(SubprocVecEnv, gymnasium's AsyncVectorEnv) take a function that makes one."
+        )
+
     def render(self) -> np.ndarray | None:
         if self.render_mode == "rgb_array":
             return self._backend.render(*self._render_size)

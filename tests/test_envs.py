@@ -1,5 +1,7 @@
 """Registration, the gymnasium and SB3 env checkers, the observation layout, determinism."""
 
+import copy
+import pickle
 import warnings
 
 import gymnasium as gym
@@ -25,6 +27,23 @@ def test_sb3_check_env_has_no_warnings(make_env):
         warnings.simplefilter("always")
         sb3_check_env(env, warn=True)
     assert [str(w.message) for w in record] == []
+
+
+def test_making_an_env_writes_nothing_to_stdout(make_env, capfd):
+    make_env().reset(seed=0)
+    make_env().reset(seed=1)
+    assert capfd.readouterr().out == ""  # PyBullet's C code writes "argv[0]=" at every connection, unless silenced
+    print("stdout works after it")
+    assert capfd.readouterr().out == "stdout works after it\n"
+
+
+@pytest.mark.parametrize("copy_with", [pickle.dumps, copy.deepcopy])
+def test_pickling_or_copying_an_env_raises_a_clear_error_and_leaves_it_working(make_env, copy_with):
+    env = make_env()
+    env.reset(seed=0)
+    with pytest.raises(TypeError, match="cannot be pickled or deep-copied.*gymnasium.make"):
+        copy_with(env)
+    env.step(np.zeros(8, dtype=np.float32))  # the env itself is untouched
 
 
 def test_observation_is_a_six_step_history_newest_first(make_env):

@@ -179,6 +179,25 @@ def test_safety_key_is_a_knob():
     assert model.replay_buffer.safeties[0, 0] != 0
 
 
+def test_a_cost_in_the_safety_gymnasium_convention_trains_exactly_as_its_negative_safety_signal():
+    class Cost(gym.Wrapper):  # Safety-Gymnasium / OmniSafe: a cost, positive where unsafe
+        def step(self, action):
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            return obs, reward, terminated, truncated, {"cost": -info["safety"]}
+
+    # Each made and trained in turn: the seed sets the global generators that a model's training draws from.
+    by_safety = SafeSAC("MlpPolicy", UnsafeBandit(), **TINY).learn(300)
+    by_cost = SafeSAC("MlpPolicy", Cost(UnsafeBandit()), cost_key="cost", **TINY).learn(300)
+    assert by_cost.lagrange_multiplier == by_safety.lagrange_multiplier != by_safety.lambda_init  # moved, the same way
+    np.testing.assert_array_equal(by_cost.replay_buffer.safeties, by_safety.replay_buffer.safeties)
+    for p_cost, p_safety in zip(by_cost.actor.parameters(), by_safety.actor.parameters()):
+        th.testing.assert_close(p_cost, p_safety, rtol=0, atol=0)
+    with pytest.raises(ValueError, match="not both"):
+        SafeSAC("MlpPolicy", UnsafeBandit(), safety_key="safety", cost_key="cost", **TINY)
+    with pytest.raises(KeyError, match="no cost 'cost'"):
+        SafeSAC("MlpPolicy", UnsafeBandit(), cost_key="cost", **TINY).learn(5)
+
+
 def test_logs_the_safety_keys_next_to_sacs():
     model = SafeSAC("MlpPolicy", LineWalk(limit=0.05), **TINY)
     writer = MemoryWriter()

@@ -7,6 +7,8 @@ motor model turns the PD law into a torque, as the robot's motor drivers do betw
 from __future__ import annotations
 
 import json
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -69,6 +71,23 @@ class MotorModel:
         return np.sign(current) * np.interp(np.abs(current), self.CURRENT_TABLE, self._torque_table)
 
 
+def connect_quietly() -> bullet_client.BulletClient:
+    """A DIRECT PyBullet client, without the ``argv[0]=`` line that PyBullet's C code writes to stdout at every
+    connection (file descriptor 1, which ``sys.stdout`` redirections do not reach, so it is silenced there)."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+    except OSError:  # no stdout at all: nothing to silence
+        return bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+    try:
+        with open(os.devnull, "wb") as devnull:
+            os.dup2(devnull.fileno(), 1)
+            return bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 class PyBulletBackend(RobotBackend):
     """The simulated Minitaur (PyBullet, DIRECT mode: no screen needed).
 
@@ -103,7 +122,7 @@ class PyBulletBackend(RobotBackend):
         self._time = 0.0
         self._external_force: np.ndarray | None = None
 
-        self._client = bullet_client.BulletClient(connection_mode=pybullet.DIRECT)
+        self._client = connect_quietly()
         self._client.setAdditionalSearchPath(pybullet_data.getDataPath())
         self._client.setGravity(0.0, 0.0, -9.8)
         # deterministicOverlappingPairs: contact pairs in a fixed order, so that a world restored from a saved state

@@ -23,10 +23,27 @@ class SafetyReplayBufferSamples(NamedTuple):
     discounts: th.Tensor | None = None
 
 
+def signal_keys(safety_key: str | None, cost_key: str | None) -> tuple[str | None, str | None]:
+    """The ``info`` keys of the safety signal: ``(safety_key, None)`` (``None``: ``"safety"``), or ``(None,
+    cost_key)`` for a cost.
+
+    :raises ValueError: if both are given, or one is not a non-empty string
+    """
+    if safety_key is not None and cost_key is not None:
+        raise ValueError(f"give safety_key or cost_key, not both: got safety_key={safety_key!r}, cost_key={cost_key!r}")
+    for name, key in (("safety_key", safety_key), ("cost_key", cost_key)):
+        if key is not None and (not isinstance(key, str) or not key):
+            raise ValueError(f"{name} must be a non-empty string, got {key!r}")
+    return (safety_key or "safety", None) if cost_key is None else (None, cost_key)
+
+
 class SafetyReplayBuffer(ReplayBuffer):
     """SB3's ``ReplayBuffer`` with a column for the safety signal ``f_s``, read from each step's ``info``.
 
-    :param safety_key: the ``info`` key of the safety signal (``MinitaurReal-v0`` writes ``"safety"``)
+    :param safety_key: the ``info`` key of the safety signal, positive where safe (``None``: ``"safety"``, which
+        ``MinitaurReal-v0`` writes)
+    :param cost_key: instead, the ``info`` key of a cost in the Safety-Gymnasium / OmniSafe convention (positive where
+        unsafe, e.g. ``"cost"``): the stored safety signal is its negative, ``f_s = -cost``
     :param args: SB3's ``ReplayBuffer`` arguments (buffer size, spaces, device, ...)
     :param kwargs: SB3's ``ReplayBuffer`` keyword arguments
     """
@@ -37,13 +54,12 @@ class SafetyReplayBuffer(ReplayBuffer):
         observation_space: spaces.Space,
         action_space: spaces.Space,
         *args,
-        safety_key: str = "safety",
+        safety_key: str | None = None,
+        cost_key: str | None = None,
         **kwargs,
     ):
         super().__init__(buffer_size, observation_space, action_space, *args, **kwargs)
-        if not isinstance(safety_key, str) or not safety_key:
-            raise ValueError(f"safety_key must be a non-empty string, got {safety_key!r}")
-        self.safety_key = safety_key
+        self.safety_key, self.cost_key = signal_keys(safety_key, cost_key)
         self.safeties = np.zeros((self.buffer_size, self.n_envs), dtype=np.float32)
 
     def add(
@@ -61,15 +77,20 @@ class SafetyReplayBuffer(ReplayBuffer):
         super().add(obs, next_obs, action, reward, done, infos)
 
     def _safety(self, info: dict[str, Any]) -> float:
-        if self.safety_key not in info:
+        cost_key = getattr(self, "cost_key", None)  # (a buffer saved before the option has none)
+        key = self.safety_key if cost_key is None else cost_key
+        if key not in info:
+            what = "safety signal" if cost_key is None else "cost"
             raise KeyError(
-                f"the env's info has no safety signal {self.safety_key!r} (keys: {sorted(info)}); "
-                "SafeSAC needs one every step: set safety_key to the env's key"
+                f"the env's info has no {what} {key!r} (keys: {sorted(info)}); "
+                "SafeSAC needs one every step: set safety_key (or cost_key) to the env's key"
             )
-        value = float(info[self.safety_key])
+        value = float(info[key])
         if not np.isfinite(value):
-            raise ValueError(f"the safety signal info[{self.safety_key!r}] must be finite, got {value}")
-        return value
+            raise ValueError(
+                f"the {'safety signal' if cost_key is None else 'cost'} info[{key!r}] must be finite, got {value}"
+            )
+        return value if cost_key is None else -value  # a cost is positive where unsafe: f_s = -cost
 
     def _get_samples(self, batch_inds: np.ndarray, env: VecNormalize | None = None) -> SafetyReplayBufferSamples:
         # The parent draws one env index per sample from numpy's global generator as its first act; replay that

@@ -13,7 +13,7 @@ from stable_baselines3.common.utils import polyak_update
 from torch.nn import functional as F
 
 from sb3_safe.common.async_learning import AsyncLearningMixin, AsyncOptions
-from sb3_safe.common.buffers import SafetyReplayBuffer
+from sb3_safe.common.buffers import SafetyReplayBuffer, signal_keys
 from sb3_safe.safe_sac.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, SafeSACPolicy
 
 SelfSafeSAC = TypeVar("SelfSafeSAC", bound="SafeSAC")
@@ -70,7 +70,10 @@ class SafeSAC(AsyncLearningMixin, SAC):
 
     :param policy: the policy model (``"MlpPolicy"``, ``"CnnPolicy"``, ``"MultiInputPolicy"``)
     :param env: the environment; its ``info`` must carry the safety signal every step
-    :param safety_key: ``info`` key of the safety signal ``f_s`` (positive means safe)
+    :param safety_key: ``info`` key of the safety signal ``f_s`` (positive means safe; ``None``: ``"safety"``)
+    :param cost_key: instead of ``safety_key``, the ``info`` key of a cost in the Safety-Gymnasium / OmniSafe
+        convention (positive means unsafe, e.g. ``"cost"``): ``f_s = -cost``, so the constraint ``E[f_s] >= 0`` asks
+        for no cost, and ``violation_tolerance=delta`` for a cost in at most a share ``delta`` of the steps
     :param lambda_init: initial Lagrange multiplier (>= 0)
     :param learn_lambda: learn lambda by dual gradient descent; ``False`` holds it at ``lambda_init``, which with
         ``lambda_init=0`` is plain SAC
@@ -110,7 +113,7 @@ class SafeSAC(AsyncLearningMixin, SAC):
         self,
         policy: str | type[SafeSACPolicy],
         env: GymEnv | str,
-        safety_key: str = "safety",
+        safety_key: str | None = None,
         lambda_init: float = 1.0,
         learn_lambda: bool = True,
         lambda_learning_rate: float = 0.005,
@@ -120,9 +123,11 @@ class SafeSAC(AsyncLearningMixin, SAC):
         safety_gamma: float | None = None,
         learning: str = "lockstep",
         async_options: AsyncOptions | dict[str, Any] | None = None,
+        cost_key: str | None = None,
         _init_setup_model: bool = True,
         **kwargs: Any,
     ) -> None:
+        safety_key, cost_key = signal_keys(safety_key, cost_key)
         if not (np.isfinite(lambda_init) and lambda_init >= 0):
             raise ValueError(f"lambda_init must be a non-negative number, got {lambda_init!r}")
         if not (np.isfinite(lambda_learning_rate) and lambda_learning_rate > 0):
@@ -144,9 +149,13 @@ class SafeSAC(AsyncLearningMixin, SAC):
         if kwargs.get("replay_buffer_class") not in (None, SafetyReplayBuffer):
             raise ValueError(f"SafeSAC needs a SafetyReplayBuffer, got replay_buffer_class={kwargs['replay_buffer_class']!r}")
         kwargs["replay_buffer_class"] = SafetyReplayBuffer
-        kwargs["replay_buffer_kwargs"] = {**(kwargs.get("replay_buffer_kwargs") or {}), "safety_key": safety_key}
+        kwargs["replay_buffer_kwargs"] = {
+            **(kwargs.get("replay_buffer_kwargs") or {}),
+            "safety_key": safety_key,
+            "cost_key": cost_key,
+        }
         super().__init__(policy, env, learning=learning, async_options=async_options, _init_setup_model=False, **kwargs)
-        self.safety_key = safety_key
+        self.safety_key, self.cost_key = safety_key, cost_key
         self.lambda_init = float(lambda_init)
         self.learn_lambda = bool(learn_lambda)
         self.lambda_learning_rate = float(lambda_learning_rate)
