@@ -13,6 +13,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from gymnasium.envs.registration import EnvSpec
 
 from minitaur_env import _validation
 from minitaur_env.actions import ButterworthFilter, LegModel
@@ -186,6 +187,21 @@ class MinitaurRealEnv(gym.Env):
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(CONTROL_FREQUENCY_HZ)}
+    _spec: EnvSpec | None = None
+
+    @property
+    def spec(self) -> EnvSpec | None:
+        """The spec ``gymnasium.make`` gave, declaring the horizon: ``max_episode_steps`` is the env's own time limit
+        (``episode_duration_s``), which the env keeps itself, counting its truncations as effort. The registration
+        declares none, so ``make`` adds no ``TimeLimit`` (one of a fixed length would cut episodes of another
+        ``episode_duration_s``); tools that read the horizon (``TimeAwareObservation``) find it here."""
+        return self._spec
+
+    @spec.setter
+    def spec(self, spec: EnvSpec | None) -> None:
+        if spec is not None and spec.max_episode_steps is None:
+            spec = dataclasses.replace(spec, max_episode_steps=self._episode_steps)
+        self._spec = spec
 
     def __init__(
         self,

@@ -46,6 +46,19 @@ def test_pickling_or_copying_an_env_raises_a_clear_error_and_leaves_it_working(m
     env.step(np.zeros(8, dtype=np.float32))  # the env itself is untouched
 
 
+def test_the_spec_declares_the_envs_own_time_limit_as_its_horizon(make_env):
+    env = make_env(episode_duration_s=0.4)
+    assert env.spec.max_episode_steps == 20 and make_env().spec.max_episode_steps == 250
+    assert "TimeLimit" not in str(env)  # the env keeps its own time limit (its truncations are effort)
+    timed = gym.wrappers.TimeAwareObservation(env)  # reads spec.max_episode_steps
+    obs, _ = timed.reset(seed=0)
+    for step in range(1, 100):
+        obs, _, terminated, truncated, info = timed.step(np.zeros(8, dtype=np.float32))
+        if terminated or truncated:
+            break
+    assert truncated and step == 20 and obs[-1] == 20 and info["truncation_reason"] == "time_limit"
+
+
 def test_observation_is_a_six_step_history_newest_first(make_env):
     env = make_env()
     obs, _ = env.reset(seed=0)

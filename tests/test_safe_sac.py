@@ -13,6 +13,7 @@ from bench.constraint_toy import LambdaTrace
 from sb3_safe import SafeSAC, SafetyPenaltyWrapper, SafetyReplayBuffer
 from sb3_safe.common.buffers import SafetyReplayBufferSamples
 from sb3_safe.common.envs import LedgeWalk, LineWalk, UnsafeBandit
+from sb3_safe.safe_sac.policies import SAVED_BY
 
 TINY = dict(learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
 
@@ -115,6 +116,19 @@ def test_save_load_round_trips_lambda_safety_critic_and_buffer(tmp_path):
     # Learning continues from where it stopped.
     loaded.learn(60, reset_num_timesteps=False)
     assert loaded.num_timesteps == 210 and loaded.replay_buffer.pos == 210
+
+
+def test_stock_sac_load_of_a_safe_sac_model_fails_naming_sb3_safe_and_safe_sac_load_reads_it(tmp_path):
+    model = SafeSAC("MlpPolicy", LineWalk(), **TINY)
+    model.learn(60)
+    model.save(tmp_path / "safe.zip")
+    assert SAVED_BY not in model.policy_kwargs  # the mark is in the file only
+    with pytest.raises(TypeError, match=r"saved by sb3_safe\.SafeSAC.*SafeSAC\.load"):
+        SAC.load(tmp_path / "safe.zip", env=LineWalk())
+    loaded = SafeSAC.load(tmp_path / "safe.zip", env=LineWalk())
+    assert SAVED_BY not in loaded.policy_kwargs and loaded.lagrange_multiplier == model.lagrange_multiplier
+    loaded.save(tmp_path / "again.zip")
+    assert SafeSAC.load(tmp_path / "again.zip").policy_kwargs == model.policy_kwargs
 
 
 def test_learn_with_progress_bar_and_callbacks():

@@ -128,6 +128,10 @@ def _check_safety_options(
             raise ValueError(f"safety_net_arch must be a list of positive layer sizes, got {safety_net_arch!r}")
 
 
+#: The ``policy_kwargs`` key that :meth:`SafeSAC.save <sb3_safe.SafeSAC.save>` marks a saved model with (its class).
+SAVED_BY = "sb3_safe_algorithm"
+
+
 class _SafetyCriticMixin:
     """Builds the critic as a :class:`SafetyCritic`: the reward critics, and the safety critic in the same module.
 
@@ -148,8 +152,15 @@ class _SafetyCriticMixin:
         n_safety_critics: int = 1,
         safety_critic: str = "separate",
         safety_net_arch: list[int] | None = None,
+        sb3_safe_algorithm: str | None = None,
         **kwargs,
     ) -> None:
+        if sb3_safe_algorithm is not None:  # a saved model's mark (SAVED_BY), read by a loader that is not its class
+            raise TypeError(
+                f"this model was saved by {sb3_safe_algorithm}: its safety critic and Lagrange multiplier are not stock "
+                f"SB3's, which cannot restore them. Load it with {sb3_safe_algorithm}.load "
+                f"(from sb3_safe import {sb3_safe_algorithm.rpartition('.')[2]})"
+            )
         _check_safety_options(n_critics, n_safety_critics, safety_critic, safety_net_arch)
         # Set before SAC's constructor, which builds the critic (make_critic).
         self.n_reward_critics = n_critics

@@ -14,7 +14,7 @@ from torch.nn import functional as F
 
 from sb3_safe.common.async_learning import AsyncLearningMixin, AsyncOptions
 from sb3_safe.common.buffers import SafetyReplayBuffer, signal_keys
-from sb3_safe.safe_sac.policies import CnnPolicy, MlpPolicy, MultiInputPolicy, SafeSACPolicy
+from sb3_safe.safe_sac.policies import SAVED_BY, CnnPolicy, MlpPolicy, MultiInputPolicy, SafeSACPolicy
 
 SelfSafeSAC = TypeVar("SelfSafeSAC", bound="SafeSAC")
 
@@ -180,12 +180,24 @@ class SafeSAC(AsyncLearningMixin, SAC):
             self._setup_model()
 
     def _setup_model(self) -> None:
+        # The mark save() leaves in the saved policy_kwargs is for a stock loader's policy, not SafeSAC's (load).
+        self.policy_kwargs = {key: value for key, value in self.policy_kwargs.items() if key != SAVED_BY}
         super()._setup_model()
         # lambda itself, not its log as SAC's alpha: a log would let lambda decay towards 0 without end while the
         # constraint holds, and then take as long to climb back when it breaks.
         self.lambda_tensor = th.full((1,), self.lambda_init, device=self.device).requires_grad_(self.learn_lambda)
         if self.learn_lambda:
             self.lambda_optimizer = th.optim.SGD([self.lambda_tensor], lr=self.lambda_learning_rate)
+
+    def save(self, path, exclude=None, include=None) -> None:
+        """SB3's ``save``, with the saved ``policy_kwargs`` marked as this class's: stock SB3 (``SAC.load``), which
+        cannot restore the safety critic and lambda, fails at once with a message naming ``sb3_safe`` (its policy
+        reads the mark) instead of deep in ``set_parameters``; :meth:`load` takes the mark out again."""
+        self.policy_kwargs[SAVED_BY] = f"sb3_safe.{type(self).__name__}"
+        try:
+            super().save(path, exclude=exclude, include=include)
+        finally:
+            self.policy_kwargs.pop(SAVED_BY, None)
 
     @property
     def lagrange_multiplier(self) -> float:
