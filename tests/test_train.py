@@ -66,7 +66,7 @@ def test_the_script_writes_its_configuration_logs_models_and_plots(tmp_path):
     assert sorted(evals["task"]) == sorted(["forward", "backward", "left", "right"] * 2)  # at steps 200 and 400
     for name in ("forward.zip", "backward.zip", "left.zip", "right.zip", "multitask.json"):
         assert (run / "final" / name).exists()
-    for name in ("learning_curves.png", "human_effort.png", "path.png", "safety.png"):
+    for name in ("learning_curves.png", "human_effort.png", "path.png", "safety.png", "evaluations.png"):
         assert (run / "plots" / name).stat().st_size > 10_000
     assert json.loads((run / "checkpoint" / "state.json").read_text())["num_timesteps"] == 400
     assert (run / "logs" / "segment0" / "forward" / "progress.csv").exists()
@@ -361,6 +361,29 @@ def test_the_learning_curves_leave_out_the_rows_of_episodes_cut_short(tmp_path, 
     plots.plot_learning_curves(episodes, tmp_path / "curves.png")
     (returns,) = figures[0].axes[0].lines
     assert returns.get_xdata().tolist() == [35, 75] and returns.get_ydata().tolist() == [1.0, 2.0]  # mean of 10
+
+
+def test_the_effort_plot_puts_the_rare_events_apart_from_the_boundary_truncations_and_marks_a_short_runs_points(
+    tmp_path, monkeypatch
+):
+    rows = [dict(timestep=50 * (k + 1), steps=50, falls=int(k == 3), boundary_truncations=1) for k in range(12)]
+    episodes = pd.DataFrame([{name: 0.0 for name in EPISODE_COLUMNS} | row for row in rows], columns=EPISODE_COLUMNS)
+    figures = []
+    monkeypatch.setattr(plots, "_save", lambda fig, path: figures.append(fig) or path)
+    plots.plot_effort(episodes, tmp_path / "effort.png")
+    rare, boundary, _ = figures[0].axes
+    assert [line.get_label() for line in rare.lines] == ["falls (1)", "stand-up failures (0)", "manual resets (0)"]
+    assert max(rare.lines[0].get_ydata()) == 1 and max(boundary.lines[0].get_ydata()) == 12  # an axis of its own
+    assert all(line.get_marker() == "o" for line in rare.lines)  # 12 episodes: points, not a bare line
+    evaluations = pd.DataFrame(
+        dict(timestep=[200, 200, 400, 400], task=["forward", "left"] * 2, speed_m_s=[0.1, 0.0, 0.35, 0.0])
+        | dict(yaw_rate_rad_s=[0.0, 0.2, 0.0, 0.4])
+    )
+    plots.plot_evaluations(evaluations, tmp_path / "evaluations.png")
+    walk, turn = figures[1].axes
+    assert walk.lines[0].get_label() == "forward" and walk.lines[0].get_ydata().tolist() == [0.1, 0.35]
+    assert turn.lines[0].get_ydata().tolist() == [0.2, 0.4]
+    assert plots.plot_evaluations(evaluations.iloc[:0], tmp_path / "none.png") is None
 
 
 def test_the_safety_plot_joins_each_tasks_log_segments_and_skips_runs_without_lambda(tmp_path):

@@ -25,13 +25,19 @@ from sb3_safe.common.callbacks import edge_halt_time_s, ended  # noqa: E402
 
 #: One colour per task, the same in every figure.
 TASK_COLOURS = {"forward": "tab:blue", "backward": "tab:orange", "left": "tab:green", "right": "tab:red"}
-#: The human-effort counters plotted over training (``episodes.csv`` columns).
-EFFORT_CURVES = {
+#: The rare human-effort events plotted over training (``episodes.csv`` columns), on a panel of their own: a few
+#: falls or manual resets stay readable beside hundreds of boundary truncations, which have theirs.
+RARE_EFFORT_CURVES = {
     "falls": "falls",
     "stand_up_failures": "stand-up failures",
     "manual_resets": "manual resets",
-    "boundary_truncations": "boundary truncations",
 }
+#: Under this many points a curve is drawn with markers: a short run shows its points, not a blank panel.
+FEW_POINTS = 20
+
+
+def _style(points: int) -> dict:
+    return dict(marker="o", markersize=3) if points < FEW_POINTS else {}
 
 
 def _rolling(series: pd.Series, window: int = 10) -> pd.Series:
@@ -53,15 +59,16 @@ def plot_learning_curves(episodes: pd.DataFrame, path: Path) -> Path:
     the env ended (not the part of one that a stop or a resume cut short)."""
     fig, (ax_return, ax_speed) = plt.subplots(1, 2, figsize=(11, 4))
     for task, rows in ended(episodes).groupby("task"):
-        colour = TASK_COLOURS.get(task)
+        colour, style = TASK_COLOURS.get(task), _style(len(rows))
         turning = task in ("left", "right")
         speed = rows["yaw_rate_rad_s"] * (1 if task == "left" else -1) if turning else rows["speed_m_s"]
-        ax_return.plot(rows["timestep"], _rolling(rows["return"]), color=colour, label=task)
+        ax_return.plot(rows["timestep"], _rolling(rows["return"]), color=colour, label=task, **style)
         ax_speed.plot(
             rows["timestep"],
             _rolling_per_step(speed, rows["steps"]),
             color=colour,
             label=f"{task} ({'rad/s' if turning else 'm/s'})",
+            **style,
         )
     ax_return.set(xlabel="control steps (all tasks)", ylabel="episode return (mean of 10)", title="Return")
     ax_speed.set(
@@ -75,19 +82,48 @@ def plot_learning_curves(episodes: pd.DataFrame, path: Path) -> Path:
 
 
 def plot_effort(episodes: pd.DataFrame, path: Path) -> Path:
-    """Falls, stand-up failures, manual resets and boundary truncations accumulated over training, and the
-    time spent resetting (and halting by the edge)."""
-    fig, (ax_counts, ax_time) = plt.subplots(1, 2, figsize=(11, 4))
-    for column, label in EFFORT_CURVES.items():
-        ax_counts.plot(episodes["timestep"], episodes[column].cumsum(), label=label)
-    ax_time.plot(episodes["timestep"], episodes["stand_up_time_s"].cumsum() / 60, label="standing up")
-    ax_time.plot(episodes["timestep"], episodes["manual_reset_time_s"].cumsum() / 60, label="manual resets")
-    ax_time.plot(episodes["timestep"], edge_halt_time_s(episodes).cumsum() / 60, label="halting by the edge (no person)")
-    ax_counts.set(xlabel="control steps (all tasks)", ylabel="count", title="Human effort, accumulated")
+    """Human effort accumulated over training, in three panels: the rare events (falls, stand-up failures, manual
+    resets), the boundary truncations (hundreds, on their own axis), and the time spent resetting (and halting by
+    the edge, which needs no person)."""
+    fig, (ax_rare, ax_boundary, ax_time) = plt.subplots(1, 3, figsize=(15, 4))
+    steps, style = episodes["timestep"], _style(len(episodes))
+    for column, label in RARE_EFFORT_CURVES.items():
+        ax_rare.plot(steps, episodes[column].cumsum(), label=f"{label} ({int(episodes[column].sum())})", **style)
+    ax_rare.yaxis.get_major_locator().set_params(integer=True)
+    total = int(episodes["boundary_truncations"].sum())
+    ax_boundary.plot(steps, episodes["boundary_truncations"].cumsum(), color="tab:purple", label=f"in all ({total})", **style)
+    ax_time.plot(steps, episodes["stand_up_time_s"].cumsum() / 60, label="standing up", **style)
+    ax_time.plot(steps, episodes["manual_reset_time_s"].cumsum() / 60, label="manual resets", **style)
+    ax_time.plot(steps, edge_halt_time_s(episodes).cumsum() / 60, label="halting by the edge (no person)", **style)
+    ax_rare.set(xlabel="control steps (all tasks)", ylabel="count", title="Falls and manual resets, accumulated")
+    ax_boundary.set(xlabel="control steps (all tasks)", ylabel="count", title="Boundary truncations, accumulated")
     ax_time.set(xlabel="control steps (all tasks)", ylabel="minutes", title="Time spent resetting, accumulated")
-    for ax in (ax_counts, ax_time):
+    for ax in (ax_rare, ax_boundary, ax_time):
         ax.grid(alpha=0.3)
-        ax.legend()
+        ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_evaluations(evaluations: pd.DataFrame, path: Path) -> Path | None:
+    """The deterministic evaluations (``eval.csv``): each task's mean speed in its direction (turns: yaw rate
+    towards their side) against the run's control steps (``None``: no evaluation yet)."""
+    if evaluations.empty:
+        return None
+    fig, (ax_walk, ax_turn) = plt.subplots(1, 2, figsize=(11, 4))
+    means = evaluations.groupby(["timestep", "task"], as_index=False)[["speed_m_s", "yaw_rate_rad_s"]].mean()
+    for task, rows in means.groupby("task"):
+        turning = task in ("left", "right")
+        values = rows["yaw_rate_rad_s"] * (1 if task == "left" else -1) if turning else rows["speed_m_s"]
+        (ax_turn if turning else ax_walk).plot(
+            rows["timestep"], values, color=TASK_COLOURS.get(task), label=task, marker="o", markersize=3
+        )
+    ax_walk.axhline(0.3, color="grey", linewidth=0.8, linestyle="--")  # the walking target of the benchmarks
+    ax_walk.set(xlabel="control steps (all tasks)", ylabel="m/s", title="Deterministic evaluation: walking speed")
+    ax_turn.set(xlabel="control steps (all tasks)", ylabel="rad/s", title="Deterministic evaluation: turning rate")
+    for ax in (ax_walk, ax_turn):
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
     return _save(fig, path)
 
 
@@ -164,9 +200,11 @@ def plot_navigation(path_table: pd.DataFrame, report: pd.DataFrame, path: Path) 
     return _save(fig, path)
 
 
-#: SafeSAC's safety keys in a learner's ``progress.csv``, each a panel of ``safety.png``.
+#: The keys in a learner's ``progress.csv`` that ``safety.png`` plots, each a panel: SafeSAC's lambda and safety,
+#: and SAC's entropy coefficient alpha (the other weight of the actor's loss).
 SAFETY_CURVES = {
     "train/lambda": "lambda",
+    "train/ent_coef": "alpha (entropy coefficient)",
     "train/lambda_estimate": "what lambda's step read (f_s: mean or quantile)",
     "rollout/recent_violation_rate": "share of recent steps with f_s < 0",
 }
@@ -199,9 +237,9 @@ def _resumed_history(segments: list[pd.DataFrame]) -> pd.DataFrame:
 
 
 def plot_safety(logs: dict[str, pd.DataFrame], path: Path) -> Path | None:
-    """SafeSAC's lambda, the estimate of the current policy's safety that its steps read, and the share of recent
-    steps that violated the safety constraint, per task against the task's own control steps (``None``: no such
-    keys, e.g. a stock baseline's run)."""
+    """SafeSAC's lambda, SAC's alpha, the estimate of the current policy's safety that lambda's steps read, and the
+    share of recent steps that violated the safety constraint, per task against the task's own control steps (those
+    of the keys the logs have; ``None``: none, e.g. TD3's run)."""
     present = [key for key in SAFETY_CURVES if any(key in frame for frame in logs.values())]
     if not present:
         return None
@@ -210,8 +248,7 @@ def plot_safety(logs: dict[str, pd.DataFrame], path: Path) -> Path | None:
         for task, frame in logs.items():
             if key in frame:
                 rows = frame[["time/total_timesteps", key]].dropna()
-                style = dict(marker="o", markersize=3) if len(rows) < 20 else {}  # a short run: points, not a blank
-                ax.plot(rows["time/total_timesteps"], rows[key], color=TASK_COLOURS.get(task), label=task, **style)
+                ax.plot(rows["time/total_timesteps"], rows[key], color=TASK_COLOURS.get(task), label=task, **_style(len(rows)))
         if key == "train/lambda_estimate":
             ax.axhline(0.0, color="grey", linewidth=0.8)  # the constraint: the estimate >= 0
         ax.set_xlabel("the task's control steps")
@@ -229,8 +266,9 @@ def _save(fig: plt.Figure, path: Path) -> Path:
 
 
 def plot_run(folder: str | Path) -> list[Path]:
-    """Write ``plots/learning_curves.png``, ``plots/human_effort.png``, ``plots/path.png`` and, for SafeSAC,
-    ``plots/safety.png`` (lambda, its estimate and the recent violation rate per task) for a run folder.
+    """Write ``plots/learning_curves.png``, ``plots/human_effort.png``, ``plots/path.png``, ``plots/safety.png``
+    (lambda, alpha, lambda's estimate and the recent violation rate per task, those the learners log) and, with
+    evaluations, ``plots/evaluations.png`` for a run folder.
 
     :return: the files written (none while the run has no finished episode)
     """
@@ -250,8 +288,10 @@ def plot_run(folder: str | Path) -> list[Path]:
     path_table = pd.read_csv(folder / "path.csv")
     size = workspace_size(config["workspace"])
     written.append(plot_path(path_table, episodes, size, (0.0, 0.0), config["boundary_margin"], plots / "path.png"))
-    safety = plot_safety(learner_logs(folder), plots / "safety.png")
-    return written + ([safety] if safety is not None else [])
+    optional = [plot_safety(learner_logs(folder), plots / "safety.png")]
+    if (folder / "eval.csv").exists():
+        optional.append(plot_evaluations(pd.read_csv(folder / "eval.csv"), plots / "evaluations.png"))
+    return written + [path for path in optional if path is not None]
 
 
 def main() -> None:
