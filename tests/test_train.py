@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import pytest
@@ -19,6 +20,7 @@ from stable_baselines3.common.save_util import load_from_pkl
 from minitaur_env.backends.hardware import terminal_operator
 from sb3_safe.common.callbacks import CUT_SHORT, EPISODE_COLUMNS
 from train import plots
+from train.analysis import band, iqm_interval
 from train.navigate import DirectionalController, choose_gait
 from train.sweep import run_one
 from train.train import (
@@ -323,6 +325,21 @@ def test_the_analysis_scripts_run_in_a_tiny_configuration(tmp_path, experiment, 
     assert set(columns) <= set(table.columns) and len(table) == 6  # six variants, one seed
     curves = pd.read_csv(out / files[1].replace(".csv", "_curves.csv"))
     assert curves["timestep"].max() == 260 and curves["seed"].unique().tolist() == [0]
+
+
+def test_the_analysis_bands_are_the_iqm_with_a_bootstrap_interval_from_five_seeds_and_the_range_below():
+    runs = np.array([[1.0, 0.0], [2.0, 0.0], [3.0, 1.0], [4.0, 1.0], [100.0, np.nan]])  # one outlier, one seed late
+    fig, ax = plt.subplots()
+    band(ax, np.array([0, 1]), runs, "five")
+    band(ax, np.array([0, 1]), runs[:2], "two")
+    five, two = ax.lines
+    assert five.get_ydata()[0] == 3.0  # the mean of the middle three: the outlier does not drag it
+    assert np.isnan(five.get_ydata()[1])  # the trimmed mean of a column with a seed missing is not taken
+    low, high = iqm_interval(runs)
+    assert 1.0 <= low[0] <= 3.0 <= high[0] <= 100.0 and np.isnan(low[1])
+    np.testing.assert_array_equal(iqm_interval(runs), iqm_interval(runs))  # a seeded bootstrap
+    assert two.get_ydata().tolist() == [1.5, 0.0]  # two seeds: the mean (and the min/max range)
+    plt.close(fig)
 
 
 ANALYSIS_RUN = dict(steps=40, checkpoint_every=1000, learning_starts=10, net_arch=(8,), batch_size=8, episode_s=0.7)

@@ -12,14 +12,17 @@ Each (variant, seed) is one ``train.train`` run folder under ``--out``; the runs
 Ray tasks on a local Ray instance, ``--jobs`` at a time (each with one CPU and its configuration's ``threads``, 1 by
 default: the README's Threads), or on an existing Ray cluster (``--address``). A finished run is not run again
 and a killed one resumes, so rerunning the command completes an interrupted analysis; ``sweep.csv`` beside the
-figures is the runs' status table, rewritten as each finishes. The figure (PNG) shows the mean over seeds with the
-min/max range shaded; the CSV tables behind it (final figures per run, and the curves) lie beside it.
+figures is the runs' status table, rewritten as each finishes. The figure (PNG) shows each variant over seeds
+(below); the CSV tables behind it (final figures per run, and the curves) lie beside it.
 
 Usage::
 
     python -m train.analysis workspace [--seeds 0 1 2 3 4] [--steps 20000] [--jobs 2] [--address auto]
                                                 [--out runs/analysis] [--small]
     python -m train.analysis algorithms [...]
+
+With 5 seeds or more the figures' bands are the interquartile mean (IQM) over seeds with its 95 % bootstrap
+interval, as ``rliable`` recommends; with fewer, the mean with the min/max range.
 
 ``--small`` is a configuration that finishes in minutes (2 seeds, 1500 steps, small networks): it shows that
 the pipeline works, not the paper's result, which needs the robot to walk (see the README for timings).
@@ -39,11 +42,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+import scipy.stats  # noqa: E402
 
 from sb3_safe.common.callbacks import ended  # noqa: E402
 from train.sweep import SweepFailed, SweepRun, run_sweep  # noqa: E402
 from train.train import TrainConfig  # noqa: E402
 
+#: From this many seeds on, the figures' bands are the IQM with its bootstrap interval (rliable's recommendation).
+IQM_SEEDS = 5
 #: variant label -> TrainConfig fields
 WORKSPACE_VARIANTS: dict[str, dict[str, Any]] = {
     f"{method} {workspace}": dict(tasks=tasks, workspace=workspace)
@@ -76,9 +82,37 @@ def curve(episodes: pd.DataFrame, column: str, grid: np.ndarray, cumulative: boo
 
 
 def band(ax: plt.Axes, grid: np.ndarray, runs: np.ndarray, label: str) -> None:
-    """Mean over seeds, min/max shaded."""
-    (line,) = ax.plot(grid, np.nanmean(runs, axis=0), label=label)
-    ax.fill_between(grid, np.nanmin(runs, axis=0), np.nanmax(runs, axis=0), color=line.get_color(), alpha=0.2)
+    """Over seeds (``runs``: seeds x grid), from :data:`IQM_SEEDS` seeds on the interquartile mean with its 95 %
+    bootstrap interval shaded (:func:`iqm_interval`), below that the mean with the min/max range shaded."""
+    if len(runs) >= IQM_SEEDS:
+        centre, (low, high) = iqm(runs), iqm_interval(runs)
+    else:
+        centre, low, high = np.nanmean(runs, axis=0), np.nanmin(runs, axis=0), np.nanmax(runs, axis=0)
+    (line,) = ax.plot(grid, centre, label=label)
+    ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.2)
+
+
+def band_description(seeds: int) -> str:
+    return "IQM over seeds, 95 % bootstrap CI shaded" if seeds >= IQM_SEEDS else "mean over seeds, min/max shaded"
+
+
+def iqm(runs: np.ndarray, axis: int = 0) -> np.ndarray:
+    """The interquartile mean over ``axis``: the mean of the middle 50 % (Agarwal et al., 2021)."""
+    return scipy.stats.trim_mean(runs, 0.25, axis=axis)
+
+
+def iqm_interval(runs: np.ndarray, resamples: int = 2000, seed: int = 0) -> np.ndarray:
+    """The 95 % percentile-bootstrap interval of the IQM over seeds (``runs``: seeds x points), per point: the
+    interval ``rliable`` reports for one task. (rliable itself is not used: its ``arch<8`` pin fails to import with
+    pandas 3.) A point where a seed has no value yet (NaN) has none: NaN."""
+    interval = np.full((2, runs.shape[1]), np.nan)
+    whole = np.isfinite(runs).all(axis=0)
+    if whole.any():
+        result = scipy.stats.bootstrap(
+            (runs[:, whole],), iqm, n_resamples=resamples, method="percentile", axis=0, rng=np.random.default_rng(seed)
+        )
+        interval[:, whole] = result.confidence_interval.low, result.confidence_interval.high
+    return interval
 
 
 def collect(variants: dict[str, dict[str, Any]], base: TrainConfig, seeds: list[int], out: Path, sweep: dict[str, Any]):
@@ -152,6 +186,7 @@ def workspace_analysis(base: TrainConfig, seeds: list[int], out: Path, **sweep: 
         ax.grid(alpha=0.3)
         ax.legend()
     axes[0].set_ylabel("out-of-workspace failures, accumulated")
+    fig.suptitle(band_description(len(seeds)), fontsize=9)
     fig.tight_layout()
     fig.savefig(out / "workspace_failures.png", dpi=100)
     plt.close(fig)
@@ -184,6 +219,7 @@ def algorithms_analysis(base: TrainConfig, seeds: list[int], out: Path, **sweep:
         band(ax_falls, grid, np.stack([rows[rows.seed == s]["falls"] for s in seeds]), label)
     ax_reward.set(xlabel="control steps", ylabel="task return (mean of 10 episodes)", title="Reward")
     ax_falls.set(xlabel="control steps", ylabel="falls, accumulated", title="Falls")
+    fig.suptitle(band_description(len(seeds)), fontsize=9)
     for ax in (ax_reward, ax_falls):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
