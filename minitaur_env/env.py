@@ -17,7 +17,7 @@ from gymnasium.envs.registration import EnvSpec
 
 from minitaur_env import _validation
 from minitaur_env.actions import ButterworthFilter, LegModel
-from minitaur_env.backends.base import RobotBackend, RobotState, StandUpResult
+from minitaur_env.backends.base import Outline, RobotBackend, RobotState, StandUpResult
 from minitaur_env.backends.hardware import HardwareBackend, LinkLost
 from minitaur_env.backends.sim import MotorModel, PyBulletBackend
 from minitaur_env.effort import HumanEffort
@@ -65,6 +65,21 @@ class _Recovery:
 
     def count(self, kind: str, elapsed: float, attempts: int = 0) -> None:
         self.kind, self.elapsed, self.attempts = kind, self.elapsed + elapsed, self.attempts + attempts
+
+
+#: The colours of the boundary and of the band's inner edge in rendered frames.
+BOUNDARY_COLOUR, BAND_COLOUR = (230, 20, 20), (255, 150, 0)
+
+
+def workspace_outlines(workspace: Workspace) -> list[Outline]:
+    """The boundary, and the inner edge of the boundary band, as rectangles to draw into frames."""
+    low, high = workspace.bounds
+    outlines = []
+    for inset, colour in ((0.0, BOUNDARY_COLOUR), (workspace.margin, BAND_COLOUR)):
+        (x0, y0), (x1, y1) = low + inset, high - inset
+        if x0 < x1 and y0 < y1:
+            outlines.append((np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]]), colour))
+    return outlines
 
 
 class MinitaurRealEnv(gym.Env):
@@ -468,8 +483,10 @@ class MinitaurRealEnv(gym.Env):
         )
 
     def render(self) -> np.ndarray | None:
+        """A frame from a camera that follows the robot, with the workspace boundary drawn on the floor in red and
+        the inner edge of its band (``boundary_margin`` inside) in orange."""
         if self.render_mode == "rgb_array":
-            return self._backend.render(*self._render_size)
+            return self._backend.render(*self._render_size, outlines=workspace_outlines(self._workspace))
         return None
 
     def close(self) -> None:

@@ -10,7 +10,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from minitaur_env.env import FRAME_SIZE
+from minitaur_env.env import BAND_COLOUR, BOUNDARY_COLOUR, FRAME_SIZE
 
 
 def test_gymnasium_check_env_has_no_warnings(make_env):
@@ -119,6 +119,19 @@ def test_rgb_array_frames_follow_the_robot(make_env):
         rows, cols = np.nonzero(frame.max(axis=2) < 90)
         assert len(rows) > 20
         assert abs(rows.mean() - 30) < 10 and abs(cols.mean() - 40) < 12
+
+
+def test_a_rendered_frame_shows_the_workspace_boundary_and_its_band(make_env):
+    def pixels(frame, colour):
+        return int(np.all(frame == colour, axis=2).sum())
+
+    small = make_env(workspace="small", render_mode="rgb_array", render_width=160, render_height=120)
+    small.reset(seed=0)
+    frame = small.render()
+    assert pixels(frame, BOUNDARY_COLOUR) > 100 and pixels(frame, BAND_COLOUR) > 50
+    huge = make_env(workspace=(100.0, 100.0), render_mode="rgb_array", render_width=160, render_height=120)
+    huge.reset(seed=0)
+    assert pixels(huge.render(), BOUNDARY_COLOUR) == 0  # 50 m away: out of the camera's view
 
 
 # --- Effort accounting when a lost link interrupts a reset (the hardware backend's case, played in sim) -----------

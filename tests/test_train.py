@@ -19,7 +19,7 @@ from stable_baselines3.common.save_util import load_from_pkl
 
 from minitaur_env.backends.hardware import terminal_operator
 from sb3_safe.common.callbacks import CUT_SHORT, EPISODE_COLUMNS
-from train import plots
+from train import plots, watch
 from train.analysis import band, iqm_interval
 from train.navigate import DirectionalController, choose_gait
 from train.sweep import run_one
@@ -31,6 +31,7 @@ from train.train import (
     TrainingRun,
     make_env,
     parse_args,
+    saved_config,
 )
 
 TINY = ["--learning-starts", "50", "--net-arch", "8", "--batch-size", "16", "--no-progress-bar"]
@@ -380,6 +381,23 @@ def test_the_learning_curves_leave_out_the_rows_of_episodes_cut_short(tmp_path, 
     assert returns.get_xdata().tolist() == [35, 75] and returns.get_ydata().tolist() == [1.0, 2.0]  # mean of 10
 
 
+def test_the_watch_command_plays_a_runs_policies_and_records_an_mp4_per_episode_with_the_boundary(tmp_path, capsys):
+    config = TrainConfig(tasks=2, steps=40, learning_starts=10, net_arch=(8,), batch_size=8, episode_s=0.3)
+    TrainingRun(config, out=tmp_path).learn(progress_bar=False).close()
+    run = tmp_path / config.run_name
+    watch.main([str(run), "--episodes", "2", "--video", str(tmp_path / "videos"), "--size", "64x48"])
+    out = capsys.readouterr().out
+    assert "forward" in out and "backward" in out and "human effort: falls 0" in out  # two scheduled episodes
+    videos = sorted((tmp_path / "videos").glob("*.mp4"))
+    assert [video.name for video in videos] == [f"{config.run_name}-scheduled-episode-{k}.mp4" for k in (0, 1)]
+    assert all(video.stat().st_size > 1000 for video in videos)
+    watch.main([str(run), "--task", "backward", "--episodes", "1", "--stochastic"])
+    table = capsys.readouterr().out.splitlines()
+    assert table[1].split()[1:3] == ["backward", "15"]  # one episode of 0.3 s, from the centre
+    with pytest.raises(SystemExit):
+        watch.main([str(run), "--task", "left"])  # not a task of the run
+
+
 def test_the_effort_plot_puts_the_rare_events_apart_from_the_boundary_truncations_and_marks_a_short_runs_points(
     tmp_path, monkeypatch
 ):
@@ -461,7 +479,7 @@ def test_a_saved_configuration_without_a_later_setting_resumes_with_what_its_run
     for name in SETTINGS_BEFORE_THEIR_FLAGS:
         del fields[name]  # as a run of the code before these settings wrote it
     config_file.write_text(json.dumps(fields))
-    saved = TrainingRun._saved_config(config_file)
+    saved = saved_config(config_file)
     assert saved.lambda_settings == dict(lambda_estimate="replay", lambda_learning_rate=3e-4, violation_tolerance=None)
     assert saved.scheduler == "paper" and saved.tasks == 4  # the settings it did save are its own
     assert saved.safety_critic == "separate" and saved.safety_net_arch is None  # the safety networks of before

@@ -693,6 +693,20 @@ def verify_checkpoint(folder: Path, config: TrainConfig) -> _Checkpoint:
     return _Checkpoint(folder, num_timesteps, episodes, tables["path.csv"], tables["eval.csv"], effort, rng, learner_steps)
 
 
+def saved_config(config_file: Path) -> TrainConfig:
+    """The configuration a run saved, or a one-line error saying why it cannot be taken up."""
+    try:
+        fields = json.loads(config_file.read_text())
+        if not isinstance(fields, dict):
+            raise TypeError(f"not a JSON object: {type(fields).__name__}")
+        # A setting the run's code did not have yet: the value that code ran with, not today's default.
+        return TrainConfig(**{**SETTINGS_BEFORE_THEIR_FLAGS, **fields})
+    except LinkKeyError as error:  # the file is whole: the hardware run's key is missing on this machine
+        raise CheckpointError(f"cannot resume {config_file.parent}: {_one_line(error)}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError) as error:
+        raise CheckpointError(f"{config_file} is damaged ({_one_line(error)})") from None
+
+
 class TrainingRun:
     """A run folder and everything in it: make or resume, learn, checkpoint, evaluate, plot.
 
@@ -727,7 +741,7 @@ class TrainingRun:
         if resume:
             if not config_file.exists():
                 raise FileNotFoundError(f"nothing to resume: {config_file} does not exist")
-            saved = self._saved_config(config_file)
+            saved = saved_config(config_file)
             # The run is what it was; only its length may change on resume.
             config = saved if keep_steps else dataclasses.replace(saved, steps=config.steps)
             candidates = self._checkpoints(saved)
@@ -757,20 +771,6 @@ class TrainingRun:
         self.checkpoint_tried_at = self.resumed_from  # the step of the last checkpoint, or of the last that failed
         self.folder.mkdir(parents=True, exist_ok=True)
         config.save(config_file)
-
-    @staticmethod
-    def _saved_config(config_file: Path) -> TrainConfig:
-        """The configuration a run saved, or a one-line error saying why it cannot be taken up."""
-        try:
-            fields = json.loads(config_file.read_text())
-            if not isinstance(fields, dict):
-                raise TypeError(f"not a JSON object: {type(fields).__name__}")
-            # A setting the run's code did not have yet: the value that code ran with, not today's default.
-            return TrainConfig(**{**SETTINGS_BEFORE_THEIR_FLAGS, **fields})
-        except LinkKeyError as error:  # the file is whole: the hardware run's key is missing on this machine
-            raise CheckpointError(f"cannot resume {config_file.parent}: {_one_line(error)}") from None
-        except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError) as error:
-            raise CheckpointError(f"{config_file} is damaged ({_one_line(error)})") from None
 
     def _checkpoints(self, config: TrainConfig) -> list[_Checkpoint | CheckpointError]:
         """The run's checkpoint folders, verified: the whole ones newest first, then what is wrong with the others."""

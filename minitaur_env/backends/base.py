@@ -8,7 +8,7 @@ step"). A backend only moves motors, advances time and reports what its sensors 
 from __future__ import annotations
 
 import abc
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -16,6 +16,9 @@ import numpy as np
 
 from minitaur_env._validation import positive, show
 from minitaur_env.robot import NUM_MOTORS
+
+#: A closed polygon on the ground to draw into rendered frames: its corners' (x, y) (m), and an RGB colour.
+Outline = tuple[np.ndarray, tuple[int, int, int]]
 
 
 @dataclass(frozen=True)
@@ -173,8 +176,9 @@ class RobotBackend(abc.ABC):
         """
         raise NotImplementedError(f"{type(self).__name__} cannot restore a saved physical state")
 
-    def render(self, width: int, height: int) -> np.ndarray:
-        """An RGB frame of the robot (``height x width x 3``, uint8), where the backend has a camera."""
+    def render(self, width: int, height: int, outlines: Sequence[Outline] = ()) -> np.ndarray:
+        """An RGB frame of the robot (``height x width x 3``, uint8), where the backend has a camera, with
+        ``outlines`` (closed polygons on the ground, e.g. the workspace boundary) drawn in."""
         raise NotImplementedError(f"{type(self).__name__} cannot render frames")
 
     def close(self) -> None:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,7 @@ import pybullet_data
 from pybullet_utils import bullet_client
 
 from minitaur_env._validation import integer, non_negative, positive
-from minitaur_env.backends.base import MotorLimits, RobotBackend, RobotState
+from minitaur_env.backends.base import MotorLimits, Outline, RobotBackend, RobotState
 from minitaur_env.robot import CONTROL_PERIOD_S, LEG_NAMES, MOTOR_DIRECTIONS, MOTOR_NAMES, NUM_MOTORS, STANDING_MOTOR_ANGLE
 from minitaur_env.terrain import Terrain, build_terrain
 
@@ -69,6 +70,43 @@ class MotorModel:
         pwm = np.clip(self.kp * (targets - angles) - self.kd * velocities, -1.0, 1.0)
         current = (pwm * self._volts_per_duty - self._torque_constant * velocities) / self._resistance
         return np.sign(current) * np.interp(np.abs(current), self.CURRENT_TABLE, self._torque_table)
+
+
+#: The camera's near plane (m): ground points closer to it, or behind it, are not drawn.
+CAMERA_NEAR_M = 0.05
+
+
+def draw_outlines(
+    frame: np.ndarray,
+    view: Sequence[float],
+    projection: Sequence[float],
+    outlines: Sequence[Outline],
+    depth: np.ndarray | None = None,
+    spacing_m: float = 0.01,
+) -> None:
+    """Draw closed polygons on the ground (their corners' (x, y), m) into ``frame`` in place, 2 pixels wide, as
+    PyBullet's camera (``view``, ``projection``: its column-major 4x4 matrices) sees them; with the camera's
+    ``depth`` buffer, not where something (the robot) stands in front of them."""
+    height, width = frame.shape[:2]
+    camera = np.asarray(projection, dtype=float).reshape(4, 4).T @ np.asarray(view, dtype=float).reshape(4, 4).T
+    for corners, colour in outlines:
+        corners = np.asarray(corners, dtype=float)
+        edges = []
+        for start, end in zip(corners, np.roll(corners, -1, axis=0)):
+            count = max(2, int(np.linalg.norm(end - start) / spacing_m))
+            edges.append(start + np.linspace(0.0, 1.0, count)[:, None] * (end - start))
+        ground = np.concatenate(edges)
+        clip = np.c_[ground, np.full(len(ground), 0.005), np.ones(len(ground))] @ camera.T  # 5 mm above the floor
+        clip = clip[clip[:, 3] > CAMERA_NEAR_M]  # in front of the camera
+        u = np.floor((clip[:, 0] / clip[:, 3] + 1.0) / 2.0 * width).astype(int)
+        v = np.floor((1.0 - clip[:, 1] / clip[:, 3]) / 2.0 * height).astype(int)
+        z = (clip[:, 2] / clip[:, 3] + 1.0) / 2.0  # the depth buffer's scale
+        for du in (0, 1):
+            for dv in (0, 1):
+                inside = (u + du >= 0) & (u + du < width) & (v + dv >= 0) & (v + dv < height)
+                if depth is not None:
+                    inside[inside] &= z[inside] <= depth[v[inside] + dv, u[inside] + du] + 1e-3
+                frame[v[inside] + dv, u[inside] + du] = colour
 
 
 def connect_quietly() -> bullet_client.BulletClient:
@@ -235,14 +273,19 @@ class PyBulletBackend(RobotBackend):
         self._motor_targets = None if motor_targets is None else np.asarray(motor_targets, dtype=np.float64)
         self._external_force = None
 
-    def render(self, width: int, height: int) -> np.ndarray:
+    def render(self, width: int, height: int, outlines: Sequence[Outline] = ()) -> np.ndarray:
         target, _ = self._client.getBasePositionAndOrientation(self.robot_id)
         view = self._client.computeViewMatrixFromYawPitchRoll(
             cameraTargetPosition=target, distance=1.2, yaw=30.0, pitch=-25.0, roll=0.0, upAxisIndex=2
         )
-        projection = self._client.computeProjectionMatrixFOV(fov=60.0, aspect=width / height, nearVal=0.05, farVal=20.0)
-        _, _, rgba, _, _ = self._client.getCameraImage(width, height, view, projection, renderer=pybullet.ER_TINY_RENDERER)
-        return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
+        projection = self._client.computeProjectionMatrixFOV(
+            fov=60.0, aspect=width / height, nearVal=CAMERA_NEAR_M, farVal=20.0
+        )
+        _, _, rgba, depth, _ = self._client.getCameraImage(width, height, view, projection, renderer=pybullet.ER_TINY_RENDERER)
+        frame = np.array(rgba, dtype=np.uint8).reshape(height, width, 4)[:, :, :3]
+        # Drawn into the image, not added to the world: the physics (and a saved state) stay as they are.
+        draw_outlines(frame, view, projection, outlines, depth=np.asarray(depth, dtype=float).reshape(height, width))
+        return frame
 
     def close(self) -> None:
         if self._client is not None:
