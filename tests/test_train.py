@@ -38,6 +38,25 @@ TINY = ["--learning-starts", "50", "--net-arch", "8", "--batch-size", "16", "--n
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def test_runs_that_differ_in_any_setting_get_their_own_folders_and_a_default_run_a_short_name():
+    assert TrainConfig().run_name == "safe_sac-4task-flat-large-seed0"
+    names = {TrainConfig().run_name}
+    for setting in (
+        dict(lambda_estimate="replay"),
+        dict(violation_tolerance=0.02),
+        dict(net_arch=(64, 64)),
+        dict(safety_critic="head"),
+        dict(edge_walk_in_s=0.0),
+        dict(learning="async"),
+        dict(scheduler="paper"),
+    ):
+        names.add(TrainConfig(**setting).run_name)
+    assert len(names) == 8  # every one its own folder
+    # How long a run runs, its threads and how often it checkpoints do not move it: a resume finds it.
+    assert TrainConfig(steps=100, threads=2, checkpoint_every=10, eval_every=5).run_name == TrainConfig().run_name
+    assert TrainConfig(net_arch=(64, 64)).run_name == TrainConfig(net_arch=(64, 64), steps=7).run_name
+
+
 def test_a_hardware_run_hands_its_operator_hook_to_the_backend():
     config = TrainConfig()
     config.backend = "hardware"  # (a real hardware configuration needs the link key; only the options are read)
@@ -57,7 +76,8 @@ def test_the_script_writes_its_configuration_logs_models_and_plots(tmp_path):
     result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     run = tmp_path / TrainConfig().run_name
-    assert run.name == "safe_sac-4task-flat-large-seed0"
+    assert run.name == TrainConfig(learning_starts=50, net_arch=(8,), batch_size=16).run_name
+    assert run.name.startswith("safe_sac-4task-flat-large-seed0-")  # TINY's settings are not the defaults
     config = json.loads((run / "config.json").read_text())
     assert config["algo"] == "safe_sac" and config["tasks"] == 4 and config["workspace"] == "large"
     assert config["scheduler"] is None and config["episode_s"] == 2.5  # None: the four tasks' room scheduler
@@ -204,7 +224,7 @@ def test_the_stock_baselines_train_with_a_fixed_safety_weight(tmp_path, algo, we
     run.close()
     assert run.model.num_timesteps >= 300
     assert (run.folder / "final" / "forward.zip").exists()
-    assert run.folder.name == f"{algo}_w{weight:g}-{tasks}task-flat-large-seed0"
+    assert run.folder.name.startswith(f"{algo}_w{weight:g}-{tasks}task-flat-large-seed0-")
     # The learner's return holds the penalty w f_s; the task return, which the analysis compares, does not.
     episodes = pd.read_csv(run.folder / "episodes.csv")
     penalty = episodes["return"] - episodes["task_return"]

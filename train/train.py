@@ -109,6 +109,24 @@ class CheckpointError(RuntimeError):
         self.folder = folder
 
 
+#: Settings that do not name a run's folder: how long it runs (a resumed run may run longer), its threads (a sweep
+#: gives them), how often it checkpoints and evaluates, and how it reaches a robot.
+NOT_IN_RUN_NAME = (
+    "steps",
+    "threads",
+    "checkpoint_every",
+    "eval_every",
+    "robot_address",
+    "pose_address",
+    "key_file",
+    "pose_key_file",
+)
+
+
+def _jsonable(value: Any) -> Any:
+    return list(value) if isinstance(value, tuple) else value
+
+
 @dataclass
 class TrainConfig:
     """One training run. ``tasks=1`` is the paper's single-task baseline: one forward policy, no scheduler.
@@ -295,8 +313,25 @@ class TrainConfig:
 
     @property
     def run_name(self) -> str:
+        """The run folder's name: ``<algo>-<tasks>task-<terrain>-<workspace>-seed<seed>``, then, where any other
+        setting (but those of :data:`NOT_IN_RUN_NAME`) differs from its default, ``-`` and 8 hex digits of a hash of
+        those settings: two runs that differ in a setting never share a folder, and a default run's name is short."""
         algo = self.algo if self.algo == "safe_sac" else f"{self.algo}_w{self.safety_weight:g}"
-        return f"{algo}-{self.tasks}task-{self.terrain}-{self.workspace}-seed{self.seed}"
+        name = f"{algo}-{self.tasks}task-{self.terrain}-{self.workspace}-seed{self.seed}"
+        differing = self.non_default_settings()
+        if differing:
+            name += "-" + hashlib.sha256(json.dumps(differing, sort_keys=True).encode()).hexdigest()[:8]
+        return name
+
+    def non_default_settings(self) -> dict[str, Any]:
+        """The settings that differ from their defaults, but those the readable part of :attr:`run_name` names and
+        those of :data:`NOT_IN_RUN_NAME`."""
+        left_out = {*NOT_IN_RUN_NAME, "algo", "safety_weight", "tasks", "terrain", "workspace", "seed"}
+        return {
+            field.name: _jsonable(getattr(self, field.name))
+            for field in dataclasses.fields(self)
+            if field.name not in left_out and getattr(self, field.name) != field.default
+        }
 
     def env_kwargs(self, operator: Operator = terminal_operator) -> dict[str, Any]:
         """The env's keyword arguments; ``operator`` is the hardware backend's hook for a person (manual resets, lost
