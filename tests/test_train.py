@@ -38,6 +38,34 @@ TINY = ["--learning-starts", "50", "--net-arch", "8", "--batch-size", "16", "--n
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def test_the_cli_is_the_configuration_and_its_keyword_overrides_reach_sac_and_the_env(tmp_path, capsys):
+    argv = ["--algo", "sac", "--tasks", "2", "--algo-kwargs", "learning_rate", "3e-4", "tau", "0.01", "gamma", "0.98"]
+    argv += ["--env-kwargs", "fall_tilt", "0.6", "smoothness_weight", "0.002", *TINY, "--steps", "20"]
+    config, _, _, _, steps_given = parse_args(argv)
+    assert config.algo_kwargs == dict(learning_rate=3e-4, tau=0.01, gamma=0.98) and steps_given
+    assert config.env_kwargs_extra == dict(fall_tilt=0.6, smoothness_weight=0.002)
+    run = TrainingRun(config, out=tmp_path)
+    try:
+        for learner in run.model.learners.values():
+            assert (learner.learning_rate, learner.tau, learner.gamma) == (3e-4, 0.01, 0.98)
+        assert run.env.unwrapped._fall_tilt == 0.6  # noqa: SLF001
+    finally:
+        run.close()
+    # A file of settings, which the flags override; a run's own config.json is one.
+    (tmp_path / "settings.yaml").write_text("tasks: 1\nnet_arch: [16, 16]\nalgo_kwargs: {gamma: 0.9}\n")
+    from_file = parse_args(["--config-file", str(tmp_path / "settings.yaml"), "--net-arch", "8"])[0]
+    assert (from_file.tasks, from_file.net_arch, from_file.algo_kwargs) == (1, (8,), dict(gamma=0.9))
+    assert parse_args(["--config-file", str(run.folder / "config.json")])[0] == config
+    for bad, named in [
+        (["--algo-kwargs", "learning_starts", "5"], "--learning-starts"),  # a setting of the run's own
+        (["--env-kwargs", "no_such_knob", "1"], "no_such_knob"),
+        (["--tasks", "3"], "tasks"),
+    ]:
+        with pytest.raises(SystemExit) as exit_:
+            parse_args(bad)
+        assert exit_.value.code == 2 and named in capsys.readouterr().err
+
+
 def test_runs_that_differ_in_any_setting_get_their_own_folders_and_a_default_run_a_short_name():
     assert TrainConfig().run_name == "safe_sac-4task-flat-large-seed0"
     names = {TrainConfig().run_name}
@@ -75,8 +103,7 @@ def test_the_script_writes_its_configuration_logs_models_and_plots(tmp_path):
     command = train_command(tmp_path, "--steps", "400", "--checkpoint-every", "200", "--eval-every", "200")
     result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
-    run = tmp_path / TrainConfig().run_name
-    assert run.name == TrainConfig(learning_starts=50, net_arch=(8,), batch_size=16).run_name
+    run = tmp_path / TrainConfig(learning_starts=50, net_arch=(8,), batch_size=16).run_name
     assert run.name.startswith("safe_sac-4task-flat-large-seed0-")  # TINY's settings are not the defaults
     config = json.loads((run / "config.json").read_text())
     assert config["algo"] == "safe_sac" and config["tasks"] == 4 and config["workspace"] == "large"
@@ -483,7 +510,7 @@ def test_the_runs_lambda_settings_reach_every_safe_sac_learner_and_no_baseline(t
         run.close()
     parsed = parse_args(["--lambda-estimate", "recent", "--lambda-learning-rate", "0.01", "--violation-tolerance", "0.03"])[0]
     assert (parsed.lambda_estimate, parsed.violation_tolerance) == ("recent", 0.03)
-    assert parse_args(["--violation-tolerance", "none"])[0].violation_tolerance is None
+    assert parse_args(["--violation-tolerance", "None"])[0].violation_tolerance is None
     with pytest.raises(ValueError, match="violation_tolerance"):
         TrainConfig(violation_tolerance=1.5)
     for setting in (dict(lambda_estimate="recent"), dict(violation_tolerance=0.01)):

@@ -29,6 +29,7 @@ while the robot acts (the README's "Asynchronous learning"); lockstep, the sim d
 from __future__ import annotations
 
 import argparse
+import ast
 import dataclasses
 import hashlib
 import inspect
@@ -43,12 +44,14 @@ import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import gymnasium as gym
 import numpy as np
 import pandas as pd
 import torch as th
+import tyro
+import yaml
 from stable_baselines3 import PPO, SAC, TD3
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
@@ -57,7 +60,7 @@ from stable_baselines3.common.logger import configure
 import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
 from minitaur_env import _validation
 from minitaur_env.backends.hardware import Operator, terminal_operator
-from minitaur_env.env import EDGE_STRIP_M
+from minitaur_env.env import EDGE_STRIP_M, MinitaurRealEnv
 from minitaur_env.hardware.protocol import LinkKeyError, load_key, load_pose_key
 from minitaur_env.robot import CONTROL_PERIOD_S
 from minitaur_env.scheduler import SCHEDULERS, task_set
@@ -127,6 +130,84 @@ def _jsonable(value: Any) -> Any:
     return list(value) if isinstance(value, tuple) else value
 
 
+#: The values of ``--env-kwargs`` and ``--algo-kwargs``: the CLI gives strings, read as Python literals
+#: (:func:`_literal_values`); a saved configuration gives the values.
+KeywordValue = str | int | float | bool | None
+#: The keywords of ``gym.make("MinitaurReal-v0", ...)``.
+ENV_KEYWORDS = frozenset(inspect.signature(MinitaurRealEnv.__init__).parameters) - {"self"}
+
+
+def _learner_keywords(algo: str) -> frozenset[str]:
+    """The keywords of one learner of ``algo``'s (its constructor's and, through ``**kwargs``, its parents')."""
+    names: set[str] = set()
+    for cls in ALGOS.get(algo, SafeSAC).__mro__:
+        if "__init__" in vars(cls):
+            names |= set(inspect.signature(cls.__init__).parameters)
+    return frozenset(names - {"self", "args", "kwargs", "policy", "env", "_init_setup_model"})
+
+
+#: The env's keywords that a run's own settings give (``--env-kwargs`` may not: one place for each).
+OWN_ENV_KEYWORDS = {
+    "backend": "--backend",
+    "backend_options": "--robot-address, --pose-address, --key-file, --pose-key-file",
+    "terrain": "--terrain",
+    "workspace": "--workspace",
+    "tasks": "--tasks",
+    "scheduler": "--scheduler",
+    "task": "--tasks",
+    "reward_scale": "--reward-scale",
+    "drift_weight": "--drift-weight",
+    "boundary_margin": "--boundary-margin",
+    "boundary_stopping_s": "--boundary-stopping-s",
+    "edge_halt_s": "--edge-halt-s",
+    "edge_tolerance_m": "--edge-tolerance-m",
+    "edge_walk_in_s": "--edge-walk-in-s",
+    "episode_duration_s": "--episode-s",
+}
+#: The learners' keywords that a run's own settings give (``--algo-kwargs`` may not).
+OWN_ALGO_KEYWORDS = {
+    "learning_starts": "--learning-starts",
+    "batch_size": "--batch-size",
+    "gradient_steps": "--gradient-steps",
+    "n_steps": "--rollout-steps",
+    "seed": "--seed",
+    "lambda_estimate": "--lambda-estimate",
+    "lambda_learning_rate": "--lambda-learning-rate",
+    "violation_tolerance": "--violation-tolerance",
+    "learning": "--learning",
+    "async_options": "--learning, --unthrottled",
+}
+
+
+def _literal_values(name: str, values: dict[str, Any], known: frozenset[str], own: dict[str, str]) -> dict[str, Any]:
+    """``values`` with each string read as a Python literal where it is one (``"1e-4"``, ``"None"``, ``"(64, 64)"``;
+    ``"flat"`` stays a string): the CLI gives strings, a saved configuration the values.
+
+    :raises ValueError: for a name that is not one of ``known``, or that a setting of the run's own gives (``own``)
+    """
+    if not isinstance(values, dict):
+        raise ValueError(f"{name} must be a dict of keyword arguments, got {values!r}")
+    unknown = sorted(set(values) - known)
+    if unknown:
+        raise ValueError(f"{name}: unknown keyword(s) {unknown}; known: {sorted(known)}")
+    for key in values:
+        if key in own:
+            raise ValueError(f"{name}: {key!r} is a setting of the run's own: give it with {own[key]}")
+    parsed = {}
+    for key, value in values.items():
+        if isinstance(value, str):
+            try:
+                value = ast.literal_eval(value)
+            except (ValueError, SyntaxError):
+                pass  # a plain string
+        parsed[key] = list(value) if isinstance(value, tuple) else value  # as config.json will hold it
+    return parsed
+
+
+def _default(field: dataclasses.Field) -> Any:
+    return field.default_factory() if field.default is dataclasses.MISSING else field.default
+
+
 @dataclass
 class TrainConfig:
     """One training run. ``tasks=1`` is the paper's single-task baseline: one forward policy, no scheduler.
@@ -160,43 +241,90 @@ class TrainConfig:
     """
 
     algo: str = "safe_sac"
+    """safe_sac, or a stock SB3 baseline: sac, td3, ppo"""
     safety_weight: float = 0.0
+    """the baselines' fixed w of the reward r + w f_s"""
     lambda_estimate: str = SAFE_SAC_DEFAULTS["lambda_estimate"]
+    """what SafeSAC's lambda reads as the current policy's safety: critic, recent or replay (README)"""
     lambda_learning_rate: float = SAFE_SAC_DEFAULTS["lambda_learning_rate"]
+    """SafeSAC's step of lambda"""
     violation_tolerance: float | None = SAFE_SAC_DEFAULTS["violation_tolerance"]
+    """SafeSAC's chance constraint P(f_s < 0) <= this share; None: the expectation E[f_s] >= 0 (README)"""
     safety_critic: str = "separate"
+    """SafeSAC's safety critic: separate networks, or a head on the reward critics' (about SAC's cost)"""
     safety_net_arch: tuple[int, ...] | None = None
+    """hidden layers of SafeSAC's separate safety networks (None: --net-arch)"""
     tasks: int = 4
+    """1 (the single-task forward baseline), 2 (forward, backward) or 4 (and the turns)"""
     scheduler: str | None = None
+    """paper or room: the task scheduler; None: room with 4 tasks, paper with 2"""
     terrain: str = "flat"
+    """flat, mattress or doormat"""
     workspace: str = "large"
+    """small, medium or large"""
     seed: int = 0
     steps: int = 60_000
+    """control steps in all (all tasks together); on resume, without it, the run's"""
     reward_scale: float = 20.0
     drift_weight: float = 1.0
+    """cost per m of sideways drift"""
     boundary_margin: float = 0.2
+    """the boundary band, m"""
     boundary_stopping_s: float = 0.3
+    """the band's widening: s of outward speed"""
     edge_halt_s: float = 1.0
+    """after a stop by the band within 0.1 m of the edge, hold the robot until at rest, at most this long (s); 0: walk
+    on (the paper)"""
     edge_tolerance_m: float = 0.01
+    """within 0.1 m of the edge, stop an episode once the robot is this much further out than where it began (m); 0: at
+    any outward motion, as in the rest of the band"""
     edge_walk_in_s: float = 4.0
+    """after a halt by the edge, trot the robot back in (scripted) for at most this long (s); 0: the paper's robot has
+    no way in but its learned gaits"""
     episode_s: float = 2.5
+    """the episode's time limit (s): the env's episode_duration_s"""
     gradient_steps: int = 2
+    """per control step"""
     learning: str = "auto"
+    """lockstep: each control step waits for its gradient steps (reproducible); async: a learner process trains while
+    the robot acts (README); auto: async on --backend hardware, lockstep in sim"""
     unthrottled: bool = False
+    """async: the learner takes as many gradient steps as it can while the robot acts, not --gradient-steps per control
+    step (which the sim robot waits for)"""
     learning_starts: int = 1000
+    """random steps per learner first"""
     batch_size: int = 256
     net_arch: tuple[int, ...] = (256, 256)
+    """hidden layer sizes"""
     rollout_steps: int = 2048
+    """PPO's n_steps"""
     checkpoint_every: int = 5000
+    """control steps"""
     eval_every: int = 0
+    """control steps; 0: no evaluation"""
     threads: int = 1
+    """torch and BLAS threads of the run (README: Threads)"""
     backend: str = "sim"
+    """sim, or hardware: the real robot (README)"""
     robot_address: str = "127.0.0.1:9870"
+    """host:port of the robot (hardware)"""
     pose_address: str = "127.0.0.1:9871"
+    """host:port of the motion-capture source (hardware)"""
     key_file: str | None = None
+    """the link's key (hardware); None: $MINITAUR_LINK_KEY_FILE or $MINITAUR_LINK_KEY"""
     pose_key_file: str | None = None
+    """the motion capture's own key (hardware); None: $MINITAUR_POSE_KEY_FILE, else the link's key"""
+    env_kwargs_extra: Annotated[dict[str, KeywordValue], tyro.conf.arg(name="env-kwargs")] = dataclasses.field(
+        default_factory=dict
+    )
+    """more keywords of gym.make("MinitaurReal-v0", ...), over the run's own: NAME VALUE ... (Python literals)"""
+    algo_kwargs: dict[str, KeywordValue] = dataclasses.field(default_factory=dict)
+    """more keywords of each learner (SAC's learning_rate, gamma, tau, ent_coef, buffer_size, ...; PPO's), over the
+    run's own: NAME VALUE ... (Python literals)"""
 
     def __post_init__(self) -> None:
+        self.env_kwargs_extra = _literal_values("env_kwargs", self.env_kwargs_extra, ENV_KEYWORDS, OWN_ENV_KEYWORDS)
+        self.algo_kwargs = _literal_values("algo_kwargs", self.algo_kwargs, _learner_keywords(self.algo), OWN_ALGO_KEYWORDS)
         self.net_arch = tuple(self.net_arch)
         if self.safety_net_arch is not None:
             self.safety_net_arch = tuple(self.safety_net_arch)  # config.json holds a list
@@ -330,7 +458,7 @@ class TrainConfig:
         return {
             field.name: _jsonable(getattr(self, field.name))
             for field in dataclasses.fields(self)
-            if field.name not in left_out and getattr(self, field.name) != field.default
+            if field.name not in left_out and getattr(self, field.name) != _default(field)
         }
 
     def env_kwargs(self, operator: Operator = terminal_operator) -> dict[str, Any]:
@@ -385,15 +513,10 @@ def _address(text: str, name: str) -> tuple[str, int]:
     return host, int(port)
 
 
-def _tolerance(text: str) -> float | None:
-    """``--violation-tolerance``: a share, or ``none`` for the expectation constraint."""
-    return None if text.lower() == "none" else float(text)
-
-
 def make_env(config: TrainConfig, operator: Operator = terminal_operator, **overrides: Any) -> gym.Env:
     """The training env: ``MinitaurReal-v0`` with the run's knobs, and the fixed safety penalty for the baselines;
     ``operator``: the hardware backend's hook for a person (default: a prompt in this terminal)."""
-    kwargs = {**config.env_kwargs(operator), **overrides}
+    kwargs = {**config.env_kwargs(operator), **config.env_kwargs_extra, **overrides}
     if kwargs.get("tasks") is None:  # one fixed task (an evaluation's): nothing to schedule
         kwargs.pop("scheduler", None)
     env = gym.make("MinitaurReal-v0", **kwargs)
@@ -406,14 +529,8 @@ def make_model(config: TrainConfig, env: gym.Env, log_dir: Path) -> MultiTaskSaf
     """One learner per task (off-policy algorithms), or one stock PPO for the single-task baseline."""
     kwargs: dict[str, Any] = dict(policy_kwargs=dict(net_arch=list(config.net_arch)))
     if config.algo == "ppo":
-        model = PPO(
-            "MlpPolicy",
-            env,
-            n_steps=config.rollout_steps,
-            batch_size=min(64, config.rollout_steps),
-            seed=config.seed,
-            **kwargs,
-        )
+        kwargs.update(batch_size=min(64, config.rollout_steps), **config.algo_kwargs)
+        model = PPO("MlpPolicy", env, n_steps=config.rollout_steps, seed=config.seed, **kwargs)
         model.set_logger(configure(str(log_dir / "forward"), ["csv"]))
         return model
     kwargs.update(learning_starts=config.learning_starts, batch_size=config.batch_size, buffer_size=buffer_size(config))
@@ -422,6 +539,7 @@ def make_model(config: TrainConfig, env: gym.Env, log_dir: Path) -> MultiTaskSaf
         kwargs["policy_kwargs"].update(safety_critic=config.safety_critic)
         if config.safety_net_arch is not None:
             kwargs["policy_kwargs"].update(safety_net_arch=list(config.safety_net_arch))
+    kwargs.update(config.algo_kwargs)  # (--algo-kwargs: validated, none of the keywords set above but policy_kwargs)
     return MultiTaskSafeSAC(
         "MlpPolicy",
         env,
@@ -1018,128 +1136,51 @@ def _next_segment(logs: Path) -> int:
     return max(indices, default=-1) + 1
 
 
+@dataclass
+class TrainCommand:
+    """``python -m train.train``'s arguments: every :class:`TrainConfig` setting as a flag of its own name
+    (``--learning-starts``, ``--net-arch 64 64``, ``--violation-tolerance None``), and these."""
+
+    config: Annotated[TrainConfig, tyro.conf.arg(name="")]
+    out: Path = Path("runs")
+    """the folder of the run folders"""
+    resume: bool = False
+    """continue the run from its latest checkpoint"""
+    progress_bar: bool = True
+    config_file: Path | None = None
+    """a JSON or YAML file of settings (another run's config.json, say), which the flags override"""
+
+
 def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, bool, bool]:
     """The configuration, ``--out``, ``--resume``, whether to show the progress bar, and whether ``--steps`` was
-    given (on resume, without it the run keeps its saved length)."""
-    defaults = TrainConfig()
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    add = parser.add_argument
-    add("--algo", choices=sorted(ALGOS), default=defaults.algo, help="safe_sac, or a stock SB3 baseline")
-    add("--safety-weight", type=float, default=defaults.safety_weight, help="fixed w of r + w f_s (baselines only)")
-    add("--tasks", type=int, choices=[1, 2, 4], default=defaults.tasks, help="1: single-task forward baseline")
-    add(
-        "--scheduler",
-        choices=SCHEDULERS,
-        default=None,
-        help="paper: towards the centre; room: walk where the walk fits, else turn (4 tasks; README); "
-        "default: room with 4 tasks, paper with 2",
-    )
-    add("--terrain", choices=sorted(TERRAINS), default=defaults.terrain)
-    add("--workspace", choices=sorted(WORKSPACE_PRESETS), default=defaults.workspace)
-    add("--seed", type=int, default=defaults.seed)
-    add("--steps", type=int, help=f"control steps in all (all tasks together); default {defaults.steps}, on resume the run's")
-    add("--reward-scale", type=float, default=defaults.reward_scale)
-    add("--drift-weight", type=float, default=defaults.drift_weight, help="cost per m of sideways drift")
-    add("--boundary-margin", type=float, default=defaults.boundary_margin, help="m")
-    add("--boundary-stopping-s", type=float, default=defaults.boundary_stopping_s, help="band widening, s of outward speed")
-    add(
-        "--edge-halt-s",
-        type=float,
-        default=defaults.edge_halt_s,
-        help="after a stop by the band within 0.1 m of the edge, hold the robot until at rest, at most this long (s); "
-        "0: walk on (the paper)",
-    )
-    add(
-        "--edge-tolerance-m",
-        type=float,
-        default=defaults.edge_tolerance_m,
-        help="within 0.1 m of the edge, stop an episode once the robot is this much further out than where it began "
-        "(m); 0: at any outward motion, as in the rest of the band",
-    )
-    add(
-        "--edge-walk-in-s",
-        type=float,
-        default=defaults.edge_walk_in_s,
-        help="after a halt by the edge, trot the robot back in (scripted) for at most this long (s); 0: the paper's "
-        "robot has no way in but its learned gaits",
-    )
-    add("--episode-s", type=float, default=defaults.episode_s, help="episode time limit, s")
-    add(
-        "--lambda-estimate",
-        choices=LAMBDA_ESTIMATES,
-        default=defaults.lambda_estimate,
-        help="what SafeSAC's lambda reads as the current policy's safety (README)",
-    )
-    add("--lambda-learning-rate", type=float, default=defaults.lambda_learning_rate, help="SafeSAC's step of lambda")
-    add(
-        "--violation-tolerance",
-        type=_tolerance,
-        default=defaults.violation_tolerance,
-        help="SafeSAC's chance constraint P(f_s < 0) <= this share; 'none': the expectation E[f_s] >= 0 (README)",
-    )
-    add(
-        "--safety-critic",
-        choices=SAFETY_CRITICS,
-        default=defaults.safety_critic,
-        help="SafeSAC's safety critic: separate networks, or a head on the reward critics' (about SAC's cost)",
-    )
-    add(
-        "--safety-net-arch",
-        type=int,
-        nargs="+",
-        default=defaults.safety_net_arch,
-        help="hidden layers of SafeSAC's separate safety networks (default: --net-arch)",
-    )
-    add("--gradient-steps", type=int, default=defaults.gradient_steps, help="per control step")
-    add(
-        "--learning",
-        choices=LEARNING_CHOICES,
-        default=defaults.learning,
-        help="lockstep: each control step waits for its gradient steps (reproducible); async: a learner process "
-        "trains while the robot acts (README); auto: async on --backend hardware, lockstep in sim",
-    )
-    add(
-        "--unthrottled",
-        action="store_true",
-        help="async: the learner takes as many gradient steps as it can while the robot acts, not --gradient-steps per "
-        "control step (which the sim robot waits for)",
-    )
-    add("--learning-starts", type=int, default=defaults.learning_starts, help="random steps per learner first")
-    add("--batch-size", type=int, default=defaults.batch_size)
-    add("--net-arch", type=int, nargs="+", default=list(defaults.net_arch), help="hidden layer sizes")
-    add("--rollout-steps", type=int, default=defaults.rollout_steps, help="PPO's n_steps")
-    add("--checkpoint-every", type=int, default=defaults.checkpoint_every, help="control steps")
-    add("--eval-every", type=int, default=defaults.eval_every, help="control steps; 0: no evaluation")
-    add("--threads", type=int, default=defaults.threads, help="torch and BLAS threads of the run (README: Threads)")
-    add("--backend", choices=["sim", "hardware"], default=defaults.backend, help="hardware: the real robot (README)")
-    add("--robot-address", default=defaults.robot_address, help="host:port of the robot (hardware)")
-    add("--pose-address", default=defaults.pose_address, help="host:port of the motion-capture source (hardware)")
-    add(
-        "--key-file",
-        default=defaults.key_file,
-        help="the link's key (hardware); default: $MINITAUR_LINK_KEY_FILE or $MINITAUR_LINK_KEY",
-    )
-    add(
-        "--pose-key-file",
-        default=defaults.pose_key_file,
-        help="the motion capture's own key (hardware); default: $MINITAUR_POSE_KEY_FILE, else the link's key",
-    )
-    add("--out", type=Path, default=Path("runs"), help="folder of the run folders")
-    add("--resume", action="store_true", help="continue the run from its checkpoint")
-    add("--no-progress-bar", action="store_true")
-    args = vars(parser.parse_args(argv))
-    out, resume, no_bar = args.pop("out"), args.pop("resume"), args.pop("no_progress_bar")
-    args["net_arch"] = tuple(args["net_arch"])
-    if args["safety_net_arch"] is not None:
-        args["safety_net_arch"] = tuple(args["safety_net_arch"])
-    steps_given = args["steps"] is not None
-    if not steps_given:
-        args["steps"] = defaults.steps
+    given (on resume, without it the run keeps its saved length). The flags are generated from :class:`TrainConfig`
+    (``tyro``); a bad value exits with status 2 and a one-line error naming it."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--config-file", type=Path)
+    config_file = pre.parse_known_args(argv)[0].config_file
     try:
-        config = TrainConfig(**args)
-    except ValueError as error:
-        parser.error(str(error))
-    return config, out, resume, not no_bar, steps_given
+        base = TrainConfig() if config_file is None else config_from_file(config_file)
+        command = tyro.cli(TrainCommand, args=argv, default=TrainCommand(config=base), description=__doc__)
+    except (ValueError, OSError) as error:
+        print(f"error: {_one_line(error)}", file=sys.stderr)
+        raise SystemExit(2) from None
+    steps_given = any(arg == "--steps" or arg.startswith("--steps=") for arg in argv)
+    return command.config, command.out, command.resume, command.progress_bar, steps_given
+
+
+def config_from_file(path: Path) -> TrainConfig:
+    """The settings of a JSON or YAML file (a mapping of :class:`TrainConfig` fields; a run's ``config.json``).
+
+    :raises ValueError: if it is not such a mapping, or a setting is bad
+    """
+    fields = yaml.safe_load(Path(path).read_text())  # JSON is YAML
+    if not isinstance(fields, dict):
+        raise ValueError(f"{path}: not a mapping of settings")
+    unknown = sorted(set(fields) - {field.name for field in dataclasses.fields(TrainConfig)})
+    if unknown:
+        raise ValueError(f"{path}: unknown setting(s) {unknown}")
+    return TrainConfig(**fields)
 
 
 def main(argv: list[str] | None = None) -> None:
