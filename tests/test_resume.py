@@ -377,7 +377,7 @@ def test_a_resume_without_a_checkpoint_is_refused_and_writes_nothing(tmp_path):
 
 
 def test_run_files_without_a_configuration_are_not_written_over(tmp_path):
-    folder = tmp_path / TrainConfig().run_name
+    folder = tmp_path / TrainConfig(**TINY).run_name  # the folder of the run that main() below starts
     folder.mkdir()
     (folder / "episodes.csv").write_text("precious\n")
     with pytest.raises(SystemExit) as stopped:

@@ -31,6 +31,7 @@ from train.train import (
     TrainingRun,
     make_env,
     parse_args,
+    resumable_folder,
     saved_config,
 )
 
@@ -83,6 +84,21 @@ def test_runs_that_differ_in_any_setting_get_their_own_folders_and_a_default_run
     # How long a run runs, its threads and how often it checkpoints do not move it: a resume finds it.
     assert TrainConfig(steps=100, threads=2, checkpoint_every=10, eval_every=5).run_name == TrainConfig().run_name
     assert TrainConfig(net_arch=(64, 64)).run_name == TrainConfig(net_arch=(64, 64), steps=7).run_name
+
+
+def test_resume_finds_the_only_run_like_it_whatever_its_other_settings_and_refuses_to_guess_between_two(tmp_path):
+    tuned = TrainConfig(net_arch=(64, 64))
+    (tmp_path / tuned.run_name).mkdir()
+    (tmp_path / tuned.run_name / "config.json").write_text("{}")
+    (tmp_path / "safe_sac-4task-flat-large-seed0-notahash").mkdir()  # not a run folder's name: never taken
+    assert resumable_folder(tmp_path, TrainConfig()) == tmp_path / tuned.run_name  # --resume alone finds it
+    assert resumable_folder(tmp_path, TrainConfig(seed=1)) == tmp_path / TrainConfig(seed=1).run_name  # none: its own
+    other = TrainConfig(lambda_estimate="replay")
+    (tmp_path / other.run_name).mkdir()
+    (tmp_path / other.run_name / "config.json").write_text("{}")
+    assert resumable_folder(tmp_path, other) == tmp_path / other.run_name  # its own, exactly
+    with pytest.raises(FileNotFoundError, match="2 runs like it"):
+        resumable_folder(tmp_path, TrainConfig())
 
 
 def test_a_hardware_run_hands_its_operator_hook_to_the_backend():
@@ -159,7 +175,7 @@ def test_a_run_killed_at_a_random_moment_resumes_from_its_checkpoint_losing_noth
     # 35-step episodes; the set's log gets a row every 4 episodes (140 steps), the checkpoints come every 300 steps.
     command = train_command(tmp_path, "--steps", "5000", "--checkpoint-every", "300", "--episode-s", "0.7")
     process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    run = tmp_path / TrainConfig().run_name
+    run = tmp_path / parse_args([*TINY, "--episode-s", "0.7"])[0].run_name
     state, progress = run / "checkpoint" / "state.json", run / "logs" / "segment0" / "progress.csv"
     # The kill comes once the log has seen a chosen step past the checkpoint after step 600 (the next checkpoint
     # included: 0-599 steps later), plus a random moment within the next log rows' steps.
@@ -238,7 +254,7 @@ def test_a_run_killed_while_a_checkpoint_is_written_resumes_from_a_whole_one(tmp
     assert resumed.returncode == 0, resumed.stderr
     assert f"(from step {resumed_from})" in resumed.stdout
     assert "Traceback" not in resumed.stderr and "warning" not in resumed.stderr  # nothing damaged: a kill is no damage
-    run = tmp_path / TrainConfig().run_name
+    run = tmp_path / parse_args([*TINY, "--episode-s", "0.7"])[0].run_name  # (resumed without repeating that)
     check_resumed_run(run, 300, resumes=1, resumed_from=resumed_from)  # 300 steps: the saved length, no --steps
     assert json.loads((run / "checkpoint.prev" / "state.json").read_text())["num_timesteps"] == 210
 

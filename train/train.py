@@ -31,12 +31,14 @@ from __future__ import annotations
 import argparse
 import ast
 import dataclasses
+import glob
 import hashlib
 import inspect
 import json
 import os
 import pickle
 import random
+import re
 import shutil
 import sys
 import time
@@ -444,12 +446,17 @@ class TrainConfig:
         """The run folder's name: ``<algo>-<tasks>task-<terrain>-<workspace>-seed<seed>``, then, where any other
         setting (but those of :data:`NOT_IN_RUN_NAME`) differs from its default, ``-`` and 8 hex digits of a hash of
         those settings: two runs that differ in a setting never share a folder, and a default run's name is short."""
-        algo = self.algo if self.algo == "safe_sac" else f"{self.algo}_w{self.safety_weight:g}"
-        name = f"{algo}-{self.tasks}task-{self.terrain}-{self.workspace}-seed{self.seed}"
+        name = self.readable_run_name
         differing = self.non_default_settings()
         if differing:
             name += "-" + hashlib.sha256(json.dumps(differing, sort_keys=True).encode()).hexdigest()[:8]
         return name
+
+    @property
+    def readable_run_name(self) -> str:
+        """:attr:`run_name` without its hash: ``<algo>-<tasks>task-<terrain>-<workspace>-seed<seed>``."""
+        algo = self.algo if self.algo == "safe_sac" else f"{self.algo}_w{self.safety_weight:g}"
+        return f"{algo}-{self.tasks}task-{self.terrain}-{self.workspace}-seed{self.seed}"
 
     def non_default_settings(self) -> dict[str, Any]:
         """The settings that differ from their defaults, but those the readable part of :attr:`run_name` names and
@@ -846,6 +853,30 @@ def verify_checkpoint(folder: Path, config: TrainConfig) -> _Checkpoint:
     return _Checkpoint(folder, num_timesteps, episodes, tables["path.csv"], tables["eval.csv"], effort, rng, learner_steps)
 
 
+def resumable_folder(out: Path, config: TrainConfig) -> Path:
+    """The folder ``--resume`` continues: the configuration's own (:attr:`TrainConfig.run_name`) where it holds a
+    run, else the only run under ``out`` of the same algorithm, tasks, terrain, workspace and seed whatever its other
+    settings (``--resume`` need not repeat them); where there are several, none of them.
+
+    :raises FileNotFoundError: if several runs match and none is the configuration's own, naming them
+    """
+    own = out / config.run_name
+    if (own / "config.json").exists():
+        return own
+    readable = config.readable_run_name
+    matches = sorted(
+        folder
+        for folder in out.glob(glob.escape(readable) + "*")
+        if re.fullmatch(re.escape(readable) + r"(-[0-9a-f]{8})?", folder.name) and (folder / "config.json").exists()
+    )
+    if len(matches) > 1:
+        names = ", ".join(folder.name for folder in matches)
+        raise FileNotFoundError(
+            f"nothing to resume at {own}, and {len(matches)} runs like it ({names}): give the run's settings"
+        )
+    return matches[0] if matches else own
+
+
 def saved_config(config_file: Path) -> TrainConfig:
     """The configuration a run saved, or a one-line error saying why it cannot be taken up."""
     try:
@@ -890,6 +921,8 @@ class TrainingRun:
         operator: Operator = terminal_operator,
     ) -> None:
         self.folder = Path(out) / config.run_name
+        if resume:
+            self.folder = resumable_folder(Path(out), config)
         config_file = self.folder / "config.json"
         if resume:
             if not config_file.exists():
