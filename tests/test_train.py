@@ -41,14 +41,17 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_the_cli_is_the_configuration_and_its_keyword_overrides_reach_sac_and_the_env(tmp_path, capsys):
     argv = ["--algo", "sac", "--tasks", "2", "--algo-kwargs", "learning_rate", "3e-4", "tau", "0.01", "gamma", "0.98"]
+    argv += ["policy_kwargs", "{'log_std_init': -2.0}"]
     argv += ["--env-kwargs", "fall_tilt", "0.6", "smoothness_weight", "0.002", *TINY, "--steps", "20"]
     config, _, _, _, steps_given = parse_args(argv)
-    assert config.algo_kwargs == dict(learning_rate=3e-4, tau=0.01, gamma=0.98) and steps_given
+    assert config.algo_kwargs == dict(learning_rate=3e-4, tau=0.01, gamma=0.98, policy_kwargs=dict(log_std_init=-2.0))
+    assert steps_given
     assert config.env_kwargs_extra == dict(fall_tilt=0.6, smoothness_weight=0.002)
     run = TrainingRun(config, out=tmp_path)
     try:
         for learner in run.model.learners.values():
             assert (learner.learning_rate, learner.tau, learner.gamma) == (3e-4, 0.01, 0.98)
+            assert {"net_arch": [8], "log_std_init": -2.0}.items() <= learner.policy_kwargs.items()  # added, not instead
         assert run.env.unwrapped._fall_tilt == 0.6  # noqa: SLF001
     finally:
         run.close()
@@ -61,7 +64,9 @@ def test_the_cli_is_the_configuration_and_its_keyword_overrides_reach_sac_and_th
         (["--algo-kwargs", "learning_starts", "5"], "--learning-starts"),  # a setting of the run's own
         (["--env-kwargs", "no_such_knob", "1"], "no_such_knob"),
         (["--tasks", "3"], "tasks"),
+        (["--config-file", str(tmp_path / "broken.yaml")], "broken.yaml"),
     ]:
+        (tmp_path / "broken.yaml").write_text("tasks: [1\n")
         with pytest.raises(SystemExit) as exit_:
             parse_args(bad)
         assert exit_.value.code == 2 and named in capsys.readouterr().err
@@ -459,6 +464,8 @@ def test_the_watch_command_plays_a_runs_policies_and_records_an_mp4_per_episode_
     assert table[1].split()[1:3] == ["backward", "15"]  # one episode of 0.3 s, from the centre
     with pytest.raises(SystemExit):
         watch.main([str(run), "--task", "left"])  # not a task of the run
+    with pytest.raises(SystemExit):
+        watch.main([str(tmp_path / "videos")])  # not a run folder
 
 
 def test_the_effort_plot_puts_the_rare_events_apart_from_the_boundary_truncations_and_marks_a_short_runs_points(

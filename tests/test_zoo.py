@@ -11,6 +11,7 @@ import pytest
 import yaml
 
 from sb3_safe.zoo import HYPERPARAMS, hyperparams_file
+from sb3_safe.zoo import main as zoo_main
 from train.train import TrainConfig, buffer_size
 
 pytest.importorskip("rl_zoo3")
@@ -32,6 +33,16 @@ def test_the_zoo_hyperparameters_are_train_trains_single_task_settings(algo):
     assert (settings["train_freq"], settings["gradient_steps"]) == (1, config.gradient_steps)
     assert settings["policy_kwargs"] == f"dict(net_arch={list(config.net_arch)})"
     assert hyperparams_file("ppo") is None  # the zoo's own
+
+
+def test_the_shipped_file_goes_only_to_a_minitaur_training_without_a_file_of_its_own(monkeypatch):
+    ran = []
+    monkeypatch.setattr("rl_zoo3.train.train", lambda: ran.append(list(sys.argv[1:])))
+    for arguments in (["--algo=sac", "--env", "MinitaurReal-v0"], ["--algo", "sac", "--env=Pendulum-v1"]):
+        zoo_main(["train", *arguments])
+    zoo_main(["train", "--algo", "sac", "--env", "MinitaurReal-v0", "--conf-file=mine.yml"])
+    assert ran[0][-2:] == ["--conf-file", str(HYPERPARAMS / "sac.yml")]
+    assert "--conf-file" not in ran[1] and ran[2][-1] == "--conf-file=mine.yml"
 
 
 def zoo(*arguments: str, cwd: Path) -> subprocess.CompletedProcess:

@@ -245,7 +245,7 @@ def main(argv: list[str] | None = None) -> None:
     if args.steps is not None:
         base = dataclasses.replace(base, steps=args.steps)
     seeds = args.seeds or ([0, 1] if args.small else [0, 1, 2, 3, 4])
-    out = args.out / args.experiment
+    out = (args.out / args.experiment).resolve()  # absolute: a cluster's workers write where the driver reads
     out.mkdir(parents=True, exist_ok=True)
     analysis = workspace_analysis if args.experiment == "workspace" else algorithms_analysis
     try:

@@ -11,14 +11,15 @@ others go on.
 
 Usage::
 
-    python -m train.sweep --set algo=safe_sac,sac --set lambda_estimate=recent,replay --seeds 0 1 2 \\
+    python -m train.sweep --set lambda_estimate=critic,replay --set violation_tolerance=none,0.02 --seeds 0 1 2 \\
         --steps 20000 --out runs/sweep [--cpus-per-run 1] [--max-parallel 2] [--address auto]
 
 ``--set NAME=V1,V2,...`` is one axis of the grid: a :class:`~train.train.TrainConfig` field and its values (``none``
 for no value, ``64x64`` for layer sizes; ``--set NAME=V``, one value, sets it for every run); the grid is every
 combination of the axes, times the seeds. Each combination is a *variant*, named by its axes of more than one value,
 its runs under ``<out>/<variant>/<run name>/``, e.g.
-``runs/sweep/algo=sac,lambda_estimate=replay/sac_w0-4task-flat-large-seed0/``.
+``runs/sweep/lambda_estimate=replay,violation_tolerance=0.02/safe_sac-4task-flat-large-seed0-<hash>/`` (a run's
+name carries a hash of its settings that differ from the defaults: ``train.train``'s Training section).
 
 On a cluster (``--address auto`` on a node of it, or ``ray://<head>:10001`` from outside), every node needs the
 same checkout and virtual environment at the same path (the runs import ``train`` from the checkout), and ``--out``
@@ -83,6 +84,7 @@ def run_one(config: TrainConfig, out: Path, progress: Callable[[int], None] | No
     if run is None:
         shutil.rmtree(folder, ignore_errors=True)
         run = TrainingRun(config, out=out)
+    set_threads(config.threads)  # the CPUs this sweep gives it (a resumed run took those of its saved configuration)
     callbacks = [] if progress is None else [ProgressCallback(lambda: run.model.num_timesteps, progress)]
     run.learn(progress_bar=False, callbacks=callbacks)
     run.close()

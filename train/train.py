@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import ast
 import dataclasses
+import functools
 import glob
 import hashlib
 import inspect
@@ -42,6 +43,7 @@ import re
 import shutil
 import sys
 import time
+import typing
 import zipfile
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -178,6 +180,7 @@ OWN_ALGO_KEYWORDS = {
     "violation_tolerance": "--violation-tolerance",
     "learning": "--learning",
     "async_options": "--learning, --unthrottled",
+    "verbose": "(the multi-task learner's own)",
 }
 
 
@@ -204,6 +207,12 @@ def _literal_values(name: str, values: dict[str, Any], known: frozenset[str], ow
                 pass  # a plain string
         parsed[key] = list(value) if isinstance(value, tuple) else value  # as config.json will hold it
     return parsed
+
+
+@functools.cache
+def _float_settings() -> tuple[str, ...]:
+    """The :class:`TrainConfig` settings that are real numbers (or ``None``)."""
+    return tuple(name for name, hint in typing.get_type_hints(TrainConfig).items() if hint in (float, float | None))
 
 
 def _default(field: dataclasses.Field) -> Any:
@@ -325,8 +334,13 @@ class TrainConfig:
     run's own: NAME VALUE ... (Python literals)"""
 
     def __post_init__(self) -> None:
+        for name in _float_settings():  # 25 from a YAML file is the flag's 25.0: one run, one folder name
+            value = getattr(self, name)
+            if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+                setattr(self, name, float(value))
         self.env_kwargs_extra = _literal_values("env_kwargs", self.env_kwargs_extra, ENV_KEYWORDS, OWN_ENV_KEYWORDS)
-        self.algo_kwargs = _literal_values("algo_kwargs", self.algo_kwargs, _learner_keywords(self.algo), OWN_ALGO_KEYWORDS)
+        own = {name: flag for name, flag in OWN_ALGO_KEYWORDS.items() if not (self.algo == "ppo" and name == "batch_size")}
+        self.algo_kwargs = _literal_values("algo_kwargs", self.algo_kwargs, _learner_keywords(self.algo), own)
         self.net_arch = tuple(self.net_arch)
         if self.safety_net_arch is not None:
             self.safety_net_arch = tuple(self.safety_net_arch)  # config.json holds a list
@@ -536,7 +550,8 @@ def make_model(config: TrainConfig, env: gym.Env, log_dir: Path) -> MultiTaskSaf
     """One learner per task (off-policy algorithms), or one stock PPO for the single-task baseline."""
     kwargs: dict[str, Any] = dict(policy_kwargs=dict(net_arch=list(config.net_arch)))
     if config.algo == "ppo":
-        kwargs.update(batch_size=min(64, config.rollout_steps), **config.algo_kwargs)
+        kwargs.update(batch_size=min(64, config.rollout_steps))
+        _add_algo_kwargs(kwargs, config.algo_kwargs)
         model = PPO("MlpPolicy", env, n_steps=config.rollout_steps, seed=config.seed, **kwargs)
         model.set_logger(configure(str(log_dir / "forward"), ["csv"]))
         return model
@@ -546,7 +561,7 @@ def make_model(config: TrainConfig, env: gym.Env, log_dir: Path) -> MultiTaskSaf
         kwargs["policy_kwargs"].update(safety_critic=config.safety_critic)
         if config.safety_net_arch is not None:
             kwargs["policy_kwargs"].update(safety_net_arch=list(config.safety_net_arch))
-    kwargs.update(config.algo_kwargs)  # (--algo-kwargs: validated, none of the keywords set above but policy_kwargs)
+    _add_algo_kwargs(kwargs, config.algo_kwargs)
     return MultiTaskSafeSAC(
         "MlpPolicy",
         env,
@@ -559,6 +574,14 @@ def make_model(config: TrainConfig, env: gym.Env, log_dir: Path) -> MultiTaskSaf
         learning=config.learning_mode,
         async_options=config.async_options(),
     )
+
+
+def _add_algo_kwargs(kwargs: dict[str, Any], algo_kwargs: dict[str, Any]) -> None:
+    """``--algo-kwargs`` over a learner's keywords; its ``policy_kwargs`` go into the run's own (``net_arch``, the
+    safety critic's), not in their place."""
+    extra = dict(algo_kwargs)
+    kwargs["policy_kwargs"] = {**kwargs["policy_kwargs"], **(extra.pop("policy_kwargs", None) or {})}
+    kwargs.update(extra)
 
 
 def buffer_size(config: TrainConfig) -> int:
@@ -877,14 +900,15 @@ def resumable_folder(out: Path, config: TrainConfig) -> Path:
     return matches[0] if matches else own
 
 
-def saved_config(config_file: Path) -> TrainConfig:
-    """The configuration a run saved, or a one-line error saying why it cannot be taken up."""
+def saved_config(config_file: Path, **overrides: Any) -> TrainConfig:
+    """The configuration a run saved (with ``overrides``: e.g. ``backend="sim"`` to play a hardware run in the
+    simulator, which then needs no link key), or a one-line error saying why it cannot be taken up."""
     try:
         fields = json.loads(config_file.read_text())
         if not isinstance(fields, dict):
             raise TypeError(f"not a JSON object: {type(fields).__name__}")
         # A setting the run's code did not have yet: the value that code ran with, not today's default.
-        return TrainConfig(**{**SETTINGS_BEFORE_THEIR_FLAGS, **fields})
+        return TrainConfig(**{**SETTINGS_BEFORE_THEIR_FLAGS, **fields, **overrides})
     except LinkKeyError as error:  # the file is whole: the hardware run's key is missing on this machine
         raise CheckpointError(f"cannot resume {config_file.parent}: {_one_line(error)}") from None
     except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError) as error:
@@ -1195,7 +1219,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
     try:
         base = TrainConfig() if config_file is None else config_from_file(config_file)
         command = tyro.cli(TrainCommand, args=argv, default=TrainCommand(config=base), description=__doc__)
-    except (ValueError, OSError) as error:
+    except (ValueError, TypeError, OSError, yaml.YAMLError) as error:
         print(f"error: {_one_line(error)}", file=sys.stderr)
         raise SystemExit(2) from None
     steps_given = any(arg == "--steps" or arg.startswith("--steps=") for arg in argv)
@@ -1203,11 +1227,15 @@ def parse_args(argv: list[str] | None = None) -> tuple[TrainConfig, Path, bool, 
 
 
 def config_from_file(path: Path) -> TrainConfig:
-    """The settings of a JSON or YAML file (a mapping of :class:`TrainConfig` fields; a run's ``config.json``).
+    """The settings of a JSON or YAML file (a mapping of :class:`TrainConfig` fields; a run's ``config.json``). The
+    settings it lacks take today's defaults.
 
     :raises ValueError: if it is not such a mapping, or a setting is bad
     """
-    fields = yaml.safe_load(Path(path).read_text())  # JSON is YAML
+    try:
+        fields = yaml.safe_load(Path(path).read_text())  # JSON is YAML
+    except yaml.YAMLError as error:
+        raise ValueError(f"{path}: not JSON or YAML ({_one_line(error)})") from None
     if not isinstance(fields, dict):
         raise ValueError(f"{path}: not a mapping of settings")
     unknown = sorted(set(fields) - {field.name for field in dataclasses.fields(TrainConfig)})

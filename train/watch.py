@@ -20,7 +20,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -28,22 +27,29 @@ import gymnasium as gym
 import pandas as pd
 
 from sb3_safe import MultiTaskSafeSAC
-from train.train import LATEST, TrainConfig, load_model, make_env, saved_config
+from train.train import LATEST, CheckpointError, TrainConfig, load_model, make_env, saved_config
 
 #: ``--task``'s value for the run's own schedule.
 SCHEDULED = "scheduled"
 
 
-def watch_env(config: TrainConfig, task: str, video: Path | None = None, size: tuple[int, int] = (480, 360)) -> gym.Env:
+def watch_env(
+    config: TrainConfig, task: str, video: Path | None = None, size: tuple[int, int] = (480, 360), name: str | None = None
+) -> gym.Env:
     """The run's env in the simulator, for one ``task`` (or :data:`SCHEDULED`: the run's tasks and scheduler), with
-    frames recorded to ``video`` (one MP4 per episode) when given."""
+    frames recorded to ``video`` (one MP4 per episode, ``<name>-<task>-episode-<k>.mp4``; ``name``: the run's folder
+    name, default its configuration's) when given."""
     overrides: dict[str, Any] = {} if task == SCHEDULED else dict(tasks=None, task=task)
     if video is not None:
         overrides.update(render_mode="rgb_array", render_width=size[0], render_height=size[1])
     env = make_env(config, **overrides)
     if video is not None:
         env = gym.wrappers.RecordVideo(
-            env, str(video), episode_trigger=lambda episode: True, name_prefix=f"{config.run_name}-{task}", disable_logger=True
+            env,
+            str(video),
+            episode_trigger=lambda episode: True,
+            name_prefix=f"{name or config.run_name}-{task}",
+            disable_logger=True,
         )
     return env
 
@@ -104,9 +110,11 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     if args.episodes < 1:
         parser.error(f"--episodes must be at least 1, got {args.episodes}")
-    config = saved_config(args.run / "config.json")
-    # Played in the simulator, the learners acting only: no learner process, no robot.
-    config = dataclasses.replace(config, backend="sim", learning="lockstep")
+    try:
+        # Played in the simulator, the learners acting only: no learner process, no robot (nor its key).
+        config = saved_config(args.run / "config.json", backend="sim", learning="lockstep", unthrottled=False)
+    except (FileNotFoundError, CheckpointError) as error:
+        parser.error(f"{args.run} is not a run folder that can be played: {error}")
     tasks = config.task_names
     task = args.task or (SCHEDULED if len(tasks) > 1 else tasks[0])
     if task != SCHEDULED and task not in tasks:
@@ -116,7 +124,7 @@ def main(argv: list[str] | None = None) -> None:
     folder = args.run / (LATEST if args.checkpoint else "final")
     if not folder.is_dir():
         parser.error(f"{folder} does not exist (a run still training has only --checkpoint)")
-    env = watch_env(config, task, args.video, args.size)
+    env = watch_env(config, task, args.video, args.size, name=args.run.name)
     model = load_model(config, env, folder)
     try:
         table = play(
@@ -128,7 +136,7 @@ def main(argv: list[str] | None = None) -> None:
     print(table.to_string(index=False, float_format=lambda value: f"{value:.3f}"))
     print("human effort: " + ", ".join(f"{name} {value:g}" for name, value in effort.items()))
     if args.video is not None:
-        for path in sorted(args.video.glob(f"{config.run_name}-{task}-episode-*.mp4")):
+        for path in sorted(args.video.glob(f"{args.run.name}-{task}-episode-*.mp4")):
             print(f"video: {path}")
 
 
