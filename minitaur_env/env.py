@@ -191,6 +191,8 @@ class MinitaurRealEnv(gym.Env):
     - ``reward_scale``, ``smoothness_weight`` (0.001), ``history_length`` (6).
     - ``drift_weight`` (0): an optional cost, not in the paper, on displacement across the task's walking direction
       (``info["reward_drift"]``), against gaits that drift sideways out of the workspace; none for the turns.
+    - ``heading_weight`` (0): an optional cost, not in the paper, per rad of a walking task's heading change
+      (``info["reward_heading"]``), against gaits that veer off their heading line into a side; none for the turns.
     - ``swing_range``, ``extension_range``: the leg model's reach (rad), 0.5 each.
     - ``filter_cutoff_hz``: the action filter's cutoff, 5 Hz.
     - ``fall_tilt`` (rad, pi/4), ``fall_height`` (m, 0.08).
@@ -238,6 +240,7 @@ class MinitaurRealEnv(gym.Env):
         reward_scale: float = 1.0,
         smoothness_weight: float = 0.001,
         drift_weight: float = 0.0,
+        heading_weight: float = 0.0,
         history_length: int = 6,
         swing_range: float = 0.5,
         extension_range: float = 0.5,
@@ -282,6 +285,7 @@ class MinitaurRealEnv(gym.Env):
         reward_scale = _validation.positive("reward_scale", reward_scale)
         smoothness_weight = _validation.non_negative("smoothness_weight", smoothness_weight)
         drift_weight = _validation.non_negative("drift_weight", drift_weight)
+        heading_weight = _validation.non_negative("heading_weight", heading_weight)
         history_length = _validation.integer("history_length", history_length)
         fall_tilt = _validation.real(  # beyond the safety limit pi/6: a safety violation is not yet a fall
             "fall_tilt", fall_tilt, low=np.pi / 6, high=np.pi, low_open=True, high_open=True
@@ -320,6 +324,7 @@ class MinitaurRealEnv(gym.Env):
         self._reward_scale = float(reward_scale)
         self._smoothness_weight = float(smoothness_weight)
         self._drift_weight = float(drift_weight)
+        self._heading_weight = float(heading_weight)
         self._history_length = history_length
         self._leg_model = LegModel(swing_range, extension_range)
         self._filter = ButterworthFilter(filter_cutoff_hz, CONTROL_FREQUENCY_HZ)
@@ -514,7 +519,13 @@ class MinitaurRealEnv(gym.Env):
         displacement = to_frame(state.position[:2] - self._last_xy, self._start_yaw)
         yaw_change = wrap_angle(state.yaw - self._last_yaw)
         terms = task_reward_terms(
-            self._task, displacement, yaw_change, acceleration, self._smoothness_weight, self._drift_weight
+            self._task,
+            displacement,
+            yaw_change,
+            acceleration,
+            self._smoothness_weight,
+            self._drift_weight,
+            self._heading_weight,
         )
         reward = self._reward_scale * sum(terms.values())
         info = {

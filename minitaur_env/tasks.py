@@ -59,6 +59,7 @@ def task_reward_terms(
     desired_acceleration: np.ndarray,
     smoothness_weight: float = 0.001,
     drift_weight: float = 0.0,
+    heading_weight: float = 0.0,
 ) -> dict[str, float]:
     """The terms of the paper's reward for one control step:
 
@@ -73,7 +74,10 @@ def task_reward_terms(
     :param drift_weight: weight of an optional drift cost, not in the paper: the displacement (m) across the
         task's walking direction [w1, w2]; none for a turn task, whose reward is the paper's (a turning gait
         sways its torso, and charging that kept a left turn from learning to turn: ``bench.turn_learning``)
-    :return: ``reward_displacement``, ``reward_turn``, ``reward_smoothness`` and ``reward_drift`` (costs, <= 0)
+    :param heading_weight: weight of an optional heading cost, not in the paper: the yaw change (rad) of a walking
+        task's step, against gaits that veer off their heading line (and into a side); none for a turn task
+    :return: ``reward_displacement``, ``reward_turn``, ``reward_smoothness``, ``reward_drift`` and ``reward_heading``
+        (the last three costs, <= 0)
     """
     walk = task[:2]
     across = 0.0
@@ -84,4 +88,5 @@ def task_reward_terms(
         "reward_turn": float(task[2] * yaw_change),
         "reward_smoothness": -smoothness_weight * float(desired_acceleration @ desired_acceleration),
         "reward_drift": -drift_weight * across,
+        "reward_heading": -heading_weight * abs(float(yaw_change)) if np.any(walk) else 0.0,
     }

@@ -108,6 +108,23 @@ def test_drift_cost_counts_only_the_sideways_part_and_is_off_by_default(task):
     assert turn["reward_drift"] == 0.0  # a turn's displacement is not drift: the paper's turn reward
 
 
+@pytest.mark.parametrize("task", ["forward", "backward"])
+def test_the_heading_cost_charges_a_walks_yaw_change_either_way_and_is_off_by_default(task, make_env):
+    w = np.array([1.0, 0.0, 0.0]) * (1 if task == "forward" else -1)
+    for yaw_change in (0.01, -0.01):
+        terms = task_reward_terms(w, np.array([0.01, 0.0]), yaw_change, np.zeros(8), heading_weight=3.0)
+        assert terms["reward_heading"] == pytest.approx(-0.03)
+    assert task_reward_terms(w, np.zeros(2), 0.01, np.zeros(8))["reward_heading"] == 0.0  # off by default
+    turn = task_reward_terms(np.array([0.0, 0.0, 0.5]), np.zeros(2), 0.01, np.zeros(8), heading_weight=3.0)
+    assert turn["reward_heading"] == 0.0 and turn["reward_turn"] == pytest.approx(0.005)  # a turn's yaw is its task
+    env = make_env(task=task, heading_weight=3.0)
+    env.reset(seed=0)
+    info = env.step(np.zeros(8, dtype=np.float32))[4]
+    assert info["reward_heading"] == pytest.approx(-3.0 * abs(info["yaw_rate"]) * 0.02)
+    with pytest.raises(ValueError, match="heading_weight"):
+        make_env(heading_weight=-1.0)
+
+
 def test_smoothness_cost_is_negative_for_jerky_actions_and_zero_for_constant_ones(make_env):
     env = make_env()
     env.reset(seed=0)
