@@ -33,7 +33,9 @@ import argparse
 import dataclasses
 import itertools
 import shutil
+import signal
 import sys
+import threading
 import time
 import types
 import typing
@@ -321,6 +323,9 @@ def run_sweep(
         return status
 
     owns_ray, pending = not ray.is_initialized(), {}
+    # Ctrl-C (SIGINT) only asks the loop to stop: raised at whatever line it came, a KeyboardInterrupt can land in
+    # a callback that swallows it (seen in logging's lock release), and the sweep would go on.
+    stop = _StopRequest()
     try:
         if owns_ray:
             local = {} if address is not None else dict(num_cpus=None if max_parallel is None else max_parallel * cpus_per_run)
@@ -336,6 +341,7 @@ def run_sweep(
         started, last_line = time.monotonic(), ""
         first_steps: dict[int, int] = {}
         while pending:
+            stop.check()
             ready, _ = ray.wait(list(pending), num_returns=1, timeout=poll_s)
             for ref in ready:
                 index = pending.pop(ref)
@@ -365,12 +371,36 @@ def run_sweep(
         show(f"sweep stopped: {int(unfinished.sum())} runs left unfinished; the same command again resumes them")
         raise
     finally:
+        stop.restore()
         if owns_ray:
             ray.shutdown()
     write_atomic(table, status.to_csv(index=False))
     if (status["status"] == "failed").any():
         raise SweepFailed(status)
     return status
+
+
+class _StopRequest:
+    """SIGINT as a request the sweep's loop takes up (:meth:`check` raises ``KeyboardInterrupt`` there), in the main
+    thread; elsewhere (a sweep run from a thread) the signal is left as it is."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous = None
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._request)
+
+    def _request(self, signum: int, frame: Any) -> None:
+        self.requested = True
+
+    def check(self) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+
+    def restore(self) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
 
 
 class _Progress:
