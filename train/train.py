@@ -141,6 +141,7 @@ KeywordValue = str | int | float | bool | None
 ENV_KEYWORDS = frozenset(inspect.signature(MinitaurRealEnv.__init__).parameters) - {"self"}
 
 
+@functools.cache  # (a TrainConfig is made and replaced often; the signatures do not change)
 def _learner_keywords(algo: str) -> frozenset[str]:
     """The keywords of one learner of ``algo``'s (its constructor's and, through ``**kwargs``, its parents')."""
     names: set[str] = set()
