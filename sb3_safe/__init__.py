@@ -5,6 +5,7 @@
 - :class:`SafetyReplayBuffer`: SB3's replay buffer with the safety signal of every transition.
 - :class:`SafetyPenaltyWrapper`: the fixed-penalty reward ``r + w f_s`` for the stock SB3 baselines.
 - :class:`MultiTaskSafeSAC`: one SafeSAC per task on one robot, following the env's scheduler.
+- :class:`TaskPolicies`: a multi-task learner's task policies alone, small enough to ship, safe to load.
 - :class:`HumanEffortCallback`: falls, stand-ups, manual resets and reset time, per task, to SB3's logger and CSV.
 """
 
@@ -12,7 +13,7 @@ from sb3_safe.common.async_learning import AsyncLearningMixin, AsyncOptions, Lea
 from sb3_safe.common.buffers import SafetyReplayBuffer
 from sb3_safe.common.callbacks import HumanEffortCallback
 from sb3_safe.common.wrappers import SafetyPenaltyWrapper
-from sb3_safe.multitask import MultiTaskSafeSAC
+from sb3_safe.multitask import MultiTaskSafeSAC, TaskPolicies
 from sb3_safe.safe_sac import SafeSAC
 
 __version__ = "0.1.0"
@@ -26,4 +27,5 @@ __all__ = [
     "SafeSAC",
     "SafetyPenaltyWrapper",
     "SafetyReplayBuffer",
+    "TaskPolicies",
 ]

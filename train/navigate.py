@@ -40,25 +40,32 @@ import pandas as pd
 import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
 from minitaur_env.robot import CONTROL_PERIOD_S, NUM_MOTORS
 from minitaur_env.tasks import wrap_angle
-from sb3_safe import MultiTaskSafeSAC
+from sb3_safe import MultiTaskSafeSAC, TaskPolicies
 from train.plots import plot_navigation
 from train.train import ALGOS
 
 GAITS = ("forward", "backward", "left", "right")
+TURNS = ("left", "right")
 KEYS = {"w": "forward", "s": "backward", "a": "left", "d": "right", " ": "stand"}
 
 
 class DirectionalController:
     """The four task policies of a multi-task learner behind one ``action(obs, gait)``.
 
-    :param model: a multi-task learner with the tasks forward, backward, left and right
+    :param model: a multi-task learner (or its exported :class:`~sb3_safe.TaskPolicies`) with the tasks forward,
+        backward, left and right
+    :param turns: the turns to steer with: both, or one that turns well where the other never learned to (a run's
+        scheduler practises one turn: the README's Autonomy section)
     """
 
-    def __init__(self, model: MultiTaskSafeSAC) -> None:
+    def __init__(self, model: MultiTaskSafeSAC | TaskPolicies, turns: tuple[str, ...] = TURNS) -> None:
         missing = [gait for gait in GAITS if gait not in model.tasks]
         if missing:
             raise ValueError(f"navigation needs the four tasks {GAITS}; the model lacks {missing} (train with --tasks 4)")
-        self.model = model
+        turns = tuple(turns)
+        if not turns or len(set(turns)) != len(turns) or not set(turns) <= set(TURNS):
+            raise ValueError(f"turns must be one or both of {TURNS}, got {turns!r}")
+        self.model, self.turns = model, turns
 
     def action(self, obs: np.ndarray, gait: str) -> np.ndarray:
         """The gait's deterministic action; ``"stand"`` holds the standing pose (the zero action)."""
@@ -67,25 +74,33 @@ class DirectionalController:
         return self.model.predict(obs, task=gait, deterministic=True)[0]
 
     @classmethod
-    def from_run(cls, run: str | Path, env: gym.Env) -> DirectionalController:
-        """The final models of a ``train.train`` run folder (its latest checkpoint while it still trains)."""
+    def from_run(cls, run: str | Path, env: gym.Env, turns: tuple[str, ...] = TURNS) -> DirectionalController:
+        """The final models of a ``train.train`` run folder (its latest checkpoint while it still trains), or the
+        policies a ``train.export`` folder holds."""
         run = Path(run)
+        if TaskPolicies.saved_in(run):
+            return cls(TaskPolicies.load(run, env=env), turns)
         for folder in (run / "final", run / "checkpoint"):
             meta = folder / "multitask.json"
             if meta.exists():
                 name = json.loads(meta.read_text())["learner_class"]
                 learner_class = next(algo for algo in ALGOS.values() if algo.__name__ == name)
-                return cls(MultiTaskSafeSAC.load(folder, env=env, learner_class=learner_class))
-        raise FileNotFoundError(f"no saved multi-task models in {run}/final or {run}/checkpoint")
+                return cls(MultiTaskSafeSAC.load(folder, env=env, learner_class=learner_class), turns)
+        raise FileNotFoundError(f"no saved multi-task models in {run}/final or {run}/checkpoint, nor exported policies")
 
 
-def choose_gait(x: float, y: float, yaw: float, target: np.ndarray, heading_tolerance: float) -> str:
-    """Walk forward when the target lies ahead within the tolerance, backward when it lies behind, else turn towards it."""
+def choose_gait(
+    x: float, y: float, yaw: float, target: np.ndarray, heading_tolerance: float, turns: tuple[str, ...] = TURNS
+) -> str:
+    """Walk forward when the target lies ahead within the tolerance, backward when it lies behind, else turn towards
+    it (with one of ``turns`` only, that one, the long way round where need be)."""
     bearing = wrap_angle(np.arctan2(target[1] - y, target[0] - x) - yaw)
     if abs(bearing) <= heading_tolerance:
         return "forward"
     if abs(bearing) >= np.pi - heading_tolerance:
         return "backward"
+    if len(turns) == 1:
+        return turns[0]
     return "left" if bearing > 0 else "right"
 
 
@@ -121,7 +136,7 @@ def follow_waypoints(
             if distance <= tolerance:
                 reached = True
                 break
-            gait = choose_gait(info["x"], info["y"], info["yaw"], target, heading_tolerance)
+            gait = choose_gait(info["x"], info["y"], info["yaw"], target, heading_tolerance, controller.turns)
             obs, _, terminated, truncated, info = env.step(controller.action(obs, gait))
             steps += 1
             gait_steps[gait] += 1
@@ -204,13 +219,16 @@ def _point(text: str) -> tuple[float, float]:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--run", type=Path, required=True, help="a train.train run folder trained with --tasks 4")
+    parser.add_argument(
+        "--run", type=Path, required=True, help="a train.train run folder trained with --tasks 4, or its train.export folder"
+    )
     mode = parser.add_mutually_exclusive_group(required=True)
     mode.add_argument("--waypoints", type=_point, nargs="+", help="x,y points in m")
     mode.add_argument("--interactive", action="store_true")
     parser.add_argument("--tolerance", type=float, default=0.2, help="m: a waypoint within it is reached")
     parser.add_argument("--heading-tolerance", type=float, default=0.35, help="rad: walk when the point lies this close ahead")
     parser.add_argument("--max-s", type=float, default=30.0, help="s per waypoint before giving up on it")
+    parser.add_argument("--turns", nargs="+", choices=TURNS, default=list(TURNS), help="the turns to steer with")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--plot", type=Path, help="waypoint mode: a PNG of the path, coloured by gait")
     args = parser.parse_args(argv)
@@ -219,7 +237,11 @@ def main(argv: list[str] | None = None) -> None:
             parser.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
     config = json.loads((args.run / "config.json").read_text())
     env = make_navigation_env(config["terrain"])
-    controller = DirectionalController.from_run(args.run, env)
+    try:
+        controller = DirectionalController.from_run(args.run, env, tuple(args.turns))
+    except (FileNotFoundError, ValueError) as error:
+        env.close()
+        parser.error(str(error))
     if args.interactive:
         print(interactive(controller, env, seed=args.seed))
     else:

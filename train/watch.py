@@ -9,7 +9,8 @@ speed along the task's direction, yaw rate, how it ended) and the env's human-ef
 ``--video FOLDER`` records every episode as an MP4 there, through gymnasium's ``RecordVideo``, with the workspace
 boundary (red) and the inner edge of its band (orange) drawn on the floor.
 
-A run trained on the hardware backend is played in the simulator, with its other settings.
+A run trained on the hardware backend is played in the simulator, with its other settings. A folder of policies
+exported by ``train.export`` (e.g. the repository's ``policies/flat-4task``) plays as its run would.
 
 Usage::
 
@@ -26,7 +27,7 @@ from typing import Any
 import gymnasium as gym
 import pandas as pd
 
-from sb3_safe import MultiTaskSafeSAC
+from sb3_safe import MultiTaskSafeSAC, TaskPolicies
 from train.train import LATEST, CheckpointError, TrainConfig, load_model, make_env, saved_config
 
 #: ``--task``'s value for the run's own schedule.
@@ -70,7 +71,7 @@ def play(
         speed = yaw_rate = 0.0
         steps, done = 0, False
         while not done:
-            if isinstance(model, MultiTaskSafeSAC):
+            if isinstance(model, (MultiTaskSafeSAC, TaskPolicies)):
                 action, _ = model.predict(obs, task=task, deterministic=deterministic)
             else:
                 action, _ = model.predict(obs, deterministic=deterministic)
@@ -99,7 +100,7 @@ def parse_size(text: str) -> tuple[int, int]:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("run", type=Path, help="a run folder written by train.train")
+    parser.add_argument("run", type=Path, help="a run folder written by train.train, or policies exported by train.export")
     parser.add_argument("--task", help=f"a task of the run, or {SCHEDULED!r} (default: scheduled, or the run's one task)")
     parser.add_argument("--checkpoint", action="store_true", help="the latest checkpoint's policies, not the final ones")
     parser.add_argument("--stochastic", action="store_true", help="sampled actions, as in training")
@@ -121,11 +122,14 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--task must be one of the run's tasks {list(tasks)} or {SCHEDULED!r}, got {task!r}")
     if task == SCHEDULED and len(tasks) == 1:
         task = tasks[0]
+    exported = TaskPolicies.saved_in(args.run)
     folder = args.run / (LATEST if args.checkpoint else "final")
-    if not folder.is_dir():
+    if exported and args.checkpoint:
+        parser.error(f"{args.run} holds exported policies (train.export), not a run's checkpoints: drop --checkpoint")
+    if not exported and not folder.is_dir():
         parser.error(f"{folder} does not exist (a run still training has only --checkpoint)")
     env = watch_env(config, task, args.video, args.size, name=args.run.name)
-    model = load_model(config, env, folder)
+    model = TaskPolicies.load(args.run, env=env) if exported else load_model(config, env, folder)
     try:
         table = play(
             model, env, args.episodes, deterministic=not args.stochastic, seed=args.seed, fixed_task=task != SCHEDULED

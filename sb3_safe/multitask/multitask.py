@@ -15,6 +15,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, TrainFr
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_safe.common.async_learning import AsyncLearner, AsyncOptions, check_learning, to_async_options
+from sb3_safe.multitask.policies import TaskPolicies
 from sb3_safe.safe_sac import SafeSAC
 
 
@@ -293,14 +294,24 @@ class MultiTaskSafeSAC:
 
     # --- Save and load ---------------------------------------------------------------------------------------------
 
+    def sync_from_learner_process(self) -> None:
+        """With ``learning="async"``, copy the learner process's networks, optimizers, alpha and lambda into this
+        process's learners (which otherwise hold only the actor weights published to it); lockstep: nothing to do."""
+        if self._async is not None:
+            for index, learner in enumerate(self.learners.values()):
+                self._async.sync(index, learner)
+
+    def task_policies(self, info: dict[str, Any] | None = None) -> TaskPolicies:
+        """A copy of each task's policy without its critics, optimizers or replay buffer (:class:`TaskPolicies`: a
+        few hundred kB per task, to ship or to act with)."""
+        return TaskPolicies.from_model(self, info)
+
     def save(self, path: str | Path, include_replay_buffers: bool = True) -> None:
         """Save every learner (``<task>.zip``), its replay buffer (``<task>_buffer.pkl``) and the set's description
         (``multitask.json``: the tasks, the steps of each learner, whether the replay buffers were saved)."""
         path = Path(path)
         path.mkdir(parents=True, exist_ok=True)
-        if self._async is not None:  # the learner process's networks, optimizers, alpha and lambda, not the actor's
-            for index, learner in enumerate(self.learners.values()):
-                self._async.sync(index, learner)
+        self.sync_from_learner_process()
         for task, learner in self.learners.items():
             learner.save(path / f"{task}.zip")
             if include_replay_buffers:
