@@ -1,6 +1,5 @@
 """Task policies alone (``sb3_safe.TaskPolicies``, ``train.export``): the same actions as their learner, files that
-run no code when loaded, played by the watch and
-navigation commands."""
+run no code when loaded, played by the watch and navigation commands."""
 
 from __future__ import annotations
 
