@@ -662,10 +662,10 @@ def task_timesteps(model: MultiTaskSafeSAC | BaseAlgorithm, task: str) -> int:
     return model.num_timesteps
 
 
-def evaluate(policy, env: gym.Env, task: str, seed: int) -> dict[str, Any]:
-    """One deterministic episode of ``task`` from the workspace centre: mean speed along the task direction
-    (m/s), mean yaw rate (rad/s) and the drift across the direction (m). ``env`` is a single-task env of ``task``."""
-    obs, info = env.reset(seed=seed)
+def play_episode(policy, env: gym.Env, task: str, obs: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
+    """Play ``policy`` (``obs -> action``) from a reset's ``obs`` and ``info`` to the episode's end: its steps,
+    whether it fell, the mean speed along the task direction (m/s), the mean yaw rate (rad/s), the drift across the
+    direction it started facing (m) and how it ended (``"fall"``, the truncation reason or ``"truncated"``)."""
     x0, y0, yaw0 = info["x"], info["y"], info["yaw"]
     direction = -1.0 if task == "backward" else 1.0
     speed, yaw_rate, steps, terminated, done = 0.0, 0.0, 0, False, False
@@ -676,7 +676,18 @@ def evaluate(policy, env: gym.Env, task: str, seed: int) -> dict[str, Any]:
         steps += 1
         done = terminated or truncated
     drift = float(np.array([info["x"] - x0, info["y"] - y0]) @ [-np.sin(yaw0), np.cos(yaw0)])
-    return dict(steps=steps, fell=bool(terminated), speed_m_s=speed / steps, yaw_rate_rad_s=yaw_rate / steps, drift_m=drift)
+    end = "fall" if terminated else info.get("truncation_reason") or "truncated"
+    return dict(
+        steps=steps, fell=bool(terminated), speed_m_s=speed / steps, yaw_rate_rad_s=yaw_rate / steps, drift_m=drift, end=end
+    )
+
+
+def evaluate(policy, env: gym.Env, task: str, seed: int) -> dict[str, Any]:
+    """One deterministic episode of ``task`` from the workspace centre (:func:`play_episode` without its end).
+    ``env`` is a single-task env of ``task``."""
+    result = play_episode(policy, env, task, *env.reset(seed=seed))
+    result.pop("end")
+    return result
 
 
 def checkpoint_due(step: int, last: int, every: int, episode_steps: int, episode_ended: bool) -> bool:

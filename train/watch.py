@@ -28,10 +28,12 @@ import gymnasium as gym
 import pandas as pd
 
 from sb3_safe import MultiTaskSafeSAC, TaskPolicies
-from train.train import LATEST, CheckpointError, TrainConfig, load_model, make_env, saved_config
+from train.train import LATEST, CheckpointError, TrainConfig, load_model, make_env, play_episode, saved_config
 
 #: ``--task``'s value for the run's own schedule.
 SCHEDULED = "scheduled"
+#: The columns of an episode's line, besides its number and task.
+PLAYED = ("steps", "speed_m_s", "yaw_rate_rad_s", "end")
 
 
 def watch_env(
@@ -59,31 +61,19 @@ def play(
     model, env: gym.Env, episodes: int, deterministic: bool = True, seed: int = 0, fixed_task: bool = False
 ) -> pd.DataFrame:
     """``episodes`` episodes of the model's policies on ``env``: one row each (task, steps, speed along the task's
-    direction in m/s, yaw rate in rad/s, how it ended). With ``fixed_task`` every episode starts from the workspace
-    centre (a reset with a seed: ``seed``, ``seed + 1``, ...); else the resets are the env's own, after the first."""
+    direction in m/s, yaw rate in rad/s, how it ended; :func:`~train.train.play_episode`). With ``fixed_task`` every
+    episode starts from the workspace centre (a reset with a seed: ``seed``, ``seed + 1``, ...); else the resets are
+    the env's own, after the first."""
     rows = []
-    obs, info = env.reset(seed=seed)
     for episode in range(episodes):
-        if episode > 0:
-            obs, info = env.reset(seed=seed + episode) if fixed_task else env.reset()
+        obs, info = env.reset(seed=seed + episode) if fixed_task or episode == 0 else env.reset()
         task = info["task"]
-        direction = -1.0 if task == "backward" else 1.0
-        speed = yaw_rate = 0.0
-        steps, done = 0, False
-        while not done:
-            if isinstance(model, (MultiTaskSafeSAC, TaskPolicies)):
-                action, _ = model.predict(obs, task=task, deterministic=deterministic)
-            else:
-                action, _ = model.predict(obs, deterministic=deterministic)
-            obs, _, terminated, truncated, info = env.step(action)
-            speed += direction * info["forward_velocity"]
-            yaw_rate += info["yaw_rate"]
-            steps += 1
-            done = terminated or truncated
-        end = "fall" if terminated else info.get("truncation_reason") or "truncated"
-        rows.append(
-            dict(episode=episode, task=task, steps=steps, speed_m_s=speed / steps, yaw_rate_rad_s=yaw_rate / steps, end=end)
-        )
+        if isinstance(model, (MultiTaskSafeSAC, TaskPolicies)):
+            policy = lambda obs, task=task: model.predict(obs, task=task, deterministic=deterministic)[0]  # noqa: E731
+        else:
+            policy = lambda obs: model.predict(obs, deterministic=deterministic)[0]  # noqa: E731
+        result = play_episode(policy, env, task, obs, info)
+        rows.append(dict(episode=episode, task=task, **{name: result[name] for name in PLAYED}))
     return pd.DataFrame(rows)
 
 
