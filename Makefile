@@ -2,12 +2,13 @@
 #   make train  - create .venv if needed, install the package, train the simulated robot (the main job)
 #   make test   - create .venv if needed, install the package with its test extra, run the tests
 #   make demo   - a one-minute look at the env: a standing and a random policy
+#   make watch  - the shipped trained policies (policies/) walking in the simulator
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: train demo test bench install clean
+.PHONY: train demo watch test bench install clean
 
 $(STAMP): setup.cfg pyproject.toml constraints.txt
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -22,6 +23,10 @@ train: $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/python -m train.demo $(ARGS)
+
+# ARGS default: the four-task policies on their run's schedule; e.g. ARGS="policies/flat-2task --video videos/".
+watch: $(STAMP)
+	$(BIN)/python -m train.watch $(or $(ARGS),policies/flat-4task)
 
 # pytest exits 5 when it collected no tests: a failure here, not a pass.
 test: $(STAMP)
