@@ -1,9 +1,11 @@
 """Task policies alone (``sb3_safe.TaskPolicies``, ``train.export``): the same actions as their learner, files that
-run no code when loaded, played by the watch and navigation commands."""
+run no code when loaded, played by the watch and navigation commands, and the policies shipped in ``policies/``."""
 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -15,7 +17,11 @@ from stable_baselines3 import TD3
 import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
 from sb3_safe import MultiTaskSafeSAC, TaskPolicies
 from train import export, navigate, watch
-from train.train import TrainConfig, TrainingRun
+from train.train import TrainConfig, TrainingRun, make_env, saved_config
+
+ROOT = Path(__file__).resolve().parents[1]
+#: The policies shipped with the repository (``policies/README.md``).
+SHIPPED = {"flat-2task": ("forward", "backward"), "flat-4task": ("forward", "backward", "left", "right")}
 
 
 def observations(env: gym.Env, count: int = 20) -> np.ndarray:
@@ -133,3 +139,30 @@ def test_with_one_turn_the_controller_turns_that_way_the_long_way_round():
     assert navigate.choose_gait(0.0, 0.0, 0.0, target, 0.35) == "right"
     assert navigate.choose_gait(0.0, 0.0, 0.0, target, 0.35, turns=("left",)) == "left"
     assert navigate.choose_gait(0.0, 0.0, 0.0, np.array([1.0, 0.0]), 0.35, turns=("left",)) == "forward"
+
+
+@pytest.mark.parametrize("name", sorted(SHIPPED))
+def test_the_shipped_policies_load_and_walk(name):
+    folder = ROOT / "policies" / name
+    env = make_env(saved_config(folder / "config.json"), tasks=None, task="forward")
+    policies = TaskPolicies.load(folder, env=env)
+    assert policies.tasks == SHIPPED[name]
+    obs, _ = env.reset(seed=0)
+    speeds, done = [], False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policies.predict(obs, task="forward")[0])
+        speeds.append(info["forward_velocity"])
+        done = terminated or truncated
+    assert not terminated and np.mean(speeds) > 0.3  # a trained gait: over 0.3 m/s forward, from the centre
+    env.close()
+
+
+@pytest.mark.subprocess
+def test_the_watch_command_records_an_mp4_of_a_shipped_policy(tmp_path):
+    command = [sys.executable, "-m", "train.watch", "policies/flat-2task", "--task", "forward", "--episodes", "1"]
+    command += ["--video", str(tmp_path), "--size", "64x48"]
+    result = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    assert "forward" in result.stdout and "human effort: falls 0" in result.stdout
+    (video,) = tmp_path.glob("flat-2task-forward-episode-0.mp4")
+    assert video.stat().st_size > 1000
