@@ -53,6 +53,9 @@ def test_saved_task_policies_act_exactly_as_their_learner_and_keep_none_of_its_t
     assert saved.keys() == model.learners["forward"].actor.state_dict().keys()  # the actor's weights, nothing else
     with pytest.raises(ValueError, match="unknown task 'left'"):
         loaded.predict(observations(env), task="left")
+    other = MultiTaskSafeSAC("MlpPolicy", env, learner_kwargs=dict(policy_kwargs=dict(net_arch=[4])), seed=0, **kwargs)
+    with pytest.raises(ValueError, match="one architecture"):  # a set saves one architecture for all its tasks
+        TaskPolicies(dict(forward=loaded.actors["forward"], backward=other.learners["backward"].actor))
 
 
 def test_task_policies_are_a_copy_that_training_on_does_not_change(env):

@@ -49,14 +49,21 @@ class TaskPolicies:
     ) -> None:
         if not actors:
             raise ValueError("a set of task policies needs at least one task, got none")
+        first_task, first = next(iter(actors.items()))
+        #: what every actor of the set is: one kind, one architecture, one pair of spaces (saved once)
+        self.kind, self.actor_kwargs = _actor_kind(first, first_task), _actor_kwargs(first)
+        self.observation_space, self.action_space = first.observation_space, first.action_space
         for task, actor in actors.items():
-            _actor_kind(actor, task)
+            same = (_actor_kind(actor, task), _actor_kwargs(actor)) == (self.kind, self.actor_kwargs) and (
+                actor.observation_space,
+                actor.action_space,
+            ) == (self.observation_space, self.action_space)
+            if not same:
+                raise ValueError(f"task {task!r}'s actor is not built as task {first_task!r}'s: a set shares one architecture")
             actor.set_training_mode(False)
         self.actors = dict(actors)
         self.num_timesteps = {task: int((num_timesteps or {}).get(task, 0)) for task in self.actors}
         self.info = dict(info or {})
-        first = next(iter(self.actors.values()))
-        self.observation_space, self.action_space = first.observation_space, first.action_space
 
     @property
     def tasks(self) -> tuple[str, ...]:
@@ -92,12 +99,11 @@ class TaskPolicies:
         """Write ``policies.json`` and ``policies.pt`` to the folder ``path`` (made if missing)."""
         path = Path(path)
         path.mkdir(parents=True, exist_ok=True)
-        first = next(iter(self.actors.values()))
         description = dict(
             format=FORMAT,
             tasks=list(self.tasks),
-            actor=_actor_kind(first, self.tasks[0]),
-            actor_kwargs=_actor_kwargs(first),
+            actor=self.kind,
+            actor_kwargs=self.actor_kwargs,
             num_timesteps=self.num_timesteps,
             info=self.info,
         )
@@ -131,14 +137,23 @@ class TaskPolicies:
             weights = th.load(weights_file, map_location=device, weights_only=True)
             version, kind = int(description["format"]), description["actor"]
             tasks, kwargs = list(description["tasks"]), dict(description["actor_kwargs"])
-        except (OSError, EOFError, ValueError, KeyError, TypeError, RuntimeError, pickle.UnpicklingError) as error:
+            if version > FORMAT or weights.get("format") != version:
+                raise ValueError(f"{path} holds task policies of format {version}; this version reads up to {FORMAT}")
+            observation_space = spaces.Box(weights["observation_low"].numpy(), weights["observation_high"].numpy())
+            action_space = spaces.Box(weights["action_low"].numpy(), weights["action_high"].numpy())
+        except (
+            OSError,
+            EOFError,
+            ValueError,
+            KeyError,
+            TypeError,
+            AttributeError,
+            RuntimeError,
+            pickle.UnpicklingError,
+        ) as error:
             raise ValueError(f"{path} does not hold task policies this version reads: {error}") from error
-        if version > FORMAT or not isinstance(weights, dict) or weights.get("format") != version:
-            raise ValueError(f"{path} holds task policies of format {version}; this version reads up to {FORMAT}")
         if kind not in ACTOR_CLASSES:
             raise ValueError(f"{description_file}: unknown actor {kind!r}; known: {sorted(ACTOR_CLASSES)}")
-        observation_space = spaces.Box(weights["observation_low"].numpy(), weights["observation_high"].numpy())
-        action_space = spaces.Box(weights["action_low"].numpy(), weights["action_high"].numpy())
         if env is not None:
             _check_spaces(env, observation_space, action_space, path)
         actors = {}
