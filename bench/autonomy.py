@@ -21,7 +21,8 @@ And, informative only: for the turn tasks (``left``, ``right``; judged in rad/s)
 ``|yaw_rate_rad_s|`` first reached 0.3 rad/s two in a row and their final yaw rate; the falls, stand-ups, stand-up
 failures, time spent resetting (stand-ups and manual resets, minutes), the halts after a stop by the edge (no
 person's help; :func:`sb3_safe.common.callbacks.edge_halt_time_s`) and their minutes, task switches, and each task's
-share of the run's steps (the steps of episodes cut short included: they were taken).
+share of the run's steps (the steps of episodes cut short included: they were taken); ``walk_veer_last``: the mean
+``|yaw_rate_rad_s|`` of the walking episodes the env ended in the last third (rad/s: how much the walks veer).
 
 Usage::
 
@@ -138,6 +139,7 @@ def boundary_shares(episodes: pd.DataFrame, steps: int) -> dict[str, Any]:
         bnd_episodes_last=int(boundary_last.sum()),
         bnd_share_last=round(float(boundary_last.mean()), 4) if len(last) else float("nan"),
         reoriented=int((done["end"] == REORIENTED).sum()),
+        walk_veer_last=round(float(last.loc[last["task"].isin(WALKING_TASKS), "yaw_rate_rad_s"].abs().mean()), 3),
     )
 
 

@@ -664,30 +664,37 @@ def task_timesteps(model: MultiTaskSafeSAC | BaseAlgorithm, task: str) -> int:
 
 def play_episode(policy, env: gym.Env, task: str, obs: np.ndarray, info: dict[str, Any]) -> dict[str, Any]:
     """Play ``policy`` (``obs -> action``) from a reset's ``obs`` and ``info`` to the episode's end: its steps,
-    whether it fell, the mean speed along the task direction (m/s), the mean yaw rate (rad/s), the drift across the
-    direction it started facing (m) and how it ended (``"fall"``, the truncation reason or ``"truncated"``)."""
+    whether it fell, the mean speed along the task direction (m/s), the mean yaw rate (rad/s: the net veer) and the
+    mean ``|yaw rate|`` (rad/s: the veer and the torso's sway), the drift across the direction it started facing (m)
+    and how it ended (``"fall"``, the truncation reason or ``"truncated"``)."""
     x0, y0, yaw0 = info["x"], info["y"], info["yaw"]
     direction = -1.0 if task == "backward" else 1.0
-    speed, yaw_rate, steps, terminated, done = 0.0, 0.0, 0, False, False
+    speed, yaw_rate, abs_yaw_rate, steps, terminated, done = 0.0, 0.0, 0.0, 0, False, False
     while not done:
         obs, _, terminated, truncated, info = env.step(policy(obs))
         speed += direction * info["forward_velocity"]
         yaw_rate += info["yaw_rate"]
+        abs_yaw_rate += abs(info["yaw_rate"])
         steps += 1
         done = terminated or truncated
     drift = float(np.array([info["x"] - x0, info["y"] - y0]) @ [-np.sin(yaw0), np.cos(yaw0)])
     end = "fall" if terminated else info.get("truncation_reason") or "truncated"
     return dict(
-        steps=steps, fell=bool(terminated), speed_m_s=speed / steps, yaw_rate_rad_s=yaw_rate / steps, drift_m=drift, end=end
+        steps=steps,
+        fell=bool(terminated),
+        speed_m_s=speed / steps,
+        yaw_rate_rad_s=yaw_rate / steps,
+        abs_yaw_rate_rad_s=abs_yaw_rate / steps,
+        drift_m=drift,
+        end=end,
     )
 
 
 def evaluate(policy, env: gym.Env, task: str, seed: int) -> dict[str, Any]:
-    """One deterministic episode of ``task`` from the workspace centre (:func:`play_episode` without its end).
-    ``env`` is a single-task env of ``task``."""
+    """One deterministic episode of ``task`` from the workspace centre: :func:`play_episode`'s figures that
+    ``eval.csv`` keeps (:data:`EVAL_COLUMNS`). ``env`` is a single-task env of ``task``."""
     result = play_episode(policy, env, task, *env.reset(seed=seed))
-    result.pop("end")
-    return result
+    return {name: result[name] for name in EVAL_COLUMNS if name in result}
 
 
 def checkpoint_due(step: int, last: int, every: int, episode_steps: int, episode_ended: bool) -> bool:

@@ -5,7 +5,8 @@ still training) for ``--episodes`` episodes, either one task's (``--task forward
 centre, as the run's evaluations) or the run's own schedule (``--task scheduled``, the default for a multi-task
 run: the scheduler picks each episode's task and the resets do not teleport, as in training). The actions are
 deterministic unless ``--stochastic`` (sampled, as in training). It prints one line per episode (its task, steps,
-speed along the task's direction, yaw rate, how it ended) and the env's human-effort counters at the end.
+speed along the task's direction, yaw rate, mean |yaw rate| (the veer and the sway), how it ended) and the env's
+human-effort counters at the end.
 ``--video FOLDER`` records every episode as an MP4 there, through gymnasium's ``RecordVideo``, with the workspace
 boundary (red) and the inner edge of its band (orange) drawn on the floor.
 
@@ -33,7 +34,7 @@ from train.train import LATEST, CheckpointError, TrainConfig, load_model, make_e
 #: ``--task``'s value for the run's own schedule.
 SCHEDULED = "scheduled"
 #: The columns of an episode's line, besides its number and task.
-PLAYED = ("steps", "speed_m_s", "yaw_rate_rad_s", "end")
+PLAYED = ("steps", "speed_m_s", "yaw_rate_rad_s", "abs_yaw_rate_rad_s", "end")
 
 
 def watch_env(
@@ -61,9 +62,9 @@ def play(
     model, env: gym.Env, episodes: int, deterministic: bool = True, seed: int = 0, fixed_task: bool = False
 ) -> pd.DataFrame:
     """``episodes`` episodes of the model's policies on ``env``: one row each (task, steps, speed along the task's
-    direction in m/s, yaw rate in rad/s, how it ended; :func:`~train.train.play_episode`). With ``fixed_task`` every
-    episode starts from the workspace centre (a reset with a seed: ``seed``, ``seed + 1``, ...); else the resets are
-    the env's own, after the first."""
+    direction in m/s, yaw rate and mean |yaw rate| in rad/s, how it ended; :func:`~train.train.play_episode`). With
+    ``fixed_task`` every episode starts from the workspace centre (a reset with a seed: ``seed``, ``seed + 1``, ...);
+    else the resets are the env's own, after the first."""
     rows = []
     for episode in range(episodes):
         obs, info = env.reset(seed=seed + episode) if fixed_task or episode == 0 else env.reset()
