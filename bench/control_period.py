@@ -6,7 +6,8 @@ schedule: first for ``--steps`` control steps of a policy with no learning, then
 ``SafeSAC.learn`` with 2 gradient steps per control step (256-256 networks, batch 256), in the same run.
 ``--learning async`` runs that phase with asynchronous learning instead (a learner process takes the gradient steps,
 at most 2 per control step; the README's "Asynchronous learning") and prints the updates per control step it
-achieved; ``--learning both`` runs the two phases one after the other.
+achieved (``--learner-niceness``: the learner's priority below the actor's); ``--learning both`` runs the two phases
+one after the other.
 The goal: p99 at most 2 ms with learning on. On a virtual machine the host's steal stalls every loop
 inside it, so each phase's ticks are also split by the share of CPU time the host took in the same 0.25 s
 window. The emulator and the backend share a fresh random link key, in a file of a temporary folder.
@@ -14,6 +15,7 @@ window. The emulator and the backend share a fresh random link key, in a file of
 Usage::
 
     python -m bench.control_period [--steps 1000] [--threads 1] [--no-realtime] [--learning {lockstep,async,both}]
+        [--learner-niceness 10]
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 import minitaur_env  # noqa: F401
 from sb3_safe import SafeSAC
+from sb3_safe.common.async_learning import AsyncOptions
 from sb3_safe.common.threads import set_threads
 
 
@@ -134,7 +137,7 @@ def report(name: str, backend, env_steps: int, wall_s: float, steal: StealSample
     timing = backend.timing
     errors = np.abs(np.asarray(timing.period_errors)) * 1000
     print(
-        f"{name:>22}: {timing.ticks} ticks, period error p50 {np.percentile(errors, 50):.2f} ms, "
+        f"{name:>30}: {timing.ticks} ticks, period error p50 {np.percentile(errors, 50):.2f} ms, "
         f"p99 {np.percentile(errors, 99):.2f} ms, max {errors.max():.2f} ms; {timing.deadline_misses} deadline misses "
         f"(> {backend.deadline_miss_s * 1000:.0f} ms); env steps {env_steps / wall_s:.1f}/s; "
         f"real-time priority {'granted' if backend.realtime else 'not granted'}; {steal.stolen_percent()}"
@@ -147,7 +150,7 @@ def report(name: str, backend, env_steps: int, wall_s: float, steal: StealSample
     for label, chosen in (("host took < 1 %", share < 0.01), ("host took >= 1 %", share >= 0.01)):
         if chosen.any():
             print(
-                f"{'':>22}  in {steal.interval_s} s windows where the {label}: {chosen.sum()} ticks, "
+                f"{'':>30}  in {steal.interval_s} s windows where the {label}: {chosen.sum()} ticks, "
                 f"p99 {np.percentile(errors[chosen], 99):.2f} ms, max {errors[chosen].max():.2f} ms"
             )
 
@@ -162,6 +165,12 @@ def main() -> None:
         choices=["lockstep", "async", "both"],
         default="lockstep",
         help="the learning phase: gradient steps in the control loop (lockstep) or in a learner process (async)",
+    )
+    parser.add_argument(
+        "--learner-niceness",
+        type=int,
+        default=AsyncOptions.learner_niceness,
+        help="async: how much lower the learner process's CPU priority is than the actor's (0: the same)",
     )
     args = parser.parse_args()
     set_threads(args.threads)
@@ -179,8 +188,9 @@ def main() -> None:
         if args.learning in ("lockstep", "both"):
             models["SafeSAC, 2 grad steps"] = SafeSAC("MlpPolicy", env, gradient_steps=2, learning_starts=100, seed=0)
         if args.learning in ("async", "both"):
-            models["SafeSAC async, <= 2"] = SafeSAC(
-                "MlpPolicy", env, learning_starts=100, seed=0, learning="async", async_options=dict(max_updates_per_step=2)
+            async_options = dict(max_updates_per_step=2, learner_niceness=args.learner_niceness)
+            models[f"SafeSAC async, <= 2, nice +{args.learner_niceness}"] = SafeSAC(
+                "MlpPolicy", env, learning_starts=100, seed=0, learning="async", async_options=async_options
             )
         clock = StepClock()
         for name, model in models.items():
@@ -199,7 +209,7 @@ def main() -> None:
             if name in models:
                 model = models[name]
                 per_step = model._n_updates / max(1, model.num_timesteps - model.learning_starts)
-                print(f"{'':>22}  {per_step:.2f} gradient steps per control step past learning_starts")
+                print(f"{'':>30}  {per_step:.2f} gradient steps per control step past learning_starts")
         env.close()
     finally:
         emulator.terminate()

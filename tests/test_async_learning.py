@@ -80,6 +80,8 @@ class Paced(BaseCallback):
         (dict(max_updates_per_step=1, wait_for_updates_per_step=2), "must not exceed max_updates_per_step"),
         (dict(stale_after_s=0), "stale_after_s"),
         (dict(threads=1.5), "threads"),
+        (dict(learner_niceness=20), "learner_niceness"),
+        (dict(learner_niceness=-1), "learner_niceness"),
         (dict(bogus=1), "bogus"),
         ("fast", "fast"),
     ],
@@ -266,10 +268,11 @@ def test_a_save_in_async_mode_holds_the_learners_networks_optimizers_alpha_and_l
 @pytest.mark.subprocess
 def test_a_killed_learner_stops_the_actor_at_its_next_step_with_a_clear_error():
     model = SafeSAC("MlpPolicy", UnsafeBandit(), learning="async", async_options=PACED, **TINY)
-    killed_at = []
+    killed_at, niceness = [], []
 
     def kill_at_80(callback):
         if model.num_timesteps == 80:
+            niceness.append(os.getpriority(os.PRIO_PROCESS, model.learner.process.pid) - os.getpriority(os.PRIO_PROCESS, 0))
             os.kill(model.learner.process.pid, signal.SIGKILL)
             model.learner.process.join(30)
             killed_at.append(model.num_timesteps)
@@ -278,6 +281,7 @@ def test_a_killed_learner_stops_the_actor_at_its_next_step_with_a_clear_error():
     with pytest.raises(LearnerError, match="learner process died"):
         model.learn(200, callback=Paced(act=kill_at_80))
     assert killed_at == [80] and model.num_timesteps == 80  # not one action on the dead learner's weights
+    assert niceness == [min(10, 19 - os.getpriority(os.PRIO_PROCESS, 0))]  # the learner below the actor
     assert model.learner is None and model.replay_buffer.observations.flags.owndata
 
 

@@ -87,6 +87,10 @@ class AsyncOptions:
         long is taken for hung: :class:`LearnerError`
     :param start_timeout_s: how long the actor waits for the learner process to start (import torch, load the model)
     :param threads: the learner process's compute threads (:func:`sb3_safe.common.threads.set_threads`)
+    :param learner_niceness: how much lower the learner process's CPU priority is than the actor's (the ``nice``
+        increment, 0 to 19): the policy must act at the robot's control rate, and the learner takes the CPU time
+        left over. At the actor's own priority a busy learner delays the actor's wake-up on a shared core past the
+        control period's slack, and the policy acts every other tick (the README's "Asynchronous learning")
     :raises ValueError: naming a bad value
     """
 
@@ -99,12 +103,16 @@ class AsyncOptions:
     heartbeat_timeout_s: float = 60.0
     start_timeout_s: float = 300.0
     threads: int = 1
+    learner_niceness: int = 10
 
     def __post_init__(self) -> None:
         for name in ("publish_every", "behind_window", "threads"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        niceness = self.learner_niceness
+        if isinstance(niceness, bool) or not isinstance(niceness, (int, np.integer)) or not 0 <= niceness <= 19:
+            raise ValueError(f"learner_niceness must be an integer from 0 to 19, got {niceness!r}")
         for name in ("max_updates_per_step", "wait_for_updates_per_step", "min_updates_per_step"):
             value = getattr(self, name)
             if value is not None and (isinstance(value, bool) or not (np.isfinite(value) and value > 0)):
@@ -265,6 +273,7 @@ def _learner_main(connection, control_spec: tuple, slots: list[_Slot], options: 
         # taking its state back), so the learner does not die under it first.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         set_threads(options.threads)
+        os.nice(options.learner_niceness)  # below the actor: the robot's control rate comes first
         if seed is not None:
             set_random_seed(seed)
         control = _SharedArrays.attach(control_spec)
