@@ -8,7 +8,9 @@ schedule: first for ``--steps`` control steps of a policy with no learning, then
 at most 2 per control step; the README's "Asynchronous learning") and prints the updates per control step it
 achieved (``--learner-niceness``: the learner's priority below the actor's); ``--learning both`` runs the two phases
 one after the other.
-The goal: p99 at most 2 ms with learning on. On a virtual machine the host's steal stalls every loop
+The goal: p99 at most 2 ms with learning on. A learning phase's ticks are also given from its first control step
+on: those before it ticked while ``learn`` set up (an async learner's process starting, the replay buffer copied
+into shared memory), which a run does once. On a virtual machine the host's steal stalls every loop
 inside it, so each phase's ticks are also split by the share of CPU time the host took in the same 0.25 s
 window. The emulator and the backend share a fresh random link key, in a file of a temporary folder.
 
@@ -129,11 +131,14 @@ class StepClock(BaseCallback):
         self.times: list[float] = []
 
     def _on_step(self) -> bool:
-        self.times.append(time.perf_counter())
+        self.times.append(time.monotonic())  # the control loop's clock
         return True
 
 
-def report(name: str, backend, env_steps: int, wall_s: float, steal: StealSampler) -> None:
+def report(name: str, backend, env_steps: int, wall_s: float, steal: StealSampler, learning_from: float | None) -> None:
+    """Print a phase's tick lateness (in all, then split by the host's steal), and for a learning phase
+    (``learning_from``: the monotonic time of its first control step) the ticks from then on: those before it ticked
+    while ``learn`` set up (an async learner's process starting, the replay buffer copied into shared memory)."""
     timing = backend.timing
     errors = np.abs(np.asarray(timing.period_errors)) * 1000
     print(
@@ -144,6 +149,14 @@ def report(name: str, backend, env_steps: int, wall_s: float, steal: StealSample
     )
     # Each tick at its schedule (ticks since the phase began, one period apart) plus its lateness.
     ticks_at = steal.started + backend.control_period_s * np.arange(errors.size) + errors / 1000
+    if learning_from is not None:
+        learning = errors[ticks_at >= learning_from]
+        if learning.size:
+            print(
+                f"{'':>30}  from the first control step of learning on: {learning.size} ticks, "
+                f"p99 {np.percentile(learning, 99):.2f} ms, max {learning.max():.2f} ms, "
+                f"{int((learning > backend.deadline_miss_s * 1000).sum())} deadline misses"
+            )
     share = steal.steal_share(ticks_at)
     if share is None:
         return
@@ -198,14 +211,14 @@ def main() -> None:
         for name, run_phase in phases.items():
             backend.reset_timing()
             clock.times = []
-            steal, started = StealSampler(), time.perf_counter()
+            steal, started = StealSampler(), time.monotonic()
             steal.start()
             run_phase()
             steal.stop()
-            wall = time.perf_counter() - started
+            wall = time.monotonic() - started
             if len(clock.times) > 1:  # from the first step to the last: an async learner's start left out
                 wall = (clock.times[-1] - clock.times[0]) * args.steps / (len(clock.times) - 1)
-            report(name, backend, args.steps, wall, steal)
+            report(name, backend, args.steps, wall, steal, clock.times[0] if clock.times else None)
             if name in models:
                 model = models[name]
                 per_step = model._n_updates / max(1, model.num_timesteps - model.learning_starts)
