@@ -187,7 +187,8 @@ class MinitaurRealEnv(gym.Env):
     - ``scheduler``: ``"paper"`` (the rule above, the default) or ``"room"`` (``tasks=4`` only; not the paper's:
       :class:`~minitaur_env.scheduler.RoomScheduler`): walk, the way along the heading line with more room, where
       the walk a gait covers in an episode fits before the band; else turn towards the line with the most room, and
-      end the turn there (``info["truncation_reason"]`` ``"reoriented"``).
+      end the turn there (``info["truncation_reason"]`` ``"reoriented"``). ``room_scheduler_kwargs``: its knobs
+      (:class:`~minitaur_env.scheduler.RoomScheduler`'s keywords, ``None``: its defaults).
     - ``reward_scale``, ``smoothness_weight`` (0.001), ``history_length`` (6).
     - ``drift_weight`` (0): an optional cost, not in the paper, on displacement across the task's walking direction
       (``info["reward_drift"]``), against gaits that drift sideways out of the workspace; none for the turns.
@@ -237,6 +238,7 @@ class MinitaurRealEnv(gym.Env):
         task: str | Sequence[float] = "forward",
         tasks: int | Sequence[str] | None = None,
         scheduler: str = "paper",
+        room_scheduler_kwargs: dict[str, Any] | None = None,
         reward_scale: float = 1.0,
         smoothness_weight: float = 0.001,
         drift_weight: float = 0.0,
@@ -319,7 +321,13 @@ class MinitaurRealEnv(gym.Env):
             raise ValueError(
                 f"scheduler='room' turns the robot where a walk does not fit: it needs tasks=4, got tasks={tasks!r}"
             )
-        self._room_scheduler = RoomScheduler(self._workspace, episode_duration_s) if scheduler == "room" else None
+        if room_scheduler_kwargs is not None and scheduler != "room":
+            raise ValueError(f"room_scheduler_kwargs are for scheduler='room', got scheduler={scheduler!r}")
+        self._room_scheduler = (
+            RoomScheduler.with_knobs(self._workspace, episode_duration_s, room_scheduler_kwargs)
+            if scheduler == "room"
+            else None
+        )
         self._reorienting = False  # the room scheduler's turn under way, which ends where a walk fits
         self._reward_scale = float(reward_scale)
         self._smoothness_weight = float(smoothness_weight)

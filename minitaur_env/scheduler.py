@@ -17,6 +17,7 @@ there.
 
 from __future__ import annotations
 
+import inspect
 import numbers
 from collections.abc import Sequence
 from typing import Any
@@ -106,12 +107,13 @@ class RoomScheduler:
 
     The turns are needed only once the walks are fast, and a turn policy learns only in the episodes it is given:
     scheduled only where needed, the turns got a few per cent of the steps and did not learn to turn (the README's
-    Autonomy section). So until a turn turns at ``competent_yaw_rate``, every ``practice_every``-th episode where
-    a walk fits practises ``practice_turn`` instead, its episode ending at the time limit: one turn that works
-    faces the robot any way, and four learners in one run's steps leave each too few to learn two turns in time
-    (practising the turn that turned best so far flipped between the two on noise and split their steps). Only in
-    the open, ``practice_clearance`` or more inside the bands: a turn still learning wanders, and one practised by
-    a side carried a robot into the band it could not yet walk out of, and out of the workspace.
+    Autonomy section). So until a turn turns at ``practice_until_yaw_rate`` (by default ``competent_yaw_rate``),
+    every ``practice_every``-th episode where a walk fits practises ``practice_turn`` instead, its episode ending at
+    the time limit: one turn that works faces the robot any way, and four learners in one run's steps leave each too
+    few to learn two turns in time (practising the turn that turned best so far flipped between the two on noise and
+    split their steps). Only in the open, ``practice_clearance`` or more inside the bands: a turn still learning
+    wanders, and one practised by a side carried a robot into the band it could not yet walk out of, and out of the
+    workspace.
 
     For the same reason, within the band's fixed margin of an edge only a competent turn is sent where no walk
     fits (unless ``turn_before_competent``): a turn still learning there reached its target heading once in three
@@ -132,11 +134,15 @@ class RoomScheduler:
         heading for the next episode to turn on
     :param practice_every: one episode in this many, where a walk fits, practises a turn that is not yet
         competent; ``None``: the turns run only where needed
-    :param competent_yaw_rate: the running yaw rate (rad/s, in the turn's direction) from which the turns are not
-        practised any more
+    :param competent_yaw_rate: the running yaw rate (rad/s, in the turn's direction) from which a turn is competent:
+        sent where no walk fits by an edge too
     :param practice_clearance: how far (m) inside the band's inner edge, on every side, the robot must be for a turn
         to be practised
     :param practice_turn: the turn practised, ``"left"`` or ``"right"``
+    :param practice_until_yaw_rate: the running yaw rate (rad/s) a turn must reach for the turns not to be practised
+        any more, at least ``competent_yaw_rate``; ``None``: ``competent_yaw_rate``. A running rate can cross a low
+        threshold on a few lucky episodes of a stochastic policy long before the turn has learned (the README's
+        Autonomy section)
     :param turn_before_competent: whether a turn is sent where no walk fits within the band's margin of an edge
         before it turns at ``competent_yaw_rate`` (``False``: the walk with more room goes instead)
     """
@@ -156,6 +162,7 @@ class RoomScheduler:
         competent_yaw_rate: float = 0.15,
         practice_clearance: float = 0.3,
         practice_turn: str = "left",
+        practice_until_yaw_rate: float | None = None,
         turn_before_competent: bool = False,
     ) -> None:
         for name, value in dict(fit=fit, smoothing=smoothing).items():
@@ -172,6 +179,17 @@ class RoomScheduler:
                 raise ValueError(f"{name} must be positive, got {value!r}")
         if not (np.isfinite(practice_clearance) and practice_clearance >= 0):
             raise ValueError(f"practice_clearance must be a non-negative number, got {practice_clearance!r}")
+        if practice_until_yaw_rate is None:
+            practice_until_yaw_rate = competent_yaw_rate
+        if isinstance(practice_until_yaw_rate, bool) or not (
+            isinstance(practice_until_yaw_rate, numbers.Real)
+            and np.isfinite(practice_until_yaw_rate)
+            and practice_until_yaw_rate >= competent_yaw_rate
+        ):
+            raise ValueError(
+                f"practice_until_yaw_rate must be None or a number of at least competent_yaw_rate ({competent_yaw_rate}), "
+                f"got {practice_until_yaw_rate!r}"
+            )
         if practice_turn not in TURNS:
             raise ValueError(f"practice_turn must be one of {TURNS}, got {practice_turn!r}")
         if not isinstance(turn_before_competent, (bool, np.bool_)):
@@ -194,6 +212,7 @@ class RoomScheduler:
         self.practice_every = None if practice_every is None else int(practice_every)
         self.practice_clearance = float(practice_clearance)
         self.practice_turn, self.turn_before_competent = practice_turn, bool(turn_before_competent)
+        self.practice_until_yaw_rate = float(practice_until_yaw_rate)
         self._fractions = np.linspace(0.0, 1.0, int(points) + 1)[1:]  # of the reach, along the path
         #: each walking task's running velocity in the robot's frame (ahead, left; m/s) and yaw rate (rad/s, left
         #: positive)
@@ -211,6 +230,22 @@ class RoomScheduler:
         self.walks_since_turn = 0
         #: the walk the band stopped in the episode just ended, if it was one
         self.stopped_walk: str | None = None
+
+    @classmethod
+    def with_knobs(cls, workspace: Workspace, episode_duration_s: float, knobs: dict[str, Any] | None) -> RoomScheduler:
+        """A scheduler with ``knobs`` (this class's keywords but the first two; ``None``: the defaults).
+
+        :raises ValueError: for ``knobs`` that are not a dict of its keywords, naming the unknown ones
+        """
+        if knobs is None:
+            knobs = {}
+        if not isinstance(knobs, dict):
+            raise ValueError(f"room_scheduler_kwargs must be None or a dict of RoomScheduler's keywords, got {knobs!r}")
+        known = set(inspect.signature(cls.__init__).parameters) - {"self", "workspace", "episode_duration_s"}
+        unknown = sorted(set(knobs) - known)
+        if unknown:
+            raise ValueError(f"room_scheduler_kwargs: unknown keyword(s) {unknown}; known: {sorted(known)}")
+        return cls(workspace, episode_duration_s, **knobs)
 
     def record_episode(
         self, task: str, velocity: Sequence[float], yaw_rate: float, steps: int, stopped_by_band: bool = False
@@ -361,7 +396,7 @@ class RoomScheduler:
             return None
         if np.any(np.abs(np.asarray(position[:2], dtype=float) - self.workspace.center) > self._open_half_extent()):
             return None
-        if max(self.turn_rates.values()) >= self.competent_yaw_rate:
+        if max(self.turn_rates.values()) >= self.practice_until_yaw_rate:
             return None
         return self.practice_turn
 

@@ -271,6 +271,33 @@ def test_the_practice_turn_is_practised_in_every_third_episode_until_a_turn_turn
         RoomScheduler(scheduler.workspace, 2.5, turn_before_competent="no")
 
 
+def test_practice_can_go_on_past_competence_until_a_turn_turns_at_a_higher_rate():
+    scheduler = trained_scheduler()
+    longer = RoomScheduler(scheduler.workspace, 2.5, practice_until_yaw_rate=0.3)
+    longer.velocities, longer.yaw_rates = dict(scheduler.velocities), dict(scheduler.yaw_rates)
+    longer.record_episode("left", (0.0, 0.0), 0.6, steps=125)  # a lucky episode: running rate 0.18, competent
+    assert longer.turn_rates["left"] >= longer.competent_yaw_rate
+    assert [longer.schedule((0.0, 0.0), 0.0) for _ in range(3)] == ["forward", "forward", "left"]  # practised on
+    longer.record_episode("left", (0.0, 0.0), 0.6, steps=125)  # 0.31 rad/s: done
+    assert {longer.schedule((0.0, 0.0), 0.0) for _ in range(6)} == {"forward"}
+    for bad in (0.1, np.nan, True, "fast"):  # below competent_yaw_rate (0.15), not a number
+        with pytest.raises(ValueError, match="practice_until_yaw_rate"):
+            RoomScheduler(scheduler.workspace, 2.5, practice_until_yaw_rate=bad)
+
+
+def test_the_env_passes_the_room_schedulers_knobs_and_refuses_unknown_ones(make_env):
+    env = make_env(tasks=4, scheduler="room", room_scheduler_kwargs=dict(practice_until_yaw_rate=0.4, practice_every=4))
+    scheduler = env.unwrapped.room_scheduler
+    assert scheduler.practice_until_yaw_rate == 0.4 and scheduler.practice_every == 4
+    assert make_env(tasks=4, scheduler="room").unwrapped.room_scheduler.practice_until_yaw_rate == 0.15
+    with pytest.raises(ValueError, match="unknown keyword.*practise_until"):
+        make_env(tasks=4, scheduler="room", room_scheduler_kwargs=dict(practise_until=0.4))
+    with pytest.raises(ValueError, match="room_scheduler_kwargs are for scheduler='room'"):
+        make_env(tasks=4, room_scheduler_kwargs=dict(practice_every=4))
+    with pytest.raises(ValueError, match="room_scheduler_kwargs must be"):
+        make_env(tasks=4, scheduler="room", room_scheduler_kwargs=[("practice_every", 4)])
+
+
 def test_a_walk_the_band_just_stopped_is_not_sent_again_at_once():
     scheduler = trained_scheduler(turn_before_competent=False)
     along = (2.35, 0.0), 0.0  # on the long axis, 0.15 m from the +x end: backward fits, forward has no room
