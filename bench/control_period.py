@@ -17,7 +17,7 @@ window. The emulator and the backend share a fresh random link key, in a file of
 Usage::
 
     python -m bench.control_period [--steps 1000] [--threads 1] [--no-realtime] [--learning {lockstep,async,both}]
-        [--learner-niceness 10]
+        [--learner-niceness N]
 """
 
 from __future__ import annotations
@@ -39,7 +39,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 import minitaur_env  # noqa: F401
 from sb3_safe import SafeSAC
-from sb3_safe.common.async_learning import AsyncOptions
+from sb3_safe.common.async_learning import AsyncOptions, learner_niceness
 from sb3_safe.common.threads import set_threads
 
 
@@ -124,21 +124,29 @@ class StealSampler(threading.Thread):
 
 
 class StepClock(BaseCallback):
-    """The time of every control step of a learning phase."""
+    """The time of every control step of a learning phase, and how many ticks the loop had timed in the phase before
+    its first one (while ``learn`` set up)."""
 
-    def __init__(self) -> None:
+    def __init__(self, backend) -> None:
         super().__init__()
+        self.backend = backend
         self.times: list[float] = []
+        self.ticks_before: int | None = None
+
+    def start_phase(self) -> None:
+        self.times, self.ticks_before = [], None
 
     def _on_step(self) -> bool:
-        self.times.append(time.monotonic())  # the control loop's clock
+        if self.ticks_before is None:
+            self.ticks_before = len(self.backend.timing.period_errors)
+        self.times.append(time.monotonic())
         return True
 
 
-def report(name: str, backend, env_steps: int, wall_s: float, steal: StealSampler, learning_from: float | None) -> None:
-    """Print a phase's tick lateness (in all, then split by the host's steal), and for a learning phase
-    (``learning_from``: the monotonic time of its first control step) the ticks from then on: those before it ticked
-    while ``learn`` set up (an async learner's process starting, the replay buffer copied into shared memory)."""
+def report(name: str, backend, env_steps: int, wall_s: float, steal: StealSampler, ticks_before: int | None) -> None:
+    """Print a phase's tick lateness (in all, then split by the host's steal), and for a learning phase the ticks
+    from its first control step on (``ticks_before``: the ticks before it, while ``learn`` set up: an async learner's
+    process starting, the replay buffer copied into shared memory)."""
     timing = backend.timing
     errors = np.abs(np.asarray(timing.period_errors)) * 1000
     print(
@@ -149,8 +157,8 @@ def report(name: str, backend, env_steps: int, wall_s: float, steal: StealSample
     )
     # Each tick at its schedule (ticks since the phase began, one period apart) plus its lateness.
     ticks_at = steal.started + backend.control_period_s * np.arange(errors.size) + errors / 1000
-    if learning_from is not None:
-        learning = errors[ticks_at >= learning_from]
+    if ticks_before is not None:
+        learning = errors[ticks_before:]
         if learning.size:
             print(
                 f"{'':>30}  from the first control step of learning on: {learning.size} ticks, "
@@ -182,8 +190,9 @@ def main() -> None:
     parser.add_argument(
         "--learner-niceness",
         type=int,
-        default=AsyncOptions.learner_niceness,
-        help="async: how much lower the learner process's CPU priority is than the actor's (0: the same)",
+        default=None,
+        help="async: how much lower the learner process's CPU priority is than the actor's (0: the same; default: "
+        "AsyncOptions' for an actor that does not wait, 10)",
     )
     args = parser.parse_args()
     set_threads(args.threads)
@@ -201,16 +210,16 @@ def main() -> None:
         if args.learning in ("lockstep", "both"):
             models["SafeSAC, 2 grad steps"] = SafeSAC("MlpPolicy", env, gradient_steps=2, learning_starts=100, seed=0)
         if args.learning in ("async", "both"):
-            async_options = dict(max_updates_per_step=2, learner_niceness=args.learner_niceness)
-            models[f"SafeSAC async, <= 2, nice +{args.learner_niceness}"] = SafeSAC(
+            async_options = AsyncOptions(max_updates_per_step=2, learner_niceness=args.learner_niceness)
+            models[f"SafeSAC async, <= 2, nice +{learner_niceness(async_options)}"] = SafeSAC(
                 "MlpPolicy", env, learning_starts=100, seed=0, learning="async", async_options=async_options
             )
-        clock = StepClock()
+        clock = StepClock(backend)
         for name, model in models.items():
             phases[name] = lambda model=model: model.learn(args.steps, callback=clock)
         for name, run_phase in phases.items():
             backend.reset_timing()
-            clock.times = []
+            clock.start_phase()
             steal, started = StealSampler(), time.monotonic()
             steal.start()
             run_phase()
@@ -218,7 +227,7 @@ def main() -> None:
             wall = time.monotonic() - started
             if len(clock.times) > 1:  # from the first step to the last: an async learner's start left out
                 wall = (clock.times[-1] - clock.times[0]) * args.steps / (len(clock.times) - 1)
-            report(name, backend, args.steps, wall, steal, clock.times[0] if clock.times else None)
+            report(name, backend, args.steps, wall, steal, clock.ticks_before)
             if name in models:
                 model = models[name]
                 per_step = model._n_updates / max(1, model.num_timesteps - model.learning_starts)

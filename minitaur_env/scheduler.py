@@ -165,6 +165,18 @@ class RoomScheduler:
         practice_until_yaw_rate: float | None = None,
         turn_before_competent: bool = False,
     ) -> None:
+        numbers_given = dict(
+            fit=fit,
+            smoothing=smoothing,
+            episode_duration_s=episode_duration_s,
+            tolerance=tolerance,
+            min_progress=min_progress,
+            competent_yaw_rate=competent_yaw_rate,
+            practice_clearance=practice_clearance,
+        )
+        for name, value in numbers_given.items():  # a string or None from a configuration: named, not a TypeError
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                raise ValueError(f"{name} must be a number, got {value!r}")
         for name, value in dict(fit=fit, smoothing=smoothing).items():
             if not (np.isfinite(value) and 0 < value <= 1):
                 raise ValueError(f"{name} must be in (0, 1], got {value!r}")
@@ -391,7 +403,7 @@ class RoomScheduler:
 
     def _turn_to_practise(self, position: Sequence[float]) -> str | None:
         """The turn that is due for practice from ``position`` instead of a walk that fits, if any: ``practice_turn``
-        while no turn is competent, in the open only."""
+        until a turn turns at ``practice_until_yaw_rate``, in the open only."""
         if self.practice_every is None or self.walks_since_turn < self.practice_every - 1:
             return None
         if np.any(np.abs(np.asarray(position[:2], dtype=float) - self.workspace.center) > self._open_half_extent()):

@@ -22,6 +22,7 @@ from sb3_safe.common.async_learning import (
     AsyncOptions,
     LearnerBehindWarning,
     LearnerError,
+    learner_niceness,
     to_async_options,
 )
 from sb3_safe.common.envs import UnsafeBandit
@@ -89,6 +90,12 @@ class Paced(BaseCallback):
 def test_bad_async_options_raise_value_error_naming_them(options, named):
     with pytest.raises(ValueError, match=named):
         to_async_options(options)
+
+
+def test_the_learner_runs_below_an_actor_that_does_not_wait_for_it():
+    assert learner_niceness(AsyncOptions()) == 10  # a robot's actor: the learner yields to it
+    assert learner_niceness(AsyncOptions(max_updates_per_step=2, wait_for_updates_per_step=2)) == 0  # a sim's waits
+    assert learner_niceness(AsyncOptions(wait_for_updates_per_step=2, learner_niceness=5)) == 5
 
 
 @pytest.mark.skipif(not os.path.isdir("/dev/shm"), reason="Linux's shared-memory file system")

@@ -39,6 +39,22 @@ TINY = ["--learning-starts", "50", "--net-arch", "8", "--batch-size", "16", "--n
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def test_the_room_schedulers_knobs_reach_the_training_env_and_stay_out_of_the_evaluations():
+    knobs = ["--env-kwargs", "room_scheduler_kwargs", "{'practice_until_yaw_rate': 0.3}"]
+    config = parse_args(knobs)[0]
+    assert config.env_kwargs_extra == dict(room_scheduler_kwargs=dict(practice_until_yaw_rate=0.3))
+    training = make_env(config)
+    evaluation = make_env(config, tasks=None, task="left")  # one fixed task: nothing to schedule
+    try:
+        assert training.unwrapped.room_scheduler.practice_until_yaw_rate == 0.3
+        assert evaluation.unwrapped.room_scheduler is None
+    finally:
+        training.close()
+        evaluation.close()
+    with pytest.raises(ValueError, match="room scheduler's knobs.*'paper'"):
+        TrainConfig(tasks=2, env_kwargs_extra=config.env_kwargs_extra)
+
+
 def test_the_cli_is_the_configuration_and_its_keyword_overrides_reach_sac_and_the_env(tmp_path, capsys):
     argv = ["--algo", "sac", "--tasks", "2", "--algo-kwargs", "learning_rate", "3e-4", "tau", "0.01", "gamma", "0.98"]
     argv += ["policy_kwargs", "{'log_std_init': -2.0}"]

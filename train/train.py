@@ -392,6 +392,11 @@ class TrainConfig:
             raise ValueError(
                 f"scheduler 'room' turns the robot where a walk does not fit: it needs tasks=4, got {self.tasks!r}"
             )
+        if "room_scheduler_kwargs" in self.env_kwargs_extra and self.task_scheduler != "room":
+            raise ValueError(
+                f"env_kwargs room_scheduler_kwargs are the room scheduler's knobs: the run's scheduler is "
+                f"{self.task_scheduler!r} (tasks={self.tasks!r})"
+            )
         if self.terrain not in TERRAINS:
             raise ValueError(f"unknown terrain {self.terrain!r}; choose one of {sorted(TERRAINS)}")
         if self.workspace not in WORKSPACE_PRESETS:
@@ -541,6 +546,7 @@ def make_env(config: TrainConfig, operator: Operator = terminal_operator, **over
     kwargs = {**config.env_kwargs(operator), **config.env_kwargs_extra, **overrides}
     if kwargs.get("tasks") is None:  # one fixed task (an evaluation's): nothing to schedule
         kwargs.pop("scheduler", None)
+        kwargs.pop("room_scheduler_kwargs", None)
     env = gym.make("MinitaurReal-v0", **kwargs)
     if config.algo != "safe_sac":
         env = SafetyPenaltyWrapper(env, config.safety_weight)

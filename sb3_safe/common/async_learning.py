@@ -88,9 +88,10 @@ class AsyncOptions:
     :param start_timeout_s: how long the actor waits for the learner process to start (import torch, load the model)
     :param threads: the learner process's compute threads (:func:`sb3_safe.common.threads.set_threads`)
     :param learner_niceness: how much lower the learner process's CPU priority is than the actor's (the ``nice``
-        increment, 0 to 19): the policy must act at the robot's control rate, and the learner takes the CPU time
-        left over. At the actor's own priority a busy learner delays the actor's wake-up on a shared core past the
-        control period's slack, and the policy acts every other tick (the README's "Asynchronous learning")
+        increment, 0 to 19; the niceness stops at 19): a policy acting at a robot's control rate comes first, and
+        the learner takes the CPU time left over. ``None``: 10 where the actor does not wait for the learner
+        (``wait_for_updates_per_step`` ``None``: a robot), 0 where it does (a simulated robot waits for its
+        updates, so a learner below it and beside other programs would only slow the run)
     :raises ValueError: naming a bad value
     """
 
@@ -103,7 +104,7 @@ class AsyncOptions:
     heartbeat_timeout_s: float = 60.0
     start_timeout_s: float = 300.0
     threads: int = 1
-    learner_niceness: int = 10
+    learner_niceness: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("publish_every", "behind_window", "threads"):
@@ -111,8 +112,10 @@ class AsyncOptions:
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
         niceness = self.learner_niceness
-        if isinstance(niceness, bool) or not isinstance(niceness, (int, np.integer)) or not 0 <= niceness <= 19:
-            raise ValueError(f"learner_niceness must be an integer from 0 to 19, got {niceness!r}")
+        if niceness is not None and (
+            isinstance(niceness, bool) or not isinstance(niceness, (int, np.integer)) or not 0 <= niceness <= 19
+        ):
+            raise ValueError(f"learner_niceness must be None or an integer from 0 to 19, got {niceness!r}")
         for name in ("max_updates_per_step", "wait_for_updates_per_step", "min_updates_per_step"):
             value = getattr(self, name)
             if value is not None and (isinstance(value, bool) or not (np.isfinite(value) and value > 0)):
@@ -127,6 +130,30 @@ class AsyncOptions:
             value = getattr(self, name)
             if isinstance(value, bool) or not (isinstance(value, (int, float)) and value > 0):
                 raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
+
+
+#: ``AsyncOptions.learner_niceness`` where it is ``None`` and the actor does not wait for the learner.
+ROBOT_LEARNER_NICENESS = 10
+
+
+def learner_niceness(options: AsyncOptions) -> int:
+    """The ``nice`` increment of the learner process under ``options``."""
+    if options.learner_niceness is not None:
+        return int(options.learner_niceness)
+    return ROBOT_LEARNER_NICENESS if options.wait_for_updates_per_step is None else 0
+
+
+def _lower_priority(increment: int) -> None:
+    """Lower this process's CPU priority by ``increment`` (``nice``), every thread of it: on Linux a niceness is a
+    thread's, and the threads a library started at import (a BLAS pool) would keep the old one."""
+    target = min(19, os.getpriority(os.PRIO_PROCESS, 0) + increment)
+    try:
+        threads = [int(tid) for tid in os.listdir("/proc/self/task")]
+    except OSError:  # no /proc: the process's niceness is all there is
+        threads = [0]
+    for tid in threads:
+        with contextlib.suppress(ProcessLookupError):  # a thread that ended meanwhile
+            os.setpriority(os.PRIO_PROCESS, tid, target)
 
 
 def to_async_options(options: AsyncOptions | dict[str, Any] | None) -> AsyncOptions:
@@ -269,11 +296,11 @@ def _learner_main(connection, control_spec: tuple, slots: list[_Slot], options: 
     try:
         from sb3_safe.common.threads import set_threads
 
+        _lower_priority(learner_niceness(options))  # first: the robot's control rate comes before any learning
         # Ctrl-C in the terminal reaches the whole process group: the actor handles it (and stops this process after
         # taking its state back), so the learner does not die under it first.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         set_threads(options.threads)
-        os.nice(options.learner_niceness)  # below the actor: the robot's control rate comes first
         if seed is not None:
             set_random_seed(seed)
         control = _SharedArrays.attach(control_spec)
