@@ -22,7 +22,9 @@ And, informative only: for the turn tasks (``left``, ``right``; judged in rad/s)
 failures, time spent resetting (stand-ups and manual resets, minutes), the halts after a stop by the edge (no
 person's help; :func:`sb3_safe.common.callbacks.edge_halt_time_s`) and their minutes, task switches, and each task's
 share of the run's steps (the steps of episodes cut short included: they were taken); ``walk_veer_last``: the mean
-``|yaw_rate_rad_s|`` of the walking episodes the env ended in the last third (rad/s: how much the walks veer).
+``|yaw_rate_rad_s|`` of the walking episodes the env ended in the last third (rad/s: how much the walks veer);
+``turn_gap_steps`` and ``turn_gap_from``: the most control steps between the end of one turn episode and the start
+of the next (or the end of the run) and where that stretch began (how long the turns went without practice).
 
 Usage::
 
@@ -163,6 +165,19 @@ def turning(task_evals: pd.DataFrame) -> tuple[int | None, float | None]:
     return (int(reached["task_timesteps"]) if reached is not None else None), final
 
 
+def turn_gap(episodes: pd.DataFrame, steps: int) -> tuple[int | None, int | None]:
+    """The most control steps from the end of a turn episode to the start of the next turn episode (or to
+    ``steps``, the end of what was read), and the step where that stretch began; ``(None, None)`` before any turn."""
+    turns = episodes[~episodes["task"].isin(WALKING_TASKS)]
+    if turns.empty:
+        return None, None
+    ends = turns["timestep"].to_numpy()  # an episode's last step
+    starts = ends - turns["steps"].to_numpy()
+    gaps = [*(starts[1:] - ends[:-1]), steps - ends[-1]]
+    longest = max(range(len(gaps)), key=gaps.__getitem__)
+    return int(gaps[longest]), int(ends[longest])
+
+
 def summarise(folder: Path, at_steps: int | None = None) -> dict[str, Any]:
     """One run's row: its steps, every target's value and pass/fail (``ok_*``; ``None`` where there is nothing to
     judge), and the informative numbers (see the module's docstring)."""
@@ -189,6 +204,8 @@ def summarise(folder: Path, at_steps: int | None = None) -> dict[str, Any]:
             row[f"{task}_turn_reached"], row[f"{task}_final_yaw_rate"] = turning(task_evals)
     row["ok_no_collapse"] = (not any(collapsed)) if lows else None
     row["ok_walking"] = bool(walked) and all(walked)
+    if any(task not in WALKING_TASKS for task in tasks):
+        row["turn_gap_steps"], row["turn_gap_from"] = turn_gap(episodes, steps)
     task_steps = episodes.groupby("task")["steps"].sum()
     for task in tasks:
         row[f"{task}_share"] = round(float(task_steps.get(task, 0) / task_steps.sum()), 3) if len(task_steps) else 0.0

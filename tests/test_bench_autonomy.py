@@ -92,6 +92,8 @@ def test_whole_run(tmp_path: Path) -> None:
     # left: |0.35| and |0.31| at its own 6000; right reached 0.3 rad/s only once
     assert (row["left_turn_reached"], row["left_final_yaw_rate"]) == (6000, 0.31)
     assert (row["right_turn_reached"], row["right_final_yaw_rate"]) == (None, -0.35)
+    # the turns ran at 200-300 and 300-400, then none to the end (900): 500 steps without a turn from step 400
+    assert (row["turn_gap_steps"], row["turn_gap_from"]) == (500, 400)
     shares = [row[f"{task}_share"] for task in ("forward", "backward", "left", "right")]
     assert shares == pytest.approx([400 / 900, 300 / 900, 100 / 900, 100 / 900], abs=1e-3)
 
