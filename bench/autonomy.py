@@ -23,8 +23,9 @@ failures, time spent resetting (stand-ups and manual resets, minutes), the halts
 person's help; :func:`sb3_safe.common.callbacks.edge_halt_time_s`) and their minutes, task switches, and each task's
 share of the run's steps (the steps of episodes cut short included: they were taken); ``walk_veer_last``: the mean
 ``|yaw_rate_rad_s|`` of the walking episodes the env ended in the last third (rad/s: how much the walks veer);
-``turn_gap_steps`` and ``turn_gap_from``: the most control steps between the end of one turn episode and the start
-of the next (or the end of the run) and where that stretch began (how long the turns went without practice).
+``<task>_final_speed``: a walking task's last evaluation speed (m/s); ``turn_gap_steps`` and ``turn_gap_from``:
+the most control steps between the end of one turn episode and the start of the next (or the end of the run) and
+where that stretch began (how long the turns went without practice).
 
 Usage::
 
@@ -196,6 +197,7 @@ def summarise(folder: Path, at_steps: int | None = None) -> dict[str, Any]:
         if task in WALKING_TASKS:
             reached, low = walking(task_evals)
             row[f"{task}_reached"], row[f"{task}_low_after"] = reached, low
+            row[f"{task}_final_speed"] = round(float(task_evals["speed_m_s"].iloc[-1]), 3) if len(task_evals) else None
             walked.append(reached is not None and reached <= WALK_WITHIN_STEPS)
             if reached is not None:
                 lows.append(low)

@@ -88,6 +88,7 @@ def test_whole_run(tmp_path: Path) -> None:
     assert (row["forward_reached"], row["forward_low_after"]) == (10000, 0.19)
     # backward: 0.3 and 0.4 at its own 8000 and 12000, then 0.22 and 0.5
     assert (row["backward_reached"], row["backward_low_after"]) == (8000, 0.22)
+    assert (row["forward_final_speed"], row["backward_final_speed"]) == (0.19, 0.5)
     assert row["ok_no_collapse"] is False and row["ok_walking"] is True
     # left: |0.35| and |0.31| at its own 6000; right reached 0.3 rad/s only once
     assert (row["left_turn_reached"], row["left_final_yaw_rate"]) == (6000, 0.31)
