@@ -7,7 +7,10 @@ schedule: first for ``--steps`` control steps of a policy with no learning, then
 ``--learning async`` runs that phase with asynchronous learning instead (a learner process takes the gradient steps,
 at most 2 per control step; the README's "Asynchronous learning") and prints the updates per control step it
 achieved (``--learner-niceness``: the learner's priority below the actor's); ``--learning both`` runs the two phases
-one after the other.
+one after the other. For each learning phase it also prints the share of its steps that took more than one and a
+half control periods (a step that missed its tick) and the median round trip of the robot's answers: an answer later
+than ``--decision-time-s`` before the next tick (the backend's ``decision_time_s``) leaves the policy only that long
+to act in time for it.
 The goal: p99 at most 2 ms with learning on. A learning phase's ticks are also given from its first control step
 on: those before it ticked while ``learn`` set up (an async learner's process starting, the replay buffer copied
 into shared memory), which a run does once. On a virtual machine the host's steal stalls every loop
@@ -17,7 +20,7 @@ window. The emulator and the backend share a fresh random link key, in a file of
 Usage::
 
     python -m bench.control_period [--steps 1000] [--threads 1] [--no-realtime] [--learning {lockstep,async,both}]
-        [--learner-niceness N]
+        [--learner-niceness N] [--decision-time-s 0.005]
 """
 
 from __future__ import annotations
@@ -131,15 +134,17 @@ class StepClock(BaseCallback):
         super().__init__()
         self.backend = backend
         self.times: list[float] = []
+        self.round_trips: list[float] = []
         self.ticks_before: int | None = None
 
     def start_phase(self) -> None:
-        self.times, self.ticks_before = [], None
+        self.times, self.round_trips, self.ticks_before = [], [], None
 
     def _on_step(self) -> bool:
         if self.ticks_before is None:
             self.ticks_before = len(self.backend.timing.period_errors)
         self.times.append(time.monotonic())
+        self.round_trips.append(self.backend.round_trip_s)  # the robot's answer: when it came, after its command
         return True
 
 
@@ -194,6 +199,13 @@ def main() -> None:
         help="async: how much lower the learner process's CPU priority is than the actor's (0: the same; default: "
         "AsyncOptions' for an actor that does not wait, 10)",
     )
+    parser.add_argument(
+        "--decision-time-s",
+        type=float,
+        default=None,
+        help="the backend's decision_time_s: what a step leaves the policy before the next tick when the robot's answer "
+        "is late (default: the backend's, 0.005)",
+    )
     args = parser.parse_args()
     set_threads(args.threads)
 
@@ -202,6 +214,8 @@ def main() -> None:
     emulator, robot, pose = start_emulator(key_file)
     try:
         options = dict(robot_address=robot, pose_address=pose, realtime=not args.no_realtime, key_file=key_file)
+        if args.decision_time_s is not None:
+            options.update(decision_time_s=args.decision_time_s)
         env = gym.make("MinitaurReal-v0", backend="hardware", backend_options=options, episode_duration_s=3600.0)
         backend = env.unwrapped.backend
         obs, _ = env.reset(seed=0)
@@ -228,6 +242,12 @@ def main() -> None:
             if len(clock.times) > 1:  # from the first step to the last: an async learner's start left out
                 wall = (clock.times[-1] - clock.times[0]) * args.steps / (len(clock.times) - 1)
             report(name, backend, args.steps, wall, steal, clock.ticks_before)
+            if len(clock.times) > 1:  # a step that took more than a period and a half missed its tick
+                periods = np.diff(clock.times) / backend.control_period_s
+                print(
+                    f"{'':>30}  steps longer than 1.5 control periods: {np.mean(periods > 1.5):.1%}; the robot's "
+                    f"answer {np.nanmedian(clock.round_trips) * 1000:.1f} ms after its command (median round trip)"
+                )
             if name in models:
                 model = models[name]
                 per_step = model._n_updates / max(1, model.num_timesteps - model.learning_starts)
