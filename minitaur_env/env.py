@@ -43,6 +43,11 @@ _RESERVED_BACKEND_OPTIONS = {
     "kd": "the PD gains are the env's knobs kp and kd",
     "control_period_s": f"the env's control period is fixed at {CONTROL_PERIOD_S} s",
 }
+#: Keyword arguments of the room scheduler that the env sets itself.
+_SET_BY_THE_ENV = {
+    "workspace": "the scheduler's workspace is the env's (workspace, boundary_margin, boundary_stopping_s)",
+    "episode_duration_s": "the scheduler's episodes are the env's (episode_duration_s)",
+}
 #: The keys ``reset(options=...)`` knows.
 RESET_OPTIONS = ("task",)
 #: Times a reset asks the operator to restore a lost link before it gives up.
@@ -323,10 +328,11 @@ class MinitaurRealEnv(gym.Env):
             )
         if room_scheduler_kwargs is not None and scheduler != "room":
             raise ValueError(f"room_scheduler_kwargs are for scheduler='room', got scheduler={scheduler!r}")
+        room_scheduler_kwargs = _validation.options(
+            "room_scheduler_kwargs", room_scheduler_kwargs, _validation.keyword_names(RoomScheduler), _SET_BY_THE_ENV
+        )
         self._room_scheduler = (
-            RoomScheduler.with_knobs(self._workspace, episode_duration_s, room_scheduler_kwargs)
-            if scheduler == "room"
-            else None
+            RoomScheduler(self._workspace, episode_duration_s, **room_scheduler_kwargs) if scheduler == "room" else None
         )
         self._reorienting = False  # the room scheduler's turn under way, which ends where a walk fits
         self._reward_scale = float(reward_scale)

@@ -17,13 +17,13 @@ there.
 
 from __future__ import annotations
 
-import inspect
 import numbers
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
+from minitaur_env import _validation
 from minitaur_env._validation import show
 from minitaur_env.tasks import to_frame
 from minitaur_env.workspace import Workspace
@@ -165,67 +165,28 @@ class RoomScheduler:
         practice_until_yaw_rate: float | None = None,
         turn_before_competent: bool = False,
     ) -> None:
-        numbers_given = dict(
-            fit=fit,
-            smoothing=smoothing,
-            episode_duration_s=episode_duration_s,
-            tolerance=tolerance,
-            min_progress=min_progress,
-            competent_yaw_rate=competent_yaw_rate,
-            practice_clearance=practice_clearance,
-        )
-        for name, value in numbers_given.items():  # a string or None from a configuration: named, not a TypeError
-            if isinstance(value, bool) or not isinstance(value, numbers.Real):
-                raise ValueError(f"{name} must be a number, got {value!r}")
-        for name, value in dict(fit=fit, smoothing=smoothing).items():
-            if not (np.isfinite(value) and 0 < value <= 1):
-                raise ValueError(f"{name} must be in (0, 1], got {value!r}")
-        positive = dict(
-            episode_duration_s=episode_duration_s,
-            tolerance=tolerance,
-            min_progress=min_progress,
-            competent_yaw_rate=competent_yaw_rate,
-        )
-        for name, value in positive.items():
-            if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be positive, got {value!r}")
-        if not (np.isfinite(practice_clearance) and practice_clearance >= 0):
-            raise ValueError(f"practice_clearance must be a non-negative number, got {practice_clearance!r}")
-        if practice_until_yaw_rate is None:
-            practice_until_yaw_rate = competent_yaw_rate
-        if isinstance(practice_until_yaw_rate, bool) or not (
-            isinstance(practice_until_yaw_rate, numbers.Real)
-            and np.isfinite(practice_until_yaw_rate)
-            and practice_until_yaw_rate >= competent_yaw_rate
-        ):
-            raise ValueError(
-                f"practice_until_yaw_rate must be None or a number of at least competent_yaw_rate ({competent_yaw_rate}), "
-                f"got {practice_until_yaw_rate!r}"
+        self.workspace = workspace
+        self.episode_duration_s = _validation.positive("episode_duration_s", episode_duration_s)
+        self.fit = _validation.real("fit", fit, low=0.0, high=1.0, low_open=True)
+        self.smoothing = _validation.real("smoothing", smoothing, low=0.0, high=1.0, low_open=True)
+        self.min_steps = _validation.integer("min_steps", min_steps)
+        self.tolerance = _validation.positive("tolerance", tolerance)
+        self._headings = np.linspace(-np.pi, np.pi, _validation.integer("headings", headings), endpoint=False)
+        points = _validation.integer("points", points)
+        self.min_progress = _validation.positive("min_progress", min_progress)
+        self.practice_every = None if practice_every is None else _validation.integer("practice_every", practice_every)
+        self.competent_yaw_rate = _validation.positive("competent_yaw_rate", competent_yaw_rate)
+        self.practice_clearance = _validation.non_negative("practice_clearance", practice_clearance)
+        self.practice_turn = _validation.one_of("practice_turn", practice_turn, TURNS)
+        self.practice_until_yaw_rate = (
+            self.competent_yaw_rate
+            if practice_until_yaw_rate is None
+            else _validation.real(
+                "practice_until_yaw_rate", practice_until_yaw_rate, low=self.competent_yaw_rate, why=" (competent_yaw_rate)"
             )
-        if practice_turn not in TURNS:
-            raise ValueError(f"practice_turn must be one of {TURNS}, got {practice_turn!r}")
-        if not isinstance(turn_before_competent, (bool, np.bool_)):
-            raise ValueError(f"turn_before_competent must be True or False, got {turn_before_competent!r}")
-        counts = dict(min_steps=min_steps, headings=headings, points=points)
-        if practice_every is not None:
-            counts.update(practice_every=practice_every)
-        for name, value in counts.items():
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        self.workspace, self.episode_duration_s = workspace, float(episode_duration_s)
-        self.fit, self.smoothing, self.min_steps, self.tolerance = (
-            float(fit),
-            float(smoothing),
-            int(min_steps),
-            float(tolerance),
         )
-        self._headings = np.linspace(-np.pi, np.pi, int(headings), endpoint=False)
-        self.min_progress, self.competent_yaw_rate = float(min_progress), float(competent_yaw_rate)
-        self.practice_every = None if practice_every is None else int(practice_every)
-        self.practice_clearance = float(practice_clearance)
-        self.practice_turn, self.turn_before_competent = practice_turn, bool(turn_before_competent)
-        self.practice_until_yaw_rate = float(practice_until_yaw_rate)
-        self._fractions = np.linspace(0.0, 1.0, int(points) + 1)[1:]  # of the reach, along the path
+        self.turn_before_competent = _validation.flag("turn_before_competent", turn_before_competent)
+        self._fractions = np.linspace(0.0, 1.0, points + 1)[1:]  # of the reach, along the path
         #: each walking task's running velocity in the robot's frame (ahead, left; m/s) and yaw rate (rad/s, left
         #: positive)
         self.velocities = {task: np.zeros(2) for task in WALKS}
@@ -242,22 +203,6 @@ class RoomScheduler:
         self.walks_since_turn = 0
         #: the walk the band stopped in the episode just ended, if it was one
         self.stopped_walk: str | None = None
-
-    @classmethod
-    def with_knobs(cls, workspace: Workspace, episode_duration_s: float, knobs: dict[str, Any] | None) -> RoomScheduler:
-        """A scheduler with ``knobs`` (this class's keywords but the first two; ``None``: the defaults).
-
-        :raises ValueError: for ``knobs`` that are not a dict of its keywords, naming the unknown ones
-        """
-        if knobs is None:
-            knobs = {}
-        if not isinstance(knobs, dict):
-            raise ValueError(f"room_scheduler_kwargs must be None or a dict of RoomScheduler's keywords, got {knobs!r}")
-        known = set(inspect.signature(cls.__init__).parameters) - {"self", "workspace", "episode_duration_s"}
-        unknown = sorted(set(knobs) - known)
-        if unknown:
-            raise ValueError(f"room_scheduler_kwargs: unknown keyword(s) {unknown}; known: {sorted(known)}")
-        return cls(workspace, episode_duration_s, **knobs)
 
     def record_episode(
         self, task: str, velocity: Sequence[float], yaw_rate: float, steps: int, stopped_by_band: bool = False

@@ -290,12 +290,16 @@ def test_the_env_passes_the_room_schedulers_knobs_and_refuses_unknown_ones(make_
     scheduler = env.unwrapped.room_scheduler
     assert scheduler.practice_until_yaw_rate == 0.4 and scheduler.practice_every == 4
     assert make_env(tasks=4, scheduler="room").unwrapped.room_scheduler.practice_until_yaw_rate == 0.15
-    with pytest.raises(ValueError, match="unknown keyword.*practise_until"):
+    with pytest.raises(ValueError, match="unknown room_scheduler_kwargs key.*practise_until"):
         make_env(tasks=4, scheduler="room", room_scheduler_kwargs=dict(practise_until=0.4))
     with pytest.raises(ValueError, match="room_scheduler_kwargs are for scheduler='room'"):
         make_env(tasks=4, room_scheduler_kwargs=dict(practice_every=4))
     with pytest.raises(ValueError, match="room_scheduler_kwargs must be"):
         make_env(tasks=4, scheduler="room", room_scheduler_kwargs=[("practice_every", 4)])
+    with pytest.raises(ValueError, match="cannot set 'episode_duration_s'"):
+        make_env(tasks=4, scheduler="room", room_scheduler_kwargs=dict(episode_duration_s=9.0))
+    with pytest.raises(ValueError, match="fit must be.*'wide'"):  # a string from a configuration, named
+        make_env(tasks=4, scheduler="room", room_scheduler_kwargs=dict(fit="wide"))
 
 
 def test_a_walk_the_band_just_stopped_is_not_sent_again_at_once():
