@@ -10,7 +10,9 @@ achieved (``--learner-niceness``: the learner's priority below the actor's); ``-
 one after the other. For each learning phase it also prints the share of its steps that took more than one and a
 half control periods (a step that missed its tick) and the median round trip of the robot's answers: an answer later
 than ``--decision-time-s`` before the next tick (the backend's ``decision_time_s``) leaves the policy only that long
-to act in time for it.
+to act in time for it. It times the actor's own work in each step, from the robot's answer to the next command (the
+step's end, the replay buffer and callbacks; the weights taken up and the policy; the env before the command), its
+CPU share, and how often it ran past the tick.
 The goal: p99 at most 2 ms with learning on. A learning phase's ticks are also given from its first control step
 on: those before it ticked while ``learn`` set up (an async learner's process starting, the replay buffer copied
 into shared memory), which a run does once. On a virtual machine the host's steal stalls every loop
@@ -148,6 +150,64 @@ class StepClock(BaseCallback):
         return True
 
 
+class ActorClock:
+    """Times the actor's own work in each control step: from the robot's answer (``advance`` returns) to the next
+    command written (``_send_motor_targets``), split at the policy's action (``_sample_action``: the async learner's
+    weights taken up, then the policy). The span must end before the next tick, or the command waits a whole period;
+    its slack is that tick less the answer's return. Its CPU time (this thread's) against its wall time tells work from
+    waiting for a core."""
+
+    def __init__(self, backend) -> None:
+        self.backend = backend
+        self.rows: list[tuple[float, ...]] = []
+        self._answered: tuple[float, float, float] | None = None  # wall, CPU and next tick when the answer came
+        self._action: tuple[float, float] | None = None  # when the policy began and ended
+        advance, send = backend.advance, backend._send_motor_targets
+
+        def timed_advance():
+            state = advance()
+            self._answered = (time.monotonic(), time.thread_time(), backend.next_tick)
+            return state
+
+        def timed_send(targets):
+            if self._answered is not None and self._action is not None:
+                (answered, cpu, tick), (began, ended), now = self._answered, self._action, time.monotonic()
+                self.rows.append((began - answered, ended - began, now - ended, time.thread_time() - cpu, tick - answered))
+            self._answered = self._action = None
+            send(targets)
+
+        backend.advance, backend._send_motor_targets = timed_advance, timed_send
+
+    def time_actions(self, algorithm: type) -> None:
+        """Time ``algorithm``'s ``_sample_action`` (the async learner's weights taken up, then the policy). Wrapped on
+        the class, in this process only: a model's own attributes are saved with it, and this one would hold the env."""
+        sample, clock = algorithm._sample_action, self
+
+        def timed_sample(model, *args, **kwargs):
+            began = time.monotonic()
+            action = sample(model, *args, **kwargs)
+            clock._action = (began, time.monotonic())
+            return action
+
+        algorithm._sample_action = timed_sample
+
+    def start_phase(self) -> None:
+        self.rows, self._answered, self._action = [], None, None
+
+    def report(self) -> None:
+        if not self.rows:
+            return
+        after_answer, action, before_send, cpu, slack = np.array(self.rows).T * 1000
+        span = after_answer + action + before_send
+        print(
+            f"{'':>30}  the actor from the answer to its next command: median {np.median(span):.2f} ms, p90 "
+            f"{np.percentile(span, 90):.2f}, p99 {np.percentile(span, 99):.2f} (median: the step's end, buffer, "
+            f"callbacks {np.median(after_answer):.2f}; weights and policy {np.median(action):.2f}; the env before the "
+            f"command {np.median(before_send):.2f}); CPU {np.sum(cpu) / max(np.sum(span), 1e-9):.0%} of it; slack to the "
+            f"tick median {np.median(slack):.2f} ms; {np.mean(span > slack):.1%} of steps past it"
+        )
+
+
 def report(name: str, backend, env_steps: int, wall_s: float, steal: StealSampler, ticks_before: int | None) -> None:
     """Print a phase's tick lateness (in all, then split by the host's steal), and for a learning phase the ticks
     from its first control step on (``ticks_before``: the ticks before it, while ``learn`` set up: an async learner's
@@ -228,12 +288,14 @@ def main() -> None:
             models[f"SafeSAC async, <= 2, nice +{learner_niceness(async_options)}"] = SafeSAC(
                 "MlpPolicy", env, learning_starts=100, seed=0, learning="async", async_options=async_options
             )
-        clock = StepClock(backend)
+        clock, actor = StepClock(backend), ActorClock(backend)
+        actor.time_actions(SafeSAC)
         for name, model in models.items():
             phases[name] = lambda model=model: model.learn(args.steps, callback=clock)
         for name, run_phase in phases.items():
             backend.reset_timing()
             clock.start_phase()
+            actor.start_phase()
             steal, started = StealSampler(), time.monotonic()
             steal.start()
             run_phase()
@@ -249,6 +311,7 @@ def main() -> None:
                     f"answer {np.nanmedian(clock.round_trips) * 1000:.1f} ms after its command (median round trip)"
                 )
             if name in models:
+                actor.report()
                 model = models[name]
                 per_step = model._n_updates / max(1, model.num_timesteps - model.learning_starts)
                 print(f"{'':>30}  {per_step:.2f} gradient steps per control step past learning_starts")

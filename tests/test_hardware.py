@@ -410,6 +410,24 @@ def test_the_control_loop_keeps_its_period_while_the_env_process_holds_the_inter
 
 @pytest.mark.realtime
 @pytest.mark.subprocess
+def test_the_next_tick_is_due_after_the_answer_and_on_the_loops_schedule(emulator_process):
+    backend = hardware_backend(emulator_process)
+    try:
+        ticks = []
+        for _ in range(3):
+            backend.apply_motor_targets(STAND)
+            backend.advance()
+            answered = time.monotonic()
+            ticks.append(backend.next_tick)
+            assert ticks[-1] > answered - backend.control_period_s  # the tick after the one that sent the command
+        periods = np.diff(ticks) / backend.control_period_s
+        assert np.all(np.round(periods) >= 1) and np.allclose(periods, np.round(periods), atol=1e-6)  # a fixed schedule
+    finally:
+        backend.close()
+
+
+@pytest.mark.realtime
+@pytest.mark.subprocess
 def test_the_control_process_stops_when_the_env_process_dies(emulator_process):
     robot, pose = emulator_process
     script = (

@@ -272,6 +272,11 @@ class HardwareBackend(RobotBackend):
         return float(self._link.report.snapshot()["round_trip"][0])
 
     @property
+    def next_tick(self) -> float:
+        """When the control loop's next tick is due (``time.monotonic`` s): a command written before it goes out then."""
+        return float(self._link.report.snapshot()["next_tick"][0])
+
+    @property
     def states(self) -> ReceiverCounts:
         """The robot states the control process accepted and rejected."""
         return self._receiver_counts("state")
