@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 import pytest
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.save_util import load_from_pkl
 
 import train.train as train_module
@@ -130,6 +131,43 @@ def test_a_run_resumed_at_an_episode_end_is_indistinguishable_from_an_unbroken_o
     pd.testing.assert_frame_equal(
         pd.read_csv(resumed.folder / "episodes.csv")[columns], pd.read_csv(unbroken.folder / "episodes.csv")[columns]
     )
+
+
+class StopAt(BaseCallback):
+    """Asks ``run`` to stop at step ``step`` (as Ctrl-C does the script)."""
+
+    def __init__(self, run: TrainingRun, step: int) -> None:
+        super().__init__()
+        self.run, self.step = run, step
+
+    def _on_step(self) -> bool:
+        if self.run.model.num_timesteps == self.step:
+            self.run.request_stop()
+        return True
+
+
+def test_a_run_asked_to_stop_stops_at_the_next_episode_end_and_resumes_as_the_unbroken_one(tmp_path):
+    config = TrainConfig(steps=140, checkpoint_every=1000, **TINY)  # 35-step episodes, no periodic checkpoint
+    unbroken = TrainingRun(config, out=tmp_path / "unbroken").learn(progress_bar=False)
+    unbroken.close()
+    stopped = TrainingRun(config, out=tmp_path / "broken")
+    stopped.learn(progress_bar=False, callbacks=[StopAt(stopped, 50)])
+    stopped.close()
+    assert stopped.stopped and stopped.checkpointed_at == 70  # the first episode end from step 50 on
+    assert set(pd.read_csv(stopped.folder / LATEST / "episodes.csv")["end"]) == {"time_limit"}  # no episode under way
+    assert not (stopped.folder / "final").exists()
+    resumed = TrainingRun(config, out=tmp_path / "broken", resume=True)
+    assert resumed.resumed_from == 70
+    resumed.learn(progress_bar=False)
+    resumed.close()
+    expected, got = buffers_and_parameters(unbroken), buffers_and_parameters(resumed)
+    for task in expected:
+        assert got[task][0] == expected[task][0]
+        for a, b in zip(got[task][1], expected[task][1]):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(got[task][2], expected[task][2])
+    for name in ("episodes.csv", "path.csv"):
+        pd.testing.assert_frame_equal(pd.read_csv(resumed.folder / name), pd.read_csv(unbroken.folder / name))
 
 
 class Killed(Exception):

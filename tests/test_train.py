@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import shlex
 import signal
 import subprocess
 import sys
@@ -223,6 +224,32 @@ def test_a_run_killed_at_a_random_moment_resumes_from_its_checkpoint_losing_noth
     saved_episodes = pd.read_csv(run / "checkpoint.prev" / "episodes.csv")  # the checkpoint before the last, whole
     episodes = pd.read_csv(run / "episodes.csv")
     pd.testing.assert_frame_equal(episodes.iloc[: len(saved_episodes)], saved_episodes, check_dtype=False)
+
+
+@pytest.mark.subprocess
+def test_ctrl_c_stops_the_script_at_an_episode_end_with_a_checkpoint_and_tells_how_to_continue(tmp_path):
+    command = train_command(tmp_path, "--steps", "600", "--checkpoint-every", "1000", "--episode-s", "0.7")
+    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    run = tmp_path / parse_args([*TINY, "--episode-s", "0.7"])[0].run_name
+    deadline = time.monotonic() + 240
+    while logged_steps(run / "logs" / "segment0" / "progress.csv") < 140:  # learning, well before the end
+        assert process.poll() is None and time.monotonic() < deadline, "step 140 never logged"
+        time.sleep(0.05)
+    process.send_signal(signal.SIGINT)
+    stdout, stderr = process.communicate(timeout=120)
+    assert process.returncode == 130, stderr
+    assert "stopping at the next episode end" in stderr and "Traceback" not in stderr
+    stopped_at = int(stdout.split("the checkpoint of step ")[1].split()[0])
+    continued = shlex.split(stdout.split("continues with: ")[1].strip())
+    assert continued[:3] == ["python", "-m", "train.train"] and continued[-1] == "--resume"
+    assert 140 <= stopped_at < 600 and stopped_at % 35 == 0  # at an episode end (35-step episodes)
+    assert json.loads((run / "checkpoint" / "state.json").read_text())["num_timesteps"] == stopped_at
+    assert "unfinished" not in set(pd.read_csv(run / "checkpoint" / "episodes.csv")["end"])
+    assert not (run / "final").exists()  # not a finished run's models
+    resumed = subprocess.run([sys.executable, *continued[1:]], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr
+    assert f"(from step {stopped_at})" in resumed.stdout
+    check_resumed_run(run, 600, resumes=1, resumed_from=stopped_at)
 
 
 # The training script with one of its checkpoint's steps held until the test kills it: the second checkpoint's

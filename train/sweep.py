@@ -33,9 +33,7 @@ import argparse
 import dataclasses
 import itertools
 import shutil
-import signal
 import sys
-import threading
 import time
 import types
 import typing
@@ -50,7 +48,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from sb3_safe.common.callbacks import ended
 from sb3_safe.common.io import write_atomic
 from sb3_safe.common.threads import set_threads, thread_environment
-from train.train import LATEST, CheckpointError, TrainConfig, TrainingRun, verify_checkpoint
+from train.train import LATEST, CheckpointError, InterruptRequest, TrainConfig, TrainingRun, verify_checkpoint
 
 #: The repository root: the runs of a sweep import ``train`` from it.
 ROOT = Path(__file__).resolve().parents[1]
@@ -325,7 +323,7 @@ def run_sweep(
     owns_ray, pending = not ray.is_initialized(), {}
     # Ctrl-C (SIGINT) only asks the loop to stop: raised at whatever line it came, a KeyboardInterrupt can land in
     # a callback that swallows it (seen in logging's lock release), and the sweep would go on.
-    stop = _StopRequest()
+    stop = InterruptRequest()
     try:
         if owns_ray:
             local = {} if address is not None else dict(num_cpus=None if max_parallel is None else max_parallel * cpus_per_run)
@@ -378,29 +376,6 @@ def run_sweep(
     if (status["status"] == "failed").any():
         raise SweepFailed(status)
     return status
-
-
-class _StopRequest:
-    """SIGINT as a request the sweep's loop takes up (:meth:`check` raises ``KeyboardInterrupt`` there), in the main
-    thread; elsewhere (a sweep run from a thread) the signal is left as it is."""
-
-    def __init__(self) -> None:
-        self.requested = False
-        self._previous = None
-        if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._request)
-
-    def _request(self, signum: int, frame: Any) -> None:
-        self.requested = True
-
-    def check(self) -> None:
-        if self.requested:
-            raise KeyboardInterrupt
-
-    def restore(self) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-            self._previous = None
 
 
 class _Progress:

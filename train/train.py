@@ -15,7 +15,8 @@ writes one folder, ``<out>/<run name>/``, named after its configuration and seed
     plots/*.png           learning curves, human effort over training, the path in the workspace
 
 ``--resume`` continues a killed run from its latest good checkpoint, replay buffers, counters and the simulated
-robot's pose included; it refuses, with a one-line error, where there is no checkpoint to resume from.
+robot's pose included; it refuses, with a one-line error, where there is no checkpoint to resume from. Ctrl-C stops
+a run at its next episode end with a checkpoint and prints the command that continues it (a second Ctrl-C: at once).
 
 Usage::
 
@@ -40,12 +41,15 @@ import os
 import pickle
 import random
 import re
+import shlex
 import shutil
+import signal
 import sys
+import threading
 import time
 import typing
 import zipfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Any
@@ -715,7 +719,13 @@ def checkpoint_due(step: int, last: int, every: int, episode_steps: int, episode
     :param episode_steps: the steps of an episode that reaches the time limit
     :param episode_ended: whether the last step ended an episode
     """
-    due = (last // every + 1) * every
+    return episode_end_from((last // every + 1) * every, step, episode_steps, episode_ended)
+
+
+def episode_end_from(due: int, step: int, episode_steps: int, episode_ended: bool) -> bool:
+    """Whether ``step`` is the first rollout start at or after ``due`` where a checkpoint holds no episode under way
+    (the last step ended one), or, failing that, ``episode_steps`` past ``due``: :func:`checkpoint_due`'s rule, and the
+    stop that :meth:`TrainingRun.request_stop` asks for."""
     return step >= due and (episode_ended or step >= due + episode_steps)
 
 
@@ -737,6 +747,8 @@ class CheckpointAndEvalCallback(BaseCallback):
         self._episode_ended = False
 
     def _on_step(self) -> bool:
+        if self.run.stopped:  # the step after the stop's checkpoint: the resumed run takes it again
+            return False
         config, step = self.run.config, self.run.model.num_timesteps
         self._episode_ended = bool(np.any(self.locals["dones"]))
         if config.eval_every and step % config.eval_every == 0:
@@ -744,10 +756,16 @@ class CheckpointAndEvalCallback(BaseCallback):
         return True
 
     def _on_rollout_start(self) -> None:
-        config, step = self.run.config, self.run.model.num_timesteps
-        last = max(self.run.checkpointed_at, self.run.checkpoint_tried_at)
+        config, step, run = self.run.config, self.run.model.num_timesteps, self.run
+        if run.stop_requested_at is not None and episode_end_from(
+            run.stop_requested_at, step, config.episode_steps, self._episode_ended
+        ):
+            run.checkpoint()
+            run.stopped = True  # SB3 stops at the next step's callback (a rollout start cannot stop it)
+            return
+        last = max(run.checkpointed_at, run.checkpoint_tried_at)
         if checkpoint_due(step, last, config.checkpoint_every, config.episode_steps, self._episode_ended):
-            self.run.checkpoint()
+            run.checkpoint()
 
 
 def _sha256(path: Path) -> str:
@@ -1004,6 +1022,8 @@ class TrainingRun:
         self.resumed_from = self.model.num_timesteps
         self.checkpointed_at = self.resumed_from
         self.checkpoint_tried_at = self.resumed_from  # the step of the last checkpoint, or of the last that failed
+        self.stop_requested_at: int | None = None
+        self.stopped = False
         self.folder.mkdir(parents=True, exist_ok=True)
         config.save(config_file)
 
@@ -1090,7 +1110,8 @@ class TrainingRun:
             self._rotate()
 
     def learn(self, progress_bar: bool = True, callbacks: Sequence[BaseCallback] = ()) -> TrainingRun:
-        """Train up to ``config.steps`` control steps in all, then save the final models and the plots.
+        """Train up to ``config.steps`` control steps in all, then save the final models and the plots; or, once
+        :meth:`request_stop` was called, stop at the checkpoint it asks for (:attr:`stopped`), with no final models.
 
         :param callbacks: SB3 callbacks to run beside the run's own (effort, checkpoints, evaluations, timing)
         """
@@ -1101,6 +1122,8 @@ class TrainingRun:
                 self.model.learn(remaining, callback=callbacks, progress_bar=progress_bar)
             else:
                 self.model.learn(remaining, callback=callbacks, progress_bar=progress_bar, reset_num_timesteps=False)
+        if self.stopped:  # the folder's tables are the checkpoint's: the step taken after it is not kept
+            return self
         self.effort.save()
         self._save_eval()
         self._save_final()
@@ -1108,6 +1131,13 @@ class TrainingRun:
             self.checkpoint()
         self.plot()
         return self
+
+    def request_stop(self) -> None:
+        """Ask :meth:`learn` to stop at the next checkpoint that a resumed run goes on from exactly as the unbroken one:
+        at the first episode end from now on (an episode's length later where episodes do not end, as with PPO's
+        rollouts). ``python -m train.train`` asks for it at Ctrl-C."""
+        if self.stop_requested_at is None:
+            self.stop_requested_at = self.model.num_timesteps
 
     def _save_final(self) -> None:
         """The final models, written beside the ones before (``final.new``) and swapped in: never half a set."""
@@ -1269,16 +1299,77 @@ def config_from_file(path: Path) -> TrainConfig:
     return TrainConfig(**fields)
 
 
+class InterruptRequest:
+    """SIGINT (Ctrl-C) as a request that a loop takes up where it is safe to stop, not an exception raised at
+    whatever line it came (a ``KeyboardInterrupt`` can land mid-write, or in a callback that swallows it). The first
+    sets :attr:`requested` and calls ``on_request``; with ``again_interrupts``, the next one raises
+    ``KeyboardInterrupt`` at once. Installed in the main thread only (elsewhere the signal is left as it is).
+
+    :param on_request: called at the first SIGINT
+    :param again_interrupts: whether a second SIGINT interrupts at once
+    """
+
+    def __init__(self, on_request: Callable[[], None] | None = None, again_interrupts: bool = False) -> None:
+        self.requested = False
+        self._on_request, self._again_interrupts = on_request, again_interrupts
+        self._previous = None
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._request)
+
+    def _request(self, signum: int, frame: Any) -> None:
+        if self.requested and self._again_interrupts:
+            raise KeyboardInterrupt
+        self.requested = True
+        if self._on_request is not None:
+            self._on_request()
+
+    def check(self) -> None:
+        """:raises KeyboardInterrupt: if a SIGINT came"""
+        if self.requested:
+            raise KeyboardInterrupt
+
+    def restore(self) -> None:
+        """Put the handler from before back."""
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+
+
+def resume_command(argv: Sequence[str]) -> str:
+    """The command line that continues the run that ``argv`` (``python -m train.train``'s arguments) started."""
+    return shlex.join(["python", "-m", "train.train", *argv, *([] if "--resume" in argv else ["--resume"])])
+
+
 def main(argv: list[str] | None = None) -> None:
+    argv = list(sys.argv[1:] if argv is None else argv)
     config, out, resume, progress_bar, steps_given = parse_args(argv)
     try:
         run = TrainingRun(config, out=out, resume=resume, keep_steps=not steps_given)
     except (FileExistsError, FileNotFoundError, CheckpointError) as error:
         raise SystemExit(f"error: {error}") from None
     started = time.perf_counter()
-    print(f"run folder: {run.folder} (from step {run.resumed_from})", flush=True)
-    run.learn(progress_bar=progress_bar)
-    run.close()
+
+    def stop_at_a_checkpoint() -> None:
+        print(
+            "\nCtrl-C: stopping at the next episode end, after a checkpoint (Ctrl-C again: stop now, resume from the "
+            f"checkpoint of step {run.checkpointed_at})",
+            file=sys.stderr,
+            flush=True,
+        )
+        run.request_stop()
+
+    interrupt = InterruptRequest(stop_at_a_checkpoint, again_interrupts=True)
+    try:
+        print(f"run folder: {run.folder} (from step {run.resumed_from})", flush=True)
+        run.learn(progress_bar=progress_bar)
+    except KeyboardInterrupt:
+        run.stopped = True  # the second Ctrl-C: at once, from the last checkpoint
+    finally:
+        interrupt.restore()
+        run.close()
+    if run.stopped:
+        print(f"stopped; the checkpoint of step {run.checkpointed_at} continues with: {resume_command(argv)}", flush=True)
+        raise SystemExit(130)  # 128 + SIGINT: a script sees that the run did not finish
     summary = run.effort.summary()
     print(f"{run.model.num_timesteps} control steps in {(time.perf_counter() - started) / 60:.1f} min")
     print(summary[["episodes", "steps", "falls", "stand_ups", "manual_resets", "reset_time_s"]].to_string())
