@@ -22,7 +22,7 @@ window. The emulator and the backend share a fresh random link key, in a file of
 Usage::
 
     python -m bench.control_period [--steps 1000] [--threads 1] [--no-realtime] [--learning {lockstep,async,both}]
-        [--learner-niceness N] [--decision-time-s 0.005]
+        [--learner-niceness N] [--max-updates-per-step 2] [--decision-time-s 0.005]
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import resource
 import secrets
 import subprocess
 import sys
@@ -155,24 +156,28 @@ class ActorClock:
     command written (``_send_motor_targets``), split at the policy's action (``_sample_action``: the async learner's
     weights taken up, then the policy). The span must end before the next tick, or the command waits a whole period;
     its slack is that tick less the answer's return. Its CPU time (this thread's) against its wall time tells work from
-    waiting for a core."""
+    waiting, and the thread's context switches in the span tell which waiting: involuntary ones are a core taken by
+    another program, voluntary ones a wait the actor chose (a lock, a pipe, a sleep)."""
 
     def __init__(self, backend) -> None:
         self.backend = backend
         self.rows: list[tuple[float, ...]] = []
-        self._answered: tuple[float, float, float] | None = None  # wall, CPU and next tick when the answer came
+        self._answered: tuple[float, ...] | None = None  # wall, CPU, next tick and context switches at the answer
         self._action: tuple[float, float] | None = None  # when the policy began and ended
         advance, send = backend.advance, backend._send_motor_targets
 
         def timed_advance():
             state = advance()
-            self._answered = (time.monotonic(), time.thread_time(), backend.next_tick)
+            self._answered = (time.monotonic(), time.thread_time(), backend.next_tick, *_context_switches())
             return state
 
         def timed_send(targets):
             if self._answered is not None and self._action is not None:
-                (answered, cpu, tick), (began, ended), now = self._answered, self._action, time.monotonic()
-                self.rows.append((began - answered, ended - began, now - ended, time.thread_time() - cpu, tick - answered))
+                (answered, cpu, tick, voluntary, involuntary), (began, ended) = self._answered, self._action
+                now, (voluntary_now, involuntary_now) = time.monotonic(), _context_switches()
+                cpu_s = time.thread_time() - cpu
+                switches = (voluntary_now - voluntary, involuntary_now - involuntary)
+                self.rows.append((began - answered, ended - began, now - ended, cpu_s, tick - answered, *switches))
             self._answered = self._action = None
             send(targets)
 
@@ -197,15 +202,24 @@ class ActorClock:
     def report(self) -> None:
         if not self.rows:
             return
-        after_answer, action, before_send, cpu, slack = np.array(self.rows).T * 1000
+        rows = np.array(self.rows).T
+        after_answer, action, before_send, cpu, slack = rows[:5] * 1000
+        voluntary, involuntary = rows[5:]
         span = after_answer + action + before_send
         print(
             f"{'':>30}  the actor from the answer to its next command: median {np.median(span):.2f} ms, p90 "
             f"{np.percentile(span, 90):.2f}, p99 {np.percentile(span, 99):.2f} (median: the step's end, buffer, "
             f"callbacks {np.median(after_answer):.2f}; weights and policy {np.median(action):.2f}; the env before the "
-            f"command {np.median(before_send):.2f}); CPU {np.sum(cpu) / max(np.sum(span), 1e-9):.0%} of it; slack to the "
-            f"tick median {np.median(slack):.2f} ms; {np.mean(span > slack):.1%} of steps past it"
+            f"command {np.median(before_send):.2f}); CPU {np.sum(cpu) / max(np.sum(span), 1e-9):.0%} of it; per step "
+            f"{np.mean(involuntary):.2f} preemptions and {np.mean(voluntary):.2f} voluntary waits; slack to the tick median "
+            f"{np.median(slack):.2f} ms; {np.mean(span > slack):.1%} of steps past it"
         )
+
+
+def _context_switches() -> tuple[int, int]:
+    """This thread's voluntary and involuntary context switches so far."""
+    usage = resource.getrusage(resource.RUSAGE_THREAD)
+    return usage.ru_nvcsw, usage.ru_nivcsw
 
 
 def report(name: str, backend, env_steps: int, wall_s: float, steal: StealSampler, ticks_before: int | None) -> None:
@@ -260,6 +274,13 @@ def main() -> None:
         "AsyncOptions' for an actor that does not wait, 10)",
     )
     parser.add_argument(
+        "--max-updates-per-step",
+        type=float,
+        default=2.0,
+        help="async: the most gradient steps the learner takes per control step (lower: a learner that leaves the cores "
+        "to the actor more often)",
+    )
+    parser.add_argument(
         "--decision-time-s",
         type=float,
         default=None,
@@ -284,8 +305,10 @@ def main() -> None:
         if args.learning in ("lockstep", "both"):
             models["SafeSAC, 2 grad steps"] = SafeSAC("MlpPolicy", env, gradient_steps=2, learning_starts=100, seed=0)
         if args.learning in ("async", "both"):
-            async_options = AsyncOptions(max_updates_per_step=2, learner_niceness=args.learner_niceness)
-            models[f"SafeSAC async, <= 2, nice +{learner_niceness(async_options)}"] = SafeSAC(
+            async_options = AsyncOptions(
+                max_updates_per_step=args.max_updates_per_step, learner_niceness=args.learner_niceness
+            )
+            models[f"SafeSAC async, <= {args.max_updates_per_step:g}, nice +{learner_niceness(async_options)}"] = SafeSAC(
                 "MlpPolicy", env, learning_starts=100, seed=0, learning="async", async_options=async_options
             )
         clock, actor = StepClock(backend), ActorClock(backend)
