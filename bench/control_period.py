@@ -8,11 +8,13 @@ schedule: first for ``--steps`` control steps of a policy with no learning, then
 at most 2 per control step; the README's "Asynchronous learning") and prints the updates per control step it
 achieved (``--learner-niceness``: the learner's priority below the actor's); ``--learning both`` runs the two phases
 one after the other. For each learning phase it also prints the share of its steps that took more than one and a
-half control periods (a step that missed its tick) and the median round trip of the robot's answers: an answer later
-than ``--decision-time-s`` before the next tick (the backend's ``decision_time_s``) leaves the policy only that long
-to act in time for it. It times the actor's own work in each step, from the robot's answer to the next command (the
-step's end, the replay buffer and callbacks; the weights taken up and the policy; the env before the command), its
-CPU share, and how often it ran past the tick.
+half control periods (a step that missed its tick), how long after its command the robot's answer came (median) and
+how often later than ``--decision-time-s`` before the next tick (the backend's ``decision_time_s``), which leaves the
+policy only that long to act in time for it; the backend's phase lock keeps the answers early in the period
+(``--no-phase-lock``: the ticks on their own clock, at whatever phase the emulator's run). It times the actor's own
+work in each step, from the robot's answer to the next command (the step's end, the replay buffer and callbacks; the
+weights taken up and the policy; the env before the command), its CPU share, its preemptions and voluntary waits,
+and how often it ran past the tick.
 The goal: p99 at most 2 ms with learning on. A learning phase's ticks are also given from its first control step
 on: those before it ticked while ``learn`` set up (an async learner's process starting, the replay buffer copied
 into shared memory), which a run does once. On a virtual machine the host's steal stalls every loop
@@ -22,7 +24,7 @@ window. The emulator and the backend share a fresh random link key, in a file of
 Usage::
 
     python -m bench.control_period [--steps 1000] [--threads 1] [--no-realtime] [--learning {lockstep,async,both}]
-        [--learner-niceness N] [--max-updates-per-step 2] [--decision-time-s 0.005]
+        [--learner-niceness N] [--max-updates-per-step 2] [--decision-time-s 0.005] [--no-phase-lock]
 """
 
 from __future__ import annotations
@@ -137,17 +139,17 @@ class StepClock(BaseCallback):
         super().__init__()
         self.backend = backend
         self.times: list[float] = []
-        self.round_trips: list[float] = []
+        self.answer_delays: list[float] = []
         self.ticks_before: int | None = None
 
     def start_phase(self) -> None:
-        self.times, self.round_trips, self.ticks_before = [], [], None
+        self.times, self.answer_delays, self.ticks_before = [], [], None
 
     def _on_step(self) -> bool:
         if self.ticks_before is None:
             self.ticks_before = len(self.backend.timing.period_errors)
         self.times.append(time.monotonic())
-        self.round_trips.append(self.backend.round_trip_s)  # the robot's answer: when it came, after its command
+        self.answer_delays.append(self.backend.answer_delay_s)  # the robot's answer: when it came, after its command
         return True
 
 
@@ -274,6 +276,11 @@ def main() -> None:
         "AsyncOptions' for an actor that does not wait, 10)",
     )
     parser.add_argument(
+        "--no-phase-lock",
+        action="store_true",
+        help="the loop's ticks on their own clock, whatever phase the emulator's run at (the backend's answer_target_s None)",
+    )
+    parser.add_argument(
         "--max-updates-per-step",
         type=float,
         default=2.0,
@@ -297,6 +304,8 @@ def main() -> None:
         options = dict(robot_address=robot, pose_address=pose, realtime=not args.no_realtime, key_file=key_file)
         if args.decision_time_s is not None:
             options.update(decision_time_s=args.decision_time_s)
+        if args.no_phase_lock:
+            options.update(answer_target_s=None)
         env = gym.make("MinitaurReal-v0", backend="hardware", backend_options=options, episode_duration_s=3600.0)
         backend = env.unwrapped.backend
         obs, _ = env.reset(seed=0)
@@ -328,10 +337,15 @@ def main() -> None:
                 wall = (clock.times[-1] - clock.times[0]) * args.steps / (len(clock.times) - 1)
             report(name, backend, args.steps, wall, steal, clock.ticks_before)
             if len(clock.times) > 1:  # a step that took more than a period and a half missed its tick
+                late = backend.control_period_s - backend.decision_time_s  # leaves the policy its decision time only
+                target = backend.answer_target_s
+                lock = "ticks on their own clock" if np.isnan(target) else f"phase lock's target {target * 1000:.1f} ms"
                 periods = np.diff(clock.times) / backend.control_period_s
                 print(
                     f"{'':>30}  steps longer than 1.5 control periods: {np.mean(periods > 1.5):.1%}; the robot's "
-                    f"answer {np.nanmedian(clock.round_trips) * 1000:.1f} ms after its command (median round trip)"
+                    f"answer {np.nanmedian(clock.answer_delays) * 1000:.1f} ms after its command (median), "
+                    f"{np.mean(np.asarray(clock.answer_delays) > late):.1%} of answers later than "
+                    f"{late * 1000:.0f} ms; {lock}"
                 )
             if name in models:
                 actor.report()

@@ -29,6 +29,7 @@ from minitaur_env.backends.hardware import (
     manual_reset_pose,
 )
 from minitaur_env.hardware.emulator import NetworkFaults, RobotEmulator
+from minitaur_env.hardware.link import PhaseLock
 from minitaur_env.hardware.protocol import (
     KEY_ENV,
     KEY_FILE_ENV,
@@ -411,7 +412,7 @@ def test_the_control_loop_keeps_its_period_while_the_env_process_holds_the_inter
 @pytest.mark.realtime
 @pytest.mark.subprocess
 def test_the_next_tick_is_due_after_the_answer_and_on_the_loops_schedule(emulator_process):
-    backend = hardware_backend(emulator_process)
+    backend = hardware_backend(emulator_process, answer_target_s=None)  # ticks on their own clock
     try:
         ticks = []
         for _ in range(3):
@@ -424,6 +425,121 @@ def test_the_next_tick_is_due_after_the_answer_and_on_the_loops_schedule(emulato
         assert np.all(np.round(periods) >= 1) and np.allclose(periods, np.round(periods), atol=1e-6)  # a fixed schedule
     finally:
         backend.close()
+
+
+def answer_delays(
+    lock: PhaseLock | None,
+    robot_phase_s: float,
+    robot_work_s: float,
+    ticks: int = 300,
+    robot_period_s: float = 0.02,
+    transit_s: float = 0.0002,
+) -> np.ndarray:
+    """The answer delay of each command of a loop that ticks every 20 ms (moved by ``lock``; ``None``: its own clock)
+    to a robot that starts its periods at ``robot_phase_s`` plus whole ``robot_period_s``, applies the latest command
+    that reached it before a start, and answers ``robot_work_s`` after the start; each way takes ``transit_s``. As in
+    the control loop, a tick moves by the newest answer in since the tick before."""
+    tick, delays, answers = 0.0, [], []  # answers: (arrival, delay) in the order they come
+    for _ in range(ticks):
+        arrival = tick + transit_s
+        start = robot_phase_s + np.ceil((arrival - robot_phase_s) / robot_period_s) * robot_period_s
+        delays.append(start + robot_work_s + transit_s - tick)
+        answers.append((tick + delays[-1], delays[-1]))
+        next_tick = tick + 0.02
+        arrived = [delay for at, delay in answers if at <= next_tick]
+        answers = [(at, delay) for at, delay in answers if at > next_tick]
+        tick = next_tick + (lock.shift(arrived[-1]) if lock is not None and arrived else 0.0)
+    return np.array(delays)
+
+
+@pytest.mark.parametrize("robot_work_s", [0.0015, 0.003])
+def test_the_phase_lock_brings_the_answer_to_its_target_from_any_phase(robot_work_s):
+    late = 0.02 - 0.005  # an answer after this leaves the policy less than the backend's decision time
+    unlocked_late = 0
+    for phase in np.linspace(0.0, 0.02, 41)[:-1]:
+        unlocked = answer_delays(None, phase, robot_work_s)
+        unlocked_late += unlocked[0] > late
+        locked = answer_delays(PhaseLock(0.02, target_s=0.004, slew_s=0.0005), phase, robot_work_s)
+        assert np.all(np.abs(locked[60:] - 0.004) <= 0.0005 + 1e-9), phase  # 20 ms of phase at 0.5 ms a tick
+        assert np.all(np.abs(np.diff(locked[:60])) < 0.01), phase  # never across the robot's period start
+    assert unlocked_late >= 10  # a quarter of the phases and more: the case the lock is for
+
+
+def test_a_robot_slower_than_the_target_raises_it_a_margin_at_each_late_answer():
+    lock = PhaseLock(0.02, target_s=0.004, slew_s=0.0005, margin_s=0.001)
+    delays = answer_delays(lock, robot_phase_s=0.009, robot_work_s=0.006)
+    jumps = np.flatnonzero(np.diff(delays) > 0.01)  # the ticks crossed the robot's period start
+    assert jumps.size == lock.jumps == 3  # 5, 6 and then 7 ms: above the robot's 6 ms and the transit
+    assert lock.target_s == pytest.approx(0.007)
+    assert np.all(np.abs(delays[jumps[-1] + 60 :] - lock.target_s) <= 0.0005)
+
+
+def test_a_raised_target_comes_back_down_at_the_cost_of_a_few_late_answers_in_about_hold_answers():
+    lock = PhaseLock(0.02, target_s=0.004, margin_s=0.001, hold_answers=100)
+    delays = answer_delays(lock, robot_phase_s=0.009, robot_work_s=0.006, ticks=2000)
+    assert 0.006 < lock.target_s <= 0.007 + 1e-12  # tried lower, and back above the robot's work
+    assert 3 + 5 <= lock.jumps <= 3 + 2000 // 100  # it tries again after each hold
+    assert np.mean(delays > 0.015) <= 3 * lock.jumps / 2000 <= 0.07  # the crossing answer, and a tick or two back
+
+
+def test_the_phase_lock_follows_a_robot_whose_clock_runs_slow():
+    lock = PhaseLock(0.02, target_s=0.004, slew_s=0.0005, gain=0.25)
+    delays = answer_delays(lock, robot_phase_s=0.01, robot_work_s=0.002, ticks=1000, robot_period_s=0.0202)
+    assert np.all(np.abs(delays[100:] - 0.004) <= 0.2e-3 / 0.25 + 1e-6)  # 0.2 ms a tick, a quarter taken up
+    assert lock.jumps == 0
+    unlocked = answer_delays(None, robot_phase_s=0.01, robot_work_s=0.002, ticks=1000, robot_period_s=0.0202)
+    assert unlocked.max() - unlocked.min() > 0.015  # unlocked, the answer sweeps the whole period
+
+
+@pytest.mark.parametrize(
+    ("arguments", "message"),
+    [
+        (dict(target_s=0.0), "target_s"),
+        (dict(target_s=0.02), "target_s"),
+        (dict(target_s=0.004, slew_s=0.0), "slew_s"),
+        (dict(target_s=0.004, slew_s=0.005), "slew_s"),
+        (dict(target_s=0.004, margin_s=-0.001), "margin_s"),
+        (dict(target_s=0.004, gain=0.0), "gain"),
+        (dict(target_s=0.004, hold_answers=0), "hold_answers"),
+        (dict(target_s=0.01, max_target_s=0.005), "target_s"),
+    ],
+)
+def test_the_phase_lock_refuses_bad_settings_by_name(arguments, message):
+    with pytest.raises(ValueError, match=message):
+        PhaseLock(0.02, **arguments)
+
+
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        (dict(answer_target_s=0.016), "answer_target_s"),
+        (dict(answer_target_s="4 ms"), "answer_target_s"),
+        (dict(phase_slew_s=0.01), "phase_slew_s"),
+    ],
+)
+def test_the_backend_refuses_a_phase_lock_that_leaves_no_decision_time(options, message):
+    with pytest.raises(ValueError, match=message):
+        HardwareBackend(**options)
+
+
+@pytest.mark.realtime
+def test_the_ticks_lock_onto_a_robot_whose_clock_runs_slow(emulator):
+    emu = emulator(clock_rate=0.99)  # its periods start 1 % later each: a whole period in 100 of the loop's
+    in_time = {}
+    for answer_target_s in (0.004, None):
+        backend = hardware_backend(emu, answer_target_s=answer_target_s)
+        try:
+            delays = []
+            for _ in range(250):
+                backend.apply_motor_targets(STAND)
+                backend.advance()
+                delays.append(backend.answer_delay_s)
+        finally:
+            backend.close()
+        late = backend.control_period_s - backend.decision_time_s
+        in_time[answer_target_s] = np.mean(np.asarray(delays[100:]) <= late)
+    assert in_time[0.004] >= 0.9  # the lock keeps the robot's answer early in the period
+    assert in_time[None] <= 0.85  # on its own clock, the answer comes late for a quarter of the steps and more
 
 
 @pytest.mark.realtime
@@ -852,8 +968,11 @@ def test_the_training_script_drives_the_hardware_backend_and_logs_the_loop_timin
     run.close()
     assert run.model.num_timesteps == 120
     progress = pd.read_csv(run.folder / "logs" / "segment0" / "progress.csv")  # the multi-task level
-    assert {"hardware/period_error_p99_ms", "hardware/deadline_misses", "hardware/round_trip_ms"} <= set(progress.columns)
+    logged = {"hardware/period_error_p99_ms", "hardware/deadline_misses", "hardware/round_trip_ms"}
+    assert logged | {"hardware/answer_delay_ms", "hardware/answer_target_ms"} <= set(progress.columns)
     assert progress["hardware/round_trip_ms"].dropna().between(0, 200).all()
+    assert progress["hardware/answer_delay_ms"].dropna().between(0, 200).all()
+    assert progress["hardware/answer_target_ms"].dropna().between(4, 15).all()  # the lock's, from its default up
     with pytest.raises(ValueError, match="eval_every"):
         TrainConfig(backend="hardware", eval_every=100)
     with pytest.raises(ValueError, match="robot_address"):

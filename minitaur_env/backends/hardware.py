@@ -144,6 +144,11 @@ class HardwareBackend(RobotBackend):
         to the robot
     :param pose_key_file: the file of the motion-capture link's own key (hex; mode 600); ``None``:
         ``$MINITAUR_POSE_KEY_FILE``, else the link's key (:func:`~minitaur_env.hardware.protocol.load_pose_key`)
+    :param answer_target_s: the loop's ticks lock onto the robot's own clock so that it answers each command this
+        long after it (:class:`~minitaur_env.hardware.link.PhaseLock`): the policy then has the rest of the period
+        to act on the answer. At most ``control_period_s - decision_time_s``. ``None``: the ticks keep their own
+        clock, whatever phase the robot's runs at
+    :param phase_slew_s: the most the lock moves one tick (s)
     :raises LinkKeyError: no usable key
     """
 
@@ -165,6 +170,8 @@ class HardwareBackend(RobotBackend):
         key_file: str | os.PathLike | None = None,
         bind_address: str | None = None,
         pose_key_file: str | os.PathLike | None = None,
+        answer_target_s: float | None = 0.004,
+        phase_slew_s: float = 0.0005,
     ) -> None:
         super().__init__(control_period_s, motor_limits or MotorLimits())
         # Every argument is checked before a name is resolved or the control process started.
@@ -182,6 +189,16 @@ class HardwareBackend(RobotBackend):
             connect_timeout_s=connect_timeout_s,
         ).items():
             positive(name, value)  # seconds
+        if answer_target_s is not None:
+            answer_target_s = real(
+                "answer_target_s",
+                answer_target_s,
+                low=0.0,
+                high=control_period_s - decision_time_s,
+                low_open=True,
+                why=" (the policy needs decision_time_s of each period after the answer)",
+            )
+        phase_slew_s = real("phase_slew_s", phase_slew_s, low=0.0, high=control_period_s / 10, low_open=True)
         key = load_key(key_file)  # after the arguments, before anything is resolved or started
         pose_key = load_pose_key(key, pose_key_file)
         self.kp, self.kd = float(kp), float(kd)
@@ -210,6 +227,9 @@ class HardwareBackend(RobotBackend):
             key=key,
             pose_key=pose_key,
             bind_address=self.bind_address,
+            answer_target_s=None if answer_target_s is None else float(answer_target_s),
+            phase_slew_s=float(phase_slew_s),
+            max_answer_target_s=self.control_period_s - self.decision_time_s,  # the policy's decision time stays
         )
         # A fresh interpreter, not a fork (a fork of a process that runs torch's threads may inherit a held lock),
         # and not multiprocessing's spawn either (it re-imports the user's main module).
@@ -270,6 +290,18 @@ class HardwareBackend(RobotBackend):
     def round_trip_s(self) -> float:
         """Of the latest state: when it came in, less when the command it reports applied was sent (s)."""
         return float(self._link.report.snapshot()["round_trip"][0])
+
+    @property
+    def answer_delay_s(self) -> float:
+        """How long after it was sent the newest command a state reported was answered (s): a period and more where
+        the robot applied it a period late, which the round trip does not show while a newer command is on its way."""
+        return float(self._link.report.snapshot()["answer_delay"][0])
+
+    @property
+    def answer_target_s(self) -> float:
+        """The answer delay the ticks lock onto now (it rises where the robot cannot answer as soon); ``nan``: the
+        ticks keep their own clock."""
+        return float(self._link.report.snapshot()["answer_target"][0])
 
     @property
     def next_tick(self) -> float:

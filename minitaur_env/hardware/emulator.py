@@ -36,6 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from minitaur_env._validation import real
 from minitaur_env.backends.sim import PyBulletBackend
 from minitaur_env.hardware.protocol import (
     Command,
@@ -92,6 +93,10 @@ class RobotEmulator:
     :param session_grace_s: a bound controller silent for the watchdog plus this long may be replaced by another
     :param pose_key: the motion-capture link's key; ``None``: :func:`~minitaur_env.hardware.protocol.load_pose_key`
         (``$MINITAUR_POSE_KEY_FILE``, else the link's key)
+    :param clock_rate: how fast the robot's clock runs against the workstation's: each simulated control period
+        lasts ``CONTROL_PERIOD_S / clock_rate`` of wall time (0.99: a robot 1 % slow, whose periods start a whole
+        period later against the workstation's loop every 100 periods; a real robot's clock is off by some parts
+        per million, and starts at whatever phase it starts)
     """
 
     def __init__(
@@ -107,7 +112,9 @@ class RobotEmulator:
         key: bytes | None = None,
         session_grace_s: float = 1.0,
         pose_key: bytes | None = None,
+        clock_rate: float = 1.0,
     ) -> None:
+        self.period_s = CONTROL_PERIOD_S / real("clock_rate", clock_rate, low=0.5, high=2.0)
         if not watchdog_s > 0:
             raise ValueError(f"watchdog_s must be positive, got {watchdog_s!r}")
         if not (np.isfinite(session_grace_s) and session_grace_s >= 0):
@@ -183,8 +190,8 @@ class RobotEmulator:
             self._pump_until(next_tick)
             with self._lock:
                 self._control_period()
-            next_tick += CONTROL_PERIOD_S
-            if time.monotonic() - next_tick > 5 * CONTROL_PERIOD_S:
+            next_tick += self.period_s
+            if time.monotonic() - next_tick > 5 * self.period_s:
                 next_tick = time.monotonic()  # fell far behind (a paused process): do not race to catch up
 
     def place(self, position: tuple[float, float], yaw: float) -> None:

@@ -105,6 +105,8 @@ REPORT_SLOTS, REPORT_SIZE = _layout(
     ("status", 1),
     ("command_sequence", 1),  # the command the robot had applied when it sent that state
     ("round_trip", 1),
+    ("answer_delay", 1),  # of the newest command a state echoed: when that state came, less when it was sent; nan: none
+    ("answer_target", 1),  # the answer delay the ticks lock onto (PhaseLock); nan: the ticks keep their own clock
     ("pose_received", 1),
     ("pose", 4),  # x, y, z, yaw
     ("sent_number", 1),  # the newest command number that a tick has sent
@@ -179,6 +181,9 @@ class LoopConfig:
     key: bytes = field(repr=False)  # the link's shared key: it travels over the pipe to the process, never on a command line
     pose_key: bytes = field(repr=False)  # the motion-capture link's key (the link's, unless it has one of its own)
     bind_address: str  # the local interface the loop's socket binds (never every interface by default)
+    answer_target_s: float | None = None  # PhaseLock's target; None: the ticks keep their own clock
+    phase_slew_s: float = 0.0005  # the most PhaseLock moves one tick
+    max_answer_target_s: float | None = None  # the highest PhaseLock raises its target (None: its own default)
 
 
 #: Bytes of shared memory: the command block, the report block, the ring of period errors (float64 each).
@@ -315,6 +320,89 @@ def try_realtime_priority() -> bool:
     return True
 
 
+class PhaseLock:
+    """Locks the loop's ticks onto the clock of a robot that keeps its own period.
+
+    Such a robot applies the latest command at the start of each of its periods and answers at the end of its work
+    on it, ``c`` later. A command sent ``phi`` before one of the robot's period starts is answered ``phi + c`` after
+    it is sent, and one that arrives just after a start a whole period later. Two free-running 50 Hz clocks keep the
+    phase they started with (and drift): at a bad one the policy learns each answer late in the period and has only
+    the backend's ``decision_time_s`` left to act, or acts on a reading a period old. So after each new answer the next
+    tick moves by ``gain`` times the answer's delay less ``target_s``, at most ``slew_s``: a later tick shortens
+    ``phi``, an earlier one lengthens it (the gain keeps the ticks from chasing the robot's jitter). It is for a
+    robot that answers within a period: over a link slower than that, no target can be met.
+
+    A target below the robot's own work ``c`` cannot be met: the ticks would cross the robot's period start, and the
+    answer delay jumps up by about a period, and the next ticks step back by ``slew_s`` until it is down again. Each
+    such jump raises the target by
+    ``margin_s`` (at most to ``max_target_s``); after ``hold_answers`` answers without one it comes back down by
+    ``margin_s``, never below the target asked for. Where the target asked for is too short, a few answers in about
+    ``hold_answers`` are late.
+
+    :param period_s: the control period (s)
+    :param target_s: the answer delay to lock onto (s), in (0, ``max_target_s``]
+    :param slew_s: the most one tick moves (s), in (0, ``period_s`` / 10]
+    :param gain: the share of an answer's error from the target that the next tick takes up, in (0, 1]
+    :param margin_s: what a jump adds to the target (s)
+    :param max_target_s: the highest the target rises (s); ``None``: ``period_s`` less ``margin_s``
+    :param hold_answers: answers without a jump before a raised target comes down a step
+    """
+
+    def __init__(
+        self,
+        period_s: float,
+        target_s: float,
+        slew_s: float = 0.0005,
+        gain: float = 0.25,
+        margin_s: float = 0.001,
+        max_target_s: float | None = None,
+        hold_answers: int = 500,
+    ) -> None:
+        if not 0.0 < margin_s < period_s / 2:
+            raise ValueError(f"margin_s must be in (0, period_s / 2), got {margin_s!r}")
+        max_target_s = period_s - margin_s if max_target_s is None else max_target_s
+        if not 0.0 < max_target_s < period_s:
+            raise ValueError(f"max_target_s must be in (0, period_s = {period_s}), got {max_target_s!r}")
+        if not 0.0 < target_s <= max_target_s:
+            raise ValueError(f"target_s must be in (0, max_target_s = {max_target_s}], got {target_s!r}")
+        if not 0.0 < slew_s <= period_s / 10:
+            raise ValueError(f"slew_s must be in (0, period_s / 10 = {period_s / 10}], got {slew_s!r}")
+        if not 0.0 < gain <= 1.0:
+            raise ValueError(f"gain must be in (0, 1], got {gain!r}")
+        if not (isinstance(hold_answers, int) and hold_answers >= 1):
+            raise ValueError(f"hold_answers must be a positive int, got {hold_answers!r}")
+        self.period_s, self.asked_s, self.target_s = period_s, target_s, target_s
+        self.slew_s, self.gain, self.margin_s, self.max_target_s = slew_s, gain, margin_s, max_target_s
+        self.hold_answers = hold_answers
+        self.jumps = 0  # answers that came a period late: the ticks crossed the robot's period start
+        self._last: float | None = None
+        self._since_jump = 0
+        self._back_below: float | None = None  # after a jump: the ticks step back until an answer is below this
+
+    def forget(self) -> None:
+        """Start over with the next answer (a new session: the robot may have restarted on another phase)."""
+        self._last = self._back_below = None
+
+    def shift(self, answer_delay_s: float) -> float:
+        """How much later than its period the next tick comes (s; negative: sooner), given a new answer's delay."""
+        if not np.isfinite(answer_delay_s):
+            return 0.0
+        if self._last is not None and answer_delay_s - self._last > self.period_s / 2:  # crossed the robot's start
+            self.jumps += 1
+            self.target_s, self._since_jump = min(self.target_s + self.margin_s, self.max_target_s), 0
+            self._back_below = self._last + self.period_s / 2
+        else:
+            self._since_jump += 1
+            if self._since_jump >= self.hold_answers and self.target_s > self.asked_s:
+                self.target_s, self._since_jump = max(self.target_s - self.margin_s, self.asked_s), 0
+        self._last = answer_delay_s
+        if self._back_below is not None:  # after a crossing, back the short way (the long way: a period of slews)
+            if answer_delay_s > self._back_below:
+                return -self.slew_s
+            self._back_below = None
+        return float(np.clip(self.gain * (answer_delay_s - self.target_s), -self.slew_s, self.slew_s))
+
+
 class ControlLoop:
     """The control process's side: every period of a monotonic clock it sends the latest targets
     (``COMMAND``), whether or not the env has produced new ones, and takes in ``STATE`` and ``POSE``, all of it
@@ -329,6 +417,18 @@ class ControlLoop:
         self.sent: dict[int, float] = {}  # command sequence -> send time, for the round trip (in sending order)
         self.round_trip = float("nan")
         self.answered = 0  # the newest command a state has echoed
+        self.answer_delay = float("nan")  # of the newest command a state has echoed (s)
+        self.echoed, self.locked_on = 0, 0  # the newest command a state has echoed; the newest PhaseLock has used
+        self.phase_lock = (
+            None
+            if config.answer_target_s is None
+            else PhaseLock(
+                config.control_period_s,
+                config.answer_target_s,
+                config.phase_slew_s,
+                max_target_s=config.max_answer_target_s,
+            )
+        )
         self.errors = link.errors
         self.ticks = self.deadline_misses = self.errors_written = 0
         self.sent_number, self.awaited = 0, 0
@@ -369,7 +469,7 @@ class ControlLoop:
             self.errors_written += 1
             self.deadline_misses += lateness > self.config.deadline_miss_s
             self.ticks += 1
-            next_tick += period
+            next_tick += period + self.phase_shift()
             if time.monotonic() - next_tick > 5 * period:
                 next_tick = time.monotonic()  # a stall (counted above): start a fresh schedule rather than burst
             self.link.report.write(
@@ -379,12 +479,20 @@ class ControlLoop:
                 errors_written=self.errors_written,
                 sent_number=self.sent_number,
                 awaited=self.awaited,
+                answer_target=np.nan if self.phase_lock is None else self.phase_lock.target_s,
                 cleared=self.cleared,
                 clear_failed=self.clear_failed,
             )
             self.link.notify()
         self.say_bye()
         self.socket.close()
+
+    def phase_shift(self) -> float:
+        """The next tick's move from its period: :class:`PhaseLock`'s, once per new answer (none without one)."""
+        if self.phase_lock is None or self.echoed <= self.locked_on:
+            return 0.0
+        self.locked_on = self.echoed
+        return self.phase_lock.shift(self.answer_delay)
 
     def say_bye(self) -> None:
         """Release the robot and the motion capture at once (the robot relaxes): ``BYE`` in each bound session."""
@@ -456,6 +564,10 @@ class ControlLoop:
                 # A new session (the robot may have restarted): round trips count from its commands only.
                 self.sent.clear()
                 self.answered, self.round_trip = 0, float("nan")
+                self.echoed = self.locked_on = 0
+                self.answer_delay = float("nan")
+                if self.phase_lock is not None:
+                    self.phase_lock.forget()  # a restarted robot: a new clock
                 self.link.report.write(state_welcomed=self.robot.welcomed)
                 self.send(MessageType.SUBSCRIBE)  # binds the new session at once
             else:
@@ -487,6 +599,7 @@ class ControlLoop:
             status=state.status,
             command_sequence=state.command_sequence,
             round_trip=self.measure_round_trip(state.command_sequence, now),
+            answer_delay=self.measure_answer_delay(state.command_sequence, now),
             states_accepted=self.robot.accepted,
             cleared=self.cleared,
         )
@@ -508,6 +621,14 @@ class ControlLoop:
         if echoed > self.answered and echoed in self.sent:
             self.answered, self.round_trip = echoed, now - self.sent[echoed]
         return self.round_trip
+
+    def measure_answer_delay(self, echoed: int, now: float) -> float:
+        """How long after it was sent the newest command a state echoes was answered, once per command: unlike the
+        round trip, a period and more when the robot applied it a period late (it came after the robot's period
+        had begun), whatever newer command is on its way."""
+        if echoed > self.echoed and echoed in self.sent:
+            self.echoed, self.answer_delay = echoed, now - self.sent[echoed]
+        return self.answer_delay
 
     def report_rejects(self) -> None:
         counts = {f"state_{reason}": self.robot.rejected[reason] for reason in REJECT_REASONS}

@@ -354,4 +354,6 @@ class ControlTimingCallback(BaseCallback):
                 self.logger.record(f"hardware/period_error_{name}_ms", value * 1000)
             self.logger.record("hardware/deadline_misses", timing.deadline_misses)
             self.logger.record("hardware/round_trip_ms", backend.round_trip_s * 1000)
+            self.logger.record("hardware/answer_delay_ms", backend.answer_delay_s * 1000)
+            self.logger.record("hardware/answer_target_ms", backend.answer_target_s * 1000)
             self.logger.record("hardware/rejected_messages", backend.states.rejected.total() + backend.poses.rejected.total())
