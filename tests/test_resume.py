@@ -110,6 +110,16 @@ def buffers_and_parameters(run: TrainingRun) -> dict[str, tuple]:
     return out
 
 
+def assert_learned_the_same(resumed: TrainingRun, unbroken: TrainingRun) -> None:
+    """Each learner's replay buffer, to the bit, and its parameters (gradient steps, sampling: the same)."""
+    expected, got = buffers_and_parameters(unbroken), buffers_and_parameters(resumed)
+    for task in expected:
+        assert got[task][0] == expected[task][0] == resumed.model.learners[task].num_timesteps
+        for a, b in zip(got[task][1], expected[task][1]):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(got[task][2], expected[task][2])
+
+
 def test_a_run_resumed_at_an_episode_end_is_indistinguishable_from_an_unbroken_one(tmp_path):
     config = TrainConfig(steps=140, checkpoint_every=1000, **TINY)
     unbroken = TrainingRun(config, out=tmp_path / "unbroken").learn(progress_bar=False)
@@ -121,12 +131,7 @@ def test_a_run_resumed_at_an_episode_end_is_indistinguishable_from_an_unbroken_o
     assert resumed.resumed_from == 70
     resumed.learn(progress_bar=False)
     resumed.close()
-    expected, got = buffers_and_parameters(unbroken), buffers_and_parameters(resumed)
-    for task in expected:
-        assert got[task][0] == expected[task][0] == resumed.model.learners[task].num_timesteps
-        for a, b in zip(got[task][1], expected[task][1]):
-            np.testing.assert_array_equal(a, b)
-        np.testing.assert_array_equal(got[task][2], expected[task][2])  # gradient steps, sampling: the same
+    assert_learned_the_same(resumed, unbroken)
     columns = ["episode", "task", "timestep", "steps", "return", "end", "reset_kind", "x_end", "y_end"]
     pd.testing.assert_frame_equal(
         pd.read_csv(resumed.folder / "episodes.csv")[columns], pd.read_csv(unbroken.folder / "episodes.csv")[columns]
@@ -160,12 +165,7 @@ def test_a_run_asked_to_stop_stops_at_the_next_episode_end_and_resumes_as_the_un
     assert resumed.resumed_from == 70
     resumed.learn(progress_bar=False)
     resumed.close()
-    expected, got = buffers_and_parameters(unbroken), buffers_and_parameters(resumed)
-    for task in expected:
-        assert got[task][0] == expected[task][0]
-        for a, b in zip(got[task][1], expected[task][1]):
-            np.testing.assert_array_equal(a, b)
-        np.testing.assert_array_equal(got[task][2], expected[task][2])
+    assert_learned_the_same(resumed, unbroken)
     for name in ("episodes.csv", "path.csv"):
         pd.testing.assert_frame_equal(pd.read_csv(resumed.folder / name), pd.read_csv(unbroken.folder / name))
 
@@ -199,12 +199,8 @@ def test_a_run_resumed_from_a_periodic_checkpoint_goes_on_exactly_as_the_unbroke
     assert resumed.resumed_from == 70
     resumed.learn(progress_bar=False)
     resumed.close()
-    expected, got = buffers_and_parameters(unbroken), buffers_and_parameters(resumed)
-    for task in expected:
-        assert got[task][0] == expected[task][0]
-        for a, b in zip(got[task][1], expected[task][1]):
-            np.testing.assert_array_equal(a, b)
-        np.testing.assert_array_equal(got[task][2], expected[task][2])
+    assert_learned_the_same(resumed, unbroken)
+    for task in unbroken.model.learners:
         # Each learner's total is the run's: progress_remaining (learning-rate schedules) as in the unbroken run.
         learner, reference = resumed.model.learners[task], unbroken.model.learners[task]
         assert learner._total_timesteps == reference._total_timesteps == 140

@@ -57,6 +57,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from minitaur_env._validation import integer, real
 from minitaur_env.hardware.protocol import HEADER, REJECT_REASONS, Command, MessageType, SessionClient, Status
 from minitaur_env.robot import NUM_MOTORS
 
@@ -358,19 +359,13 @@ class PhaseLock:
         max_target_s: float | None = None,
         hold_answers: int = 500,
     ) -> None:
-        if not 0.0 < margin_s < period_s / 2:
-            raise ValueError(f"margin_s must be in (0, period_s / 2), got {margin_s!r}")
+        margin_s = real("margin_s", margin_s, low=0.0, high=period_s / 2, low_open=True, high_open=True)
         max_target_s = period_s - margin_s if max_target_s is None else max_target_s
-        if not 0.0 < max_target_s < period_s:
-            raise ValueError(f"max_target_s must be in (0, period_s = {period_s}), got {max_target_s!r}")
-        if not 0.0 < target_s <= max_target_s:
-            raise ValueError(f"target_s must be in (0, max_target_s = {max_target_s}], got {target_s!r}")
-        if not 0.0 < slew_s <= period_s / 10:
-            raise ValueError(f"slew_s must be in (0, period_s / 10 = {period_s / 10}], got {slew_s!r}")
-        if not 0.0 < gain <= 1.0:
-            raise ValueError(f"gain must be in (0, 1], got {gain!r}")
-        if not (isinstance(hold_answers, int) and hold_answers >= 1):
-            raise ValueError(f"hold_answers must be a positive int, got {hold_answers!r}")
+        max_target_s = real("max_target_s", max_target_s, low=0.0, high=period_s, low_open=True, high_open=True)
+        target_s = real("target_s", target_s, low=0.0, high=max_target_s, low_open=True)
+        slew_s = real("slew_s", slew_s, low=0.0, high=period_s / 10, low_open=True)
+        gain = real("gain", gain, low=0.0, high=1.0, low_open=True)
+        hold_answers = integer("hold_answers", hold_answers)
         self.period_s, self.asked_s, self.target_s = period_s, target_s, target_s
         self.slew_s, self.gain, self.margin_s, self.max_target_s = slew_s, gain, margin_s, max_target_s
         self.hold_answers = hold_answers
