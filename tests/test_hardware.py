@@ -427,29 +427,50 @@ def test_the_next_tick_is_due_after_the_answer_and_on_the_loops_schedule(emulato
         backend.close()
 
 
-def answer_delays(
+def loop_with_robot(
     lock: PhaseLock | None,
     robot_phase_s: float,
-    robot_work_s: float,
+    robot_work_s: float | np.ndarray,
     ticks: int = 300,
     robot_period_s: float = 0.02,
     transit_s: float = 0.0002,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """The answer delay of each command of a loop that ticks every 20 ms (moved by ``lock``; ``None``: its own clock)
     to a robot that starts its periods at ``robot_phase_s`` plus whole ``robot_period_s``, applies the latest command
-    that reached it before a start, and answers ``robot_work_s`` after the start; each way takes ``transit_s``. As in
-    the control loop, a tick moves by the newest answer in since the tick before."""
-    tick, delays, answers = 0.0, [], []  # answers: (arrival, delay) in the order they come
-    for _ in range(ticks):
+    that reached it before a start, and answers ``robot_work_s`` after the start; each way takes ``transit_s``. A
+    command that a later one overtook before the robot's start is never answered (nan). As in ``ControlLoop.run``,
+    each answer that comes in before the next tick moves that tick, never to before the answer. ``robot_work_s``: one
+    for all, or each command's. The delays, and the times of the ticks."""
+    tick, times, delays, answers = 0.0, [], [], []  # answers: [arrival, delay, command] in the order they come
+    for command, work in enumerate(np.broadcast_to(robot_work_s, ticks)):
+        times.append(tick)
         arrival = tick + transit_s
         start = robot_phase_s + np.ceil((arrival - robot_phase_s) / robot_period_s) * robot_period_s
-        delays.append(start + robot_work_s + transit_s - tick)
-        answers.append((tick + delays[-1], delays[-1]))
+        delays.append(start + work + transit_s - tick)
+        if answers and answers[-1][0] == start + work + transit_s:  # overtaken: the robot applies this one
+            delays[answers.pop()[2]] = np.nan
+        answers.append((start + work + transit_s, delays[-1], command))
         next_tick = tick + 0.02
-        arrived = [delay for at, delay in answers if at <= next_tick]
-        answers = [(at, delay) for at, delay in answers if at > next_tick]
-        tick = next_tick + (lock.shift(arrived[-1]) if lock is not None and arrived else 0.0)
-    return np.array(delays)
+        while answers and answers[0][0] <= next_tick:
+            at, delay, _ = answers.pop(0)
+            if lock is not None:
+                next_tick = max(next_tick + lock.shift(delay), at)
+        tick = next_tick
+    return np.array(delays), np.array(times)
+
+
+def answer_delays(*args, **kwargs) -> np.ndarray:
+    """:func:`loop_with_robot`'s delays."""
+    return loop_with_robot(*args, **kwargs)[0]
+
+
+def test_a_robot_whose_work_grew_by_half_a_period_does_not_keep_the_ticks_stepping_back():
+    work = np.where(np.arange(600) < 200, 0.002, 0.014)  # a loaded robot: 12 ms more from the 200th command on
+    lock = PhaseLock(0.02, target_s=0.004)
+    delays, times = loop_with_robot(lock, robot_phase_s=0.01, robot_work_s=work, ticks=600)
+    assert lock.jumps >= 1
+    assert np.mean(np.diff(times[-200:])) == pytest.approx(0.02, abs=1e-5)  # back at the control period
+    assert np.all(np.isfinite(delays[-100:]))
 
 
 @pytest.mark.parametrize("robot_work_s", [0.0015, 0.003])
@@ -488,7 +509,7 @@ def test_the_phase_lock_follows_a_robot_whose_clock_runs_slow():
     assert np.all(np.abs(delays[100:] - 0.004) <= 0.2e-3 / 0.25 + 1e-6)  # 0.2 ms a tick, a quarter taken up
     assert lock.jumps == 0
     unlocked = answer_delays(None, robot_phase_s=0.01, robot_work_s=0.002, ticks=1000, robot_period_s=0.0202)
-    assert unlocked.max() - unlocked.min() > 0.015  # unlocked, the answer sweeps the whole period
+    assert np.nanmax(unlocked) - np.nanmin(unlocked) > 0.015  # unlocked, the answer sweeps the whole period
 
 
 @pytest.mark.parametrize(

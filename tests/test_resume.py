@@ -170,6 +170,21 @@ def test_a_run_asked_to_stop_stops_at_the_next_episode_end_and_resumes_as_the_un
         pd.testing.assert_frame_equal(pd.read_csv(resumed.folder / name), pd.read_csv(unbroken.folder / name))
 
 
+def test_a_stop_whose_checkpoint_fails_goes_on_to_the_next_episode_end(tmp_path, monkeypatch):
+    config = TrainConfig(steps=140, checkpoint_every=1000, **TINY)  # 35-step episodes, no periodic checkpoint
+    checkpoint, tried = TrainingRun.checkpoint, []
+
+    def full_disk_once(run: TrainingRun) -> bool:
+        tried.append(run.model.num_timesteps)
+        return False if len(tried) == 1 else checkpoint(run)  # as checkpoint() answers an OSError
+
+    monkeypatch.setattr(TrainingRun, "checkpoint", full_disk_once)
+    run = TrainingRun(config, out=tmp_path / "run")
+    run.learn(progress_bar=False, callbacks=[StopAt(run, 50)])
+    run.close()
+    assert tried == [70, 105] and run.stopped and run.checkpointed_at == 105  # nothing lost: it stopped with one
+
+
 class Killed(Exception):
     """Stands for a kill right after a checkpoint."""
 

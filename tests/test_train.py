@@ -229,24 +229,29 @@ def test_a_run_killed_at_a_random_moment_resumes_from_its_checkpoint_losing_noth
 @pytest.mark.subprocess
 def test_ctrl_c_stops_the_script_at_an_episode_end_with_a_checkpoint_and_tells_how_to_continue(tmp_path):
     command = train_command(tmp_path, "--steps", "600", "--checkpoint-every", "1000", "--episode-s", "0.7")
-    process = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Its own process group, signalled as a terminal's Ctrl-C signals every process of the job.
+    process = subprocess.Popen(
+        command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
+    )
     run = tmp_path / parse_args([*TINY, "--episode-s", "0.7"])[0].run_name
     deadline = time.monotonic() + 240
     while logged_steps(run / "logs" / "segment0" / "progress.csv") < 140:  # learning, well before the end
         assert process.poll() is None and time.monotonic() < deadline, "step 140 never logged"
         time.sleep(0.05)
-    process.send_signal(signal.SIGINT)
+    os.killpg(process.pid, signal.SIGINT)
     stdout, stderr = process.communicate(timeout=120)
     assert process.returncode == 130, stderr
     assert "stopping at the next episode end" in stderr and "Traceback" not in stderr
     stopped_at = int(stdout.split("the checkpoint of step ")[1].split()[0])
     continued = shlex.split(stdout.split("continues with: ")[1].strip())
-    assert continued[:3] == ["python", "-m", "train.train"] and continued[-1] == "--resume"
-    assert 140 <= stopped_at < 600 and stopped_at % 35 == 0  # at an episode end (35-step episodes)
+    assert continued[:3] == [sys.executable, "-m", "train.train"] and continued[-1] == "--resume"
+    assert 140 <= stopped_at < 600
     assert json.loads((run / "checkpoint" / "state.json").read_text())["num_timesteps"] == stopped_at
-    assert "unfinished" not in set(pd.read_csv(run / "checkpoint" / "episodes.csv")["end"])
+    episodes = pd.read_csv(run / "checkpoint" / "episodes.csv")
+    assert "unfinished" not in set(episodes["end"])
+    assert episodes["timestep"].max() == stopped_at  # at an episode end (the step it ended at)
     assert not (run / "final").exists()  # not a finished run's models
-    resumed = subprocess.run([sys.executable, *continued[1:]], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    resumed = subprocess.run(continued, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert resumed.returncode == 0, resumed.stderr
     assert f"(from step {stopped_at})" in resumed.stdout
     check_resumed_run(run, 600, resumes=1, resumed_from=stopped_at)

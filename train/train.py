@@ -760,8 +760,11 @@ class CheckpointAndEvalCallback(BaseCallback):
         if run.stop_requested_at is not None and episode_end_from(
             run.stop_requested_at, step, config.episode_steps, self._episode_ended
         ):
-            run.checkpoint()
-            run.stopped = True  # SB3 stops at the next step's callback (a rollout start cannot stop it)
+            # SB3 stops at the next step's callback (a rollout start cannot stop it). A checkpoint that could not be
+            # written (the disk full) stops nothing: the run goes on and tries again at the next episode end.
+            run.stopped = run.checkpoint()
+            if not run.stopped:
+                run.stop_requested_at = step
             return
         last = max(run.checkpointed_at, run.checkpoint_tried_at)
         if checkpoint_due(step, last, config.checkpoint_every, config.episode_steps, self._episode_ended):
@@ -1027,6 +1030,11 @@ class TrainingRun:
         self.folder.mkdir(parents=True, exist_ok=True)
         config.save(config_file)
 
+    @property
+    def checkpointed(self) -> bool:
+        """Whether the folder holds a checkpoint for ``--resume`` (whole or not: resuming checks it)."""
+        return any((self.folder / name / "state.json").exists() for name in (LATEST, NEW, PREVIOUS))
+
     def _checkpoints(self, config: TrainConfig) -> list[_Checkpoint | CheckpointError]:
         """The run's checkpoint folders, verified: the whole ones newest first, then what is wrong with the others."""
         found = [self.folder / name for name in (LATEST, NEW, PREVIOUS) if (self.folder / name).is_dir()]
@@ -1115,6 +1123,7 @@ class TrainingRun:
 
         :param callbacks: SB3 callbacks to run beside the run's own (effort, checkpoints, evaluations, timing)
         """
+        self.stop_requested_at, self.stopped = None, False  # a stopped run's object may learn on
         remaining = self.config.steps - self.model.num_timesteps
         if remaining > 0:
             callbacks = [self.effort, CheckpointAndEvalCallback(self), ControlTimingCallback(), *callbacks]
@@ -1336,8 +1345,9 @@ class InterruptRequest:
 
 
 def resume_command(argv: Sequence[str]) -> str:
-    """The command line that continues the run that ``argv`` (``python -m train.train``'s arguments) started."""
-    return shlex.join(["python", "-m", "train.train", *argv, *([] if "--resume" in argv else ["--resume"])])
+    """The command line that continues the run that ``argv`` (``python -m train.train``'s arguments) started, with
+    this interpreter (the project's environment)."""
+    return shlex.join([sys.executable, "-m", "train.train", *argv, *([] if "--resume" in argv else ["--resume"])])
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -1350,12 +1360,10 @@ def main(argv: list[str] | None = None) -> None:
     started = time.perf_counter()
 
     def stop_at_a_checkpoint() -> None:
-        print(
-            "\nCtrl-C: stopping at the next episode end, after a checkpoint (Ctrl-C again: stop now, resume from the "
-            f"checkpoint of step {run.checkpointed_at})",
-            file=sys.stderr,
-            flush=True,
-        )
+        # In a signal handler: os.write, not print (a print cut into another one raises "reentrant call").
+        before = f"the checkpoint of step {run.checkpointed_at}" if run.checkpointed else "no checkpoint yet"
+        message = f"\nCtrl-C: stopping at the next episode end, after a checkpoint (Ctrl-C again: stop now; {before})\n"
+        os.write(sys.stderr.fileno(), message.encode())
         run.request_stop()
 
     interrupt = InterruptRequest(stop_at_a_checkpoint, again_interrupts=True)
@@ -1368,7 +1376,12 @@ def main(argv: list[str] | None = None) -> None:
         interrupt.restore()
         run.close()
     if run.stopped:
-        print(f"stopped; the checkpoint of step {run.checkpointed_at} continues with: {resume_command(argv)}", flush=True)
+        if run.checkpointed:
+            print(f"stopped; the checkpoint of step {run.checkpointed_at} continues with: {resume_command(argv)}", flush=True)
+        else:
+            print(
+                f"stopped before the run's first checkpoint: nothing to resume; remove {run.folder} to start over", flush=True
+            )
         raise SystemExit(130)  # 128 + SIGINT: a script sees that the run did not finish
     summary = run.effort.summary()
     print(f"{run.model.num_timesteps} control steps in {(time.perf_counter() - started) / 60:.1f} min")

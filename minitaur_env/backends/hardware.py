@@ -32,7 +32,7 @@ import numpy as np
 
 from minitaur_env._validation import address, flag, positive, real, show
 from minitaur_env.backends.base import MotorLimits, RobotBackend, RobotState
-from minitaur_env.hardware.link import ERROR_RING, ControlProcess, LoopConfig
+from minitaur_env.hardware.link import ERROR_RING, ControlProcess, LoopConfig, PhaseLock
 from minitaur_env.hardware.protocol import MAX_KD, MAX_KP, Status, load_key, load_pose_key
 from minitaur_env.robot import CONTROL_PERIOD_S, NUM_MOTORS, STANDING_MOTOR_ANGLE
 
@@ -199,6 +199,8 @@ class HardwareBackend(RobotBackend):
                 why=" (the policy needs decision_time_s of each period after the answer)",
             )
         phase_slew_s = real("phase_slew_s", phase_slew_s, low=0.0, high=control_period_s / 10, low_open=True)
+        if answer_target_s is not None:  # the control process makes the same one: refused here, by name, not there
+            PhaseLock(control_period_s, answer_target_s, phase_slew_s, max_target_s=control_period_s - decision_time_s)
         key = load_key(key_file)  # after the arguments, before anything is resolved or started
         pose_key = load_pose_key(key, pose_key_file)
         self.kp, self.kd = float(kp), float(kd)

@@ -249,7 +249,14 @@ class SharedLink:
             raise
         link.memory_fd = fds[0]
         nan = float("nan")
-        link.report.write(state_received=nan, pose_received=nan, round_trip=nan, next_tick=time.monotonic())
+        link.report.write(
+            state_received=nan,
+            pose_received=nan,
+            round_trip=nan,
+            answer_delay=nan,
+            answer_target=nan,
+            next_tick=time.monotonic(),
+        )
         return link
 
     @classmethod
@@ -333,12 +340,12 @@ class PhaseLock:
     ``phi``, an earlier one lengthens it (the gain keeps the ticks from chasing the robot's jitter). It is for a
     robot that answers within a period: over a link slower than that, no target can be met.
 
-    A target below the robot's own work ``c`` cannot be met: the ticks would cross the robot's period start, and the
-    answer delay jumps up by about a period, and the next ticks step back by ``slew_s`` until it is down again. Each
-    such jump raises the target by
-    ``margin_s`` (at most to ``max_target_s``); after ``hold_answers`` answers without one it comes back down by
-    ``margin_s``, never below the target asked for. Where the target asked for is too short, a few answers in about
-    ``hold_answers`` are late.
+    A target below the robot's own work ``c`` cannot be met: the ticks would cross the robot's period start, the
+    answer delay jumps up by about a period, and the next ticks step back by ``slew_s`` until it is down again (for
+    at most a period's phase: a robot whose work grew by half a period answers late at every phase). Each such jump
+    raises the target by ``margin_s`` (at most to ``max_target_s``); after ``hold_answers`` answers without one it
+    comes back down by ``margin_s``, never below the target asked for. Where the target asked for is too short, a few
+    answers in about ``hold_answers`` are late.
 
     :param period_s: the control period (s)
     :param target_s: the answer delay to lock onto (s), in (0, ``max_target_s``]
@@ -373,6 +380,7 @@ class PhaseLock:
         self._last: float | None = None
         self._since_jump = 0
         self._back_below: float | None = None  # after a jump: the ticks step back until an answer is below this
+        self._backing = 0  # answers since the step back began
 
     def forget(self) -> None:
         """Start over with the next answer (a new session: the robot may have restarted on another phase)."""
@@ -385,16 +393,19 @@ class PhaseLock:
         if self._last is not None and answer_delay_s - self._last > self.period_s / 2:  # crossed the robot's start
             self.jumps += 1
             self.target_s, self._since_jump = min(self.target_s + self.margin_s, self.max_target_s), 0
-            self._back_below = self._last + self.period_s / 2
+            if self._back_below is None:  # a late answer while stepping back does not move the line
+                self._back_below, self._backing = self._last + self.period_s / 2, 0
         else:
             self._since_jump += 1
             if self._since_jump >= self.hold_answers and self.target_s > self.asked_s:
                 self.target_s, self._since_jump = max(self.target_s - self.margin_s, self.asked_s), 0
         self._last = answer_delay_s
         if self._back_below is not None:  # after a crossing, back the short way (the long way: a period of slews)
-            if answer_delay_s > self._back_below:
+            self._backing += 1
+            if answer_delay_s > self._back_below and self._backing * self.slew_s <= self.period_s:
                 return -self.slew_s
-            self._back_below = None
+            self._back_below = None  # back below the line; or a period's phase stepped back, and the robot now
+            # answers later whatever the phase (its work grew): the gain takes over from there
         return float(np.clip(self.gain * (answer_delay_s - self.target_s), -self.slew_s, self.slew_s))
 
 
@@ -457,14 +468,16 @@ class ControlLoop:
             command = self.link.command.snapshot()
             if command["stop"][0] or os.getppid() != self.config.parent_pid:  # closed, or the env's process died
                 break
-            self.receive_until(next_tick)
+            while not self.receive_until(next_tick, until_answer=self.phase_lock is not None):
+                next_tick = max(next_tick + self.phase_shift(), time.monotonic())  # the tick not yet sent
+                self.link.report.write(next_tick=next_tick)
             lateness = time.monotonic() - next_tick
             self.tick(self.link.command.snapshot())
             self.errors[self.errors_written % ERROR_RING] = lateness
             self.errors_written += 1
             self.deadline_misses += lateness > self.config.deadline_miss_s
             self.ticks += 1
-            next_tick += period + self.phase_shift()
+            next_tick += period
             if time.monotonic() - next_tick > 5 * period:
                 next_tick = time.monotonic()  # a stall (counted above): start a fresh schedule rather than burst
             self.link.report.write(
@@ -503,6 +516,7 @@ class ControlLoop:
                 self.send(MessageType.HELLO, peer=peer)
         if not command["estop"][0]:
             self.estop_sent = False
+        commanding = False
         if command["estop"][0]:
             self.send_estop()
         elif command["clear"][0] > max(self.cleared, self.clear_failed):
@@ -511,6 +525,9 @@ class ControlLoop:
             sequence = self.send(MessageType.COMMAND, Command(command["targets"].copy(), self.config.kp, self.config.kd))
             if sequence is not None and command["number"][0] > self.sent_number:
                 self.sent_number, self.awaited = command["number"][0], sequence
+            commanding = True
+        if not commanding and self.phase_lock is not None:  # stopped, relaxed, a person at the robot: after the
+            self.phase_lock.forget()  # pause, the first answer's delay is not compared with one from before it
         if self.ticks % SUBSCRIBE_TICKS == 0:  # keeps both sessions bound while no command goes out
             self.send(MessageType.SUBSCRIBE)
             self.send(MessageType.SUBSCRIBE, peer=self.mocap)
@@ -532,13 +549,15 @@ class ControlLoop:
         if self.send(MessageType.CLEAR_ESTOP) is not None:
             self.clear_ticks += 1
 
-    def receive_until(self, deadline: float) -> None:
+    def receive_until(self, deadline: float, until_answer: bool = False) -> bool:
         """Take in datagrams until ``deadline``: blocking (at most ``MAX_BLOCK_S`` at a time, to see an emergency
-        stop) until ``SPIN_S`` before it, then polling."""
+        stop) until ``SPIN_S`` before it, then polling. With ``until_answer``, return ``False`` as soon as a state
+        answers a command no state answered before (:class:`PhaseLock` then moves the tick not yet sent); ``True``:
+        the deadline came."""
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0:
-                return
+                return True
             if not self.estop_sent and self.link.command.snapshot()["estop"][0]:
                 self.send_estop()
             self.socket.settimeout(min(remaining - SPIN_S, MAX_BLOCK_S) if remaining > SPIN_S else 0.0)
@@ -547,8 +566,10 @@ class ControlLoop:
             except (socket.timeout, BlockingIOError):
                 continue
             except OSError:
-                return
+                return True
             self.receive(data, sender, time.monotonic())
+            if until_answer and self.echoed > self.locked_on:
+                return False
 
     def receive(self, data: bytes, sender: tuple[str, int], now: float) -> None:
         if sender == self.config.robot_address:
@@ -563,7 +584,7 @@ class ControlLoop:
                 self.answer_delay = float("nan")
                 if self.phase_lock is not None:
                     self.phase_lock.forget()  # a restarted robot: a new clock
-                self.link.report.write(state_welcomed=self.robot.welcomed)
+                self.link.report.write(state_welcomed=self.robot.welcomed, answer_delay=np.nan)
                 self.send(MessageType.SUBSCRIBE)  # binds the new session at once
             else:
                 self.take_state(message.body, now)

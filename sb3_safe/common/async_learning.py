@@ -37,6 +37,7 @@ import io
 import multiprocessing as mp
 import os
 import signal
+import threading
 import time
 import traceback
 import warnings
@@ -462,7 +463,15 @@ class AsyncLearner:
             self.process = context.Process(
                 target=_learner_main, args=(child, self._control.spec, slots, options, seed), daemon=True, name="sb3-learner"
             )
-            self.process.start()
+            # Ctrl-C reaches the whole process group: a learner still importing, before it ignores SIGINT itself,
+            # would die of it. Ignored while it starts, the signal stays ignored in it (an exec keeps an ignored one).
+            in_main = threading.current_thread() is threading.main_thread()
+            previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if in_main else None
+            try:
+                self.process.start()
+            finally:
+                if previous is not None:
+                    signal.signal(signal.SIGINT, previous)
             child.close()
             self._receive(("ready",), options.start_timeout_s, "start")
             # The learner's first publication is the policy's own weights.
