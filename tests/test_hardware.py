@@ -13,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+from multiprocessing import shared_memory
 from pathlib import Path
 from typing import NamedTuple
 
@@ -29,7 +30,7 @@ from minitaur_env.backends.hardware import (
     manual_reset_pose,
 )
 from minitaur_env.hardware.emulator import NetworkFaults, RobotEmulator
-from minitaur_env.hardware.link import PhaseLock
+from minitaur_env.hardware.link import PhaseLock, SeqLockBlock
 from minitaur_env.hardware.protocol import (
     KEY_ENV,
     KEY_FILE_ENV,
@@ -457,6 +458,63 @@ def loop_with_robot(
                 next_tick = max(next_tick + lock.shift(delay), at)
         tick = next_tick
     return np.array(delays), np.array(times)
+
+
+WRITER_MID_WRITE = """
+import os, sys, time
+import numpy as np
+from multiprocessing import resource_tracker, shared_memory
+memory = shared_memory.SharedMemory(name=sys.argv[1])
+resource_tracker.unregister(memory._name, "shared_memory")  # the test's to unlink, not this process's tracker's
+block = np.ndarray((4,), dtype=np.float64, buffer=memory.buf)
+os.sched_setaffinity(0, {int(sys.argv[2])})
+block[0] += 1  # odd: a write under way
+block[1] = 1.0  # mid-write, on the reader's core, with 100 ms of its own CPU time to go before it finishes
+started = time.process_time()
+while time.process_time() - started < 0.1:
+    pass
+block[0] += 1
+del block
+memory.close()
+"""
+
+
+@pytest.mark.realtime
+@pytest.mark.subprocess
+def test_a_real_time_reader_sleeps_while_a_writer_it_preempted_finishes_its_write():
+    # Two processes on one core, the reader at SCHED_FIFO as the control process is: a reader that spins while the
+    # block is odd keeps the writer off the core until Linux's real-time throttling, about a second later.
+    if not hasattr(os, "sched_setaffinity"):
+        pytest.skip("needs Linux CPU affinity")
+    core = min(os.sched_getaffinity(0))
+    memory = shared_memory.SharedMemory(create=True, size=4 * 8)
+    values = np.ndarray((4,), dtype=np.float64, buffer=memory.buf)
+    values[:] = 0.0
+    block = SeqLockBlock(values, {"payload": slice(2, 4)})
+    affinity, policy = os.sched_getaffinity(0), os.sched_getscheduler(0)
+    writer = None
+    try:
+        os.sched_setaffinity(0, {core})
+        writer = subprocess.Popen([sys.executable, "-c", WRITER_MID_WRITE, memory.name, str(core)])  # an ordinary one
+        while values[1] == 0.0 and writer.poll() is None:  # until it is mid-write (this one sleeps: it runs)
+            time.sleep(0.001)
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(10))
+        except PermissionError:
+            pytest.skip("SCHED_FIFO needs root or CAP_SYS_NICE")
+        cpu_started = time.process_time()
+        block.snapshot()  # waits for the writer to finish
+        reader_cpu_s = time.process_time() - cpu_started
+    finally:
+        os.sched_setscheduler(0, policy, os.sched_param(0))
+        os.sched_setaffinity(0, affinity)
+        if writer is not None:
+            writer.wait(timeout=30)
+        del values, block
+        memory.close()
+        memory.unlink()
+    assert writer.returncode == 0
+    assert reader_cpu_s < 0.05  # it slept while the writer worked its 0.1 s (a spinning reader burns it all, and more)
 
 
 def answer_delays(*args, **kwargs) -> np.ndarray:

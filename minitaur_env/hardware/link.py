@@ -73,6 +73,13 @@ MAX_BLOCK_S = 0.002
 #: Period errors kept in the ring buffer (33 minutes at 50 Hz).
 ERROR_RING = 100_000
 
+#: How long a reader sleeps while a sequence-locked block is being written (s): long enough to block, so that the
+#: writer gets the core (:meth:`SeqLockBlock.snapshot`), short beside a period.
+SEQLOCK_RETRY_S = 50e-6
+
+#: The longest of those sleeps, as they double (s).
+SEQLOCK_MAX_RETRY_S = 0.001
+
 #: Ticks between two ``SUBSCRIBE`` to each peer (0.2 s at 50 Hz): well inside the robot's session grace.
 SUBSCRIBE_TICKS = 10
 
@@ -152,14 +159,19 @@ class SeqLockBlock:
 
     def snapshot(self) -> dict[str, np.ndarray]:
         """A consistent copy of every slot (any side)."""
-        block = self._live()
+        block, wait_s = self._live(), SEQLOCK_RETRY_S
         while True:
             version = block[0]
             if version % 2 == 0:
                 copy = block.copy()
                 if block[0] == version:
                     return {name: copy[where] for name, where in self.slots.items()}
-            time.sleep(0)  # the writer is mid-write: let it finish
+            # The writer is mid-write: a real sleep lets it finish. Not sleep(0) or sched_yield: the control process
+            # runs at real-time priority, and a writer it preempted on its core runs only once the reader blocks
+            # (the spin stalled the loop for 65-120 ms while Linux moved the writer to the other core, if it did).
+            # Doubling, so that a writer kept waiting for a core is not preempted again every few microseconds.
+            time.sleep(wait_s)
+            wait_s = min(2 * wait_s, SEQLOCK_MAX_RETRY_S)
 
     def release(self) -> None:
         """Drop the view of the shared memory, so that its mapping can close; the block is unusable after."""
