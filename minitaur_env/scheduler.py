@@ -91,7 +91,7 @@ class RoomScheduler:
     Each walking task's gait is learned from the episodes it ran: its velocity in the robot's frame (a gait crabs
     sideways too) and its yaw rate (it veers), each a running average over its recent episodes. From them the
     scheduler predicts the path a walk would take from where the robot stands: an arc, as long as the gait covers in
-    an episode (its *reach*).
+    an episode (its *reach*), stretched by ``reach_margin``.
     Its *room* is how far along that arc the robot stays inside the band's inner edge for its speed
     (:meth:`~minitaur_env.workspace.Workspace.band_inset`). A walk fits where its room holds its reach, or, where no
     heading would give it that (a workspace shorter than the reach), ``fit`` times the most room any heading would.
@@ -124,6 +124,10 @@ class RoomScheduler:
     :param workspace: the training area
     :param episode_duration_s: the episodes' time limit (s)
     :param fit: the share of the best heading's room that is enough for a walk, in (0, 1]
+    :param reach_margin: the factor (at least 1) on a gait's running reach that its room must hold: a stochastic
+        policy's walks scatter about the running speed and veer (in the learned gaits' last third, one walk in four
+        covered more than 1.2 times the running reach), and a walk longer than its room ends at the band. 1: the
+        running reach itself
     :param smoothing: the weight of an episode in its task's running velocity and yaw rate, in (0, 1]
     :param min_steps: an episode shorter than this (control steps) weighs in proportion to its steps: a stop at the
         band after a few steps is noisy, but says where the gait went
@@ -152,6 +156,7 @@ class RoomScheduler:
         workspace: Workspace,
         episode_duration_s: float,
         fit: float = 0.7,
+        reach_margin: float = 1.0,
         smoothing: float = 0.3,
         min_steps: int = 25,
         tolerance: float = np.radians(5.0),
@@ -168,6 +173,7 @@ class RoomScheduler:
         self.workspace = workspace
         self.episode_duration_s = _validation.positive("episode_duration_s", episode_duration_s)
         self.fit = _validation.real("fit", fit, low=0.0, high=1.0, low_open=True)
+        self.reach_margin = _validation.real("reach_margin", reach_margin, low=1.0)
         self.smoothing = _validation.real("smoothing", smoothing, low=0.0, high=1.0, low_open=True)
         self.min_steps = _validation.integer("min_steps", min_steps)
         self.tolerance = _validation.positive("tolerance", tolerance)
@@ -226,6 +232,11 @@ class RoomScheduler:
         """A walking task's running speed (m/s)."""
         return float(np.linalg.norm(self.velocities[task]))
 
+    def reach(self, task: str) -> float:
+        """How far (m) a walk of ``task`` must have room for: its running speed over an episode, times
+        ``reach_margin``."""
+        return self.reach_margin * self.speed(task) * self.episode_duration_s
+
     def rooms(self, position: Sequence[float], yaws: np.ndarray, beyond_reach: bool = False) -> dict[str, np.ndarray]:
         """Each walk's room (m) from ``position`` facing each of ``yaws``: how far along its predicted path it goes
         before the band would stop it, up to its reach (or up to 1 m for a gait that has not moved yet; with
@@ -237,7 +248,7 @@ class RoomScheduler:
             speed, yaw_rate = self.speed(task), self.yaw_rates[task]
             # A gait that has not moved yet: its task's direction, with room for a metre.
             velocity = self.velocities[task] if speed > 1e-3 else np.array([nominal, 0.0])
-            length = max(speed * self.episode_duration_s, 1.0)
+            length = max(self.reach(task), 1.0)
             if beyond_reach:
                 length = float(np.hypot(self.workspace.length, self.workspace.width))
             distance = length * self._fractions  # along the path
@@ -268,7 +279,7 @@ class RoomScheduler:
     def _needed(self, best_rooms: dict[str, float]) -> dict[str, float]:
         needed = {}
         for task in WALKS:
-            reach = self.speed(task) * self.episode_duration_s
+            reach = self.reach(task)
             # The whole reach where some heading has it (rooms stop at the reach), else a share of the best.
             needed[task] = reach if best_rooms[task] >= reach else self.fit * best_rooms[task]
         return needed

@@ -195,11 +195,15 @@ def test_room_with_an_inset_ends_at_the_line_that_far_inside_and_is_0_past_it():
     assert ws.band_inset(0.8) == 0.2 and Workspace(5.0, 2.0, margin=0.2, stopping_time_s=0.3).band_inset(0.8) == 0.44
 
 
-def trained_scheduler(speed=0.8, yaw_rate=0.0, episode_duration_s=2.5, turn_before_competent=True, **workspace):
+def trained_scheduler(
+    speed=0.8, yaw_rate=0.0, episode_duration_s=2.5, turn_before_competent=True, reach_margin=1.0, **workspace
+):
     """A scheduler whose walks went ``speed`` (m/s) veering at ``yaw_rate``; by default it sends the turns where no walk
     fits whatever they learned, for the tests of where they go."""
     ws = Workspace(*WORKSPACE_PRESETS["large"], margin=0.2, stopping_time_s=0.3, **workspace)
-    scheduler = RoomScheduler(ws, episode_duration_s, smoothing=1.0, turn_before_competent=turn_before_competent)
+    scheduler = RoomScheduler(
+        ws, episode_duration_s, smoothing=1.0, turn_before_competent=turn_before_competent, reach_margin=reach_margin
+    )
     for task, sign in (("forward", 1), ("backward", -1)):
         scheduler.record_episode(task, (sign * speed, 0.0), yaw_rate, steps=125)
     return scheduler
@@ -237,6 +241,17 @@ def test_the_room_scheduler_predicts_a_veering_gaits_arc():
     assert veering.schedule(position, yaw) == "right"  # it starts aimed to the right of where it must go
 
 
+def test_a_walk_fits_only_where_its_room_holds_the_reach_margin_times_its_reach():
+    exact, stretched = trained_scheduler(speed=0.6), trained_scheduler(speed=0.6, reach_margin=1.3)  # 1.5 and 1.95 m
+    position = (0.3, 0.0)  # facing +x: 1.82 m ahead to the band at 0.6 m/s, 2.42 m behind
+    assert exact.rooms(position, np.array([0.0]))["forward"][0] == pytest.approx(1.5)  # rooms stop at the reach
+    assert stretched.rooms(position, np.array([0.0]))["forward"][0] == pytest.approx(1.82, abs=0.05)
+    assert exact.fitting_walk(position, 0.0, exclude="backward") == "forward"
+    assert stretched.fitting_walk(position, 0.0, exclude="backward") is None
+    assert stretched.fitting_walk(position, 0.0) == "backward"
+    assert stretched.reach("forward") == pytest.approx(1.3 * exact.reach("forward"))
+
+
 def test_the_room_scheduler_state_round_trips_and_bad_settings_are_refused():
     scheduler = trained_scheduler(yaw_rate=0.1)
     scheduler.schedule((0.0, 0.0), np.radians(80))
@@ -245,7 +260,12 @@ def test_the_room_scheduler_state_round_trips_and_bad_settings_are_refused():
     assert copy.state() == json.loads(json.dumps(scheduler.state())) and copy.target_heading is not None
     with pytest.raises(ValueError, match="velocities"):
         copy.restore({**scheduler.state(), "velocities": {"forward": [np.nan, 0.0], "backward": [0.0, 0.0]}})
-    for kwargs, named in [(dict(fit=0.0), "fit"), (dict(smoothing=1.5), "smoothing"), (dict(headings=0), "headings")]:
+    for kwargs, named in [
+        (dict(fit=0.0), "fit"),
+        (dict(smoothing=1.5), "smoothing"),
+        (dict(headings=0), "headings"),
+        (dict(reach_margin=0.9), "reach_margin"),
+    ]:
         with pytest.raises(ValueError, match=named):
             RoomScheduler(scheduler.workspace, 2.5, **kwargs)
 
