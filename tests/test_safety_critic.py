@@ -1,4 +1,5 @@
-"""SafeSAC's safety critic options: separate networks (today's), a head on the reward critics, smaller networks."""
+"""SafeSAC's safety critic options: separate networks (today's), a head on the reward critics, a readout, smaller
+networks."""
 
 import gymnasium as gym
 import numpy as np
@@ -82,6 +83,26 @@ def test_head_mode_gives_q_and_safety_from_the_same_hidden_layers():
     assert [net[-1].out_features for net in one.critic.q_networks] == [2, 1]
 
 
+def test_a_readouts_loss_trains_its_own_row_and_leaves_the_shared_layers_to_q():
+    obs, actions = th.tensor([[0.3, 0.5], [-0.2, 0.1]]), th.tensor([[0.5], [-1.0]])
+    readout, head = (safe_sac(LineWalk(), safety_critic=mode).critic for mode in ("readout", "head"))
+    for critic in (readout, head):
+        q_values, safety_values = critic.q_and_safety(obs, actions, safety_trains_hidden=False)
+        th.testing.assert_close(th.cat(q_values + safety_values, dim=1), th.cat(critic(obs, actions), dim=1))
+        critic.zero_grad()
+        safety_values[0].sum().backward()
+    trained = {name for name, p in readout.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0}
+    assert trained == {"qf0.4.weight", "qf0.4.bias"}  # the output layer (its S row: Q's gets a zero gradient)
+    assert th.count_nonzero(readout.q_networks[0][-1].weight.grad[0]) == 0
+    shared = [p.grad for name, p in head.named_parameters() if name.startswith("qf0.0")]
+    assert all(grad is not None and grad.abs().sum() > 0 for grad in shared)  # a head's S trains the hidden layers
+    # The actor's S still depends on the action through the shared layers.
+    acting = actions.clone().requires_grad_(True)
+    _, (safety,) = readout.q_and_safety(obs, acting)
+    safety.sum().backward()
+    assert acting.grad.abs().sum() > 0
+
+
 def test_the_target_network_carries_the_head_through_the_polyak_update():
     model = safe_sac(LineWalk(), safety_critic="head")
     model.learn(TINY["learning_starts"])  # random steps only: nothing trained yet
@@ -96,10 +117,7 @@ def test_the_target_network_carries_the_head_through_the_polyak_update():
 
 def test_a_safety_head_learns_the_constraint_that_sac_breaks():
     # As test_safe_sac's: UnsafeBandit, reward a, safety 0.25 - a^2; unconstrained a -> 1, constrained a -> 0.5.
-    kwargs = dict(learning_starts=100, batch_size=64, buffer_size=500, learning_rate=1e-3, seed=0)
-    policy_kwargs = dict(net_arch=[32, 32], safety_critic="head")
-    safe = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_learning_rate=1e-2, policy_kwargs=policy_kwargs, **kwargs)
-    safe.learn(1500)
+    safe = _constrained_bandit("head")
     a_safe = float(safe.predict(np.zeros(1, np.float32), deterministic=True)[0][0])
     assert 0.25 - a_safe**2 > -0.03  # the constraint holds (to sampling noise) ...
     assert a_safe > 0.3  # ... while it still earns reward
@@ -109,7 +127,27 @@ def test_a_safety_head_learns_the_constraint_that_sac_breaks():
     np.testing.assert_allclose(safety.detach().numpy()[:, 0], 0.25 - actions.numpy()[:, 0] ** 2, atol=0.05)
 
 
-@pytest.mark.parametrize("policy_kwargs", [dict(safety_critic="head"), dict(safety_net_arch=[8])])
+def test_a_readout_keeps_the_constraint_with_what_the_reward_critics_hidden_layers_hold():
+    # A reward linear in a leaves the reward critic few features curved in a: the readout's S fits 0.25 - a^2 less
+    # well than a head's, and keeps the constraint further inside (a 0.27 here, the head 0.41).
+    safe = _constrained_bandit("readout")
+    a_safe = float(safe.predict(np.zeros(1, np.float32), deterministic=True)[0][0])
+    assert 0.25 - a_safe**2 > -0.03 and a_safe > 0.2
+    _, (safety,) = safe.critic.q_and_safety(th.zeros(2, 1), th.tensor([[0.0], [0.9]]))
+    assert safety[0, 0] > 0 > safety[1, 0]  # safe at rest, unsafe at 0.9
+
+
+def _constrained_bandit(safety_critic: str) -> SafeSAC:
+    kwargs = dict(learning_starts=100, batch_size=64, buffer_size=500, learning_rate=1e-3, seed=0)
+    policy_kwargs = dict(net_arch=[32, 32], safety_critic=safety_critic)
+    safe = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_learning_rate=1e-2, policy_kwargs=policy_kwargs, **kwargs)
+    safe.learn(1500)
+    return safe
+
+
+@pytest.mark.parametrize(
+    "policy_kwargs", [dict(safety_critic="head"), dict(safety_critic="readout"), dict(safety_net_arch=[8])]
+)
 def test_save_load_round_trips_the_safety_critic_option(tmp_path, policy_kwargs):
     model = safe_sac(LineWalk(), **policy_kwargs)
     model.learn(120)
@@ -137,6 +175,7 @@ def test_save_load_round_trips_the_safety_critic_option(tmp_path, policy_kwargs)
         (dict(safety_critic=None), "safety_critic"),
         (dict(safety_critic="head", n_safety_critics=3), "n_safety_critics=3"),
         (dict(safety_critic="head", safety_net_arch=[8]), "safety_net_arch"),
+        (dict(safety_critic="readout", n_safety_critics=3), "n_safety_critics=3"),
         (dict(safety_net_arch=[0]), r"\[0\]"),
         (dict(safety_net_arch=8), "safety_net_arch"),
         (dict(n_safety_critics=True), "n_safety_critics"),

@@ -617,6 +617,7 @@ def test_the_runs_safety_critic_reaches_every_safe_sac_learner(tmp_path):
     finally:
         run.close()
     assert parse_args(["--safety-critic", "head"])[0].safety_critic == "head"
+    assert parse_args(["--safety-critic", "readout"])[0].safety_critic == "readout"
     assert parse_args([])[0].safety_critic == "separate" and parse_args([])[0].safety_net_arch is None
     small = parse_args(["--safety-net-arch", "16", "8"])[0]
     assert small.safety_net_arch == (16, 8)

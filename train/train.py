@@ -244,8 +244,8 @@ class TrainConfig:
     ``config.json``.
 
     ``safety_critic`` and ``safety_net_arch`` are SafeSAC's policy options (:class:`~sb3_safe.safe_sac.SafeSACPolicy`):
-    ``"separate"`` safety networks (``safety_net_arch``: their hidden layers; ``None``: ``net_arch``), or a
-    ``"head"`` on the reward critics' networks.
+    ``"separate"`` safety networks (``safety_net_arch``: their hidden layers; ``None``: ``net_arch``), a
+    ``"head"`` on the reward critics' networks, or a ``"readout"`` (that head, its loss training only its own weights).
 
     ``learning`` is ``"lockstep"`` (every control step waits for ``gradient_steps`` gradient steps: reproducible, the
     sim default), ``"async"`` (a learner process trains while the robot acts with the latest published weights, at
@@ -267,7 +267,8 @@ class TrainConfig:
     violation_tolerance: float | None = SAFE_SAC_DEFAULTS["violation_tolerance"]
     """SafeSAC's chance constraint P(f_s < 0) <= this share; None: the expectation E[f_s] >= 0 (README)"""
     safety_critic: str = "separate"
-    """SafeSAC's safety critic: separate networks, or a head on the reward critics' (about SAC's cost)"""
+    """SafeSAC's safety critic: separate networks, a head on the reward critics' (about SAC's cost), or a readout (a
+    head whose loss trains only its own weights)"""
     safety_net_arch: tuple[int, ...] | None = None
     """hidden layers of SafeSAC's separate safety networks (None: --net-arch)"""
     tasks: int = 4

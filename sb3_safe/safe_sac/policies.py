@@ -12,7 +12,7 @@ from stable_baselines3.sac.policies import CnnPolicy, MultiInputPolicy, SACPolic
 from torch import nn
 
 #: How the safety critic is built (the policy's ``safety_critic``).
-SAFETY_CRITICS = ("separate", "head")
+SAFETY_CRITICS = ("separate", "head", "readout")
 
 
 class SafetyCritic(ContinuousCritic):
@@ -31,10 +31,13 @@ class SafetyCritic(ContinuousCritic):
       each output has its own row of weights, each head's weights get its own loss's gradient only (Adam is
       element-wise): only the shared hidden layers see both losses. The Q row starts from SB3's initialisation of
       the Q-network's output layer; the S row from PyTorch's default.
+    - ``"readout"``: built as ``"head"``, but S's loss trains its own row of weights only: S reads the reward
+      critics' hidden layers, which Q's loss alone shapes, as SAC's (:meth:`q_and_safety` with
+      ``safety_trains_hidden=False``, in the critic's loss). The actor still follows S's gradient through those layers.
 
     :param n_critics: the reward critics (Q-networks)
     :param n_safety_critics: the safety critics
-    :param safety_critic: ``"separate"`` or ``"head"`` (above)
+    :param safety_critic: ``"separate"``, ``"head"`` or ``"readout"`` (above)
     :param safety_net_arch: the separate safety networks' hidden layers (``None``: ``net_arch``); ``"separate"`` only
     """
 
@@ -91,10 +94,31 @@ class SafetyCritic(ContinuousCritic):
             return outputs
         return tuple(out[:, :1] for out in outputs) + tuple(out[:, 1:] for out in outputs[: self.n_safety_critics])
 
-    def q_and_safety(self, obs: th.Tensor, actions: th.Tensor) -> tuple[tuple[th.Tensor, ...], tuple[th.Tensor, ...]]:
-        """The reward critics' Q-values and the safety critics' values, apart: ``((Q_1, ...), (S_1, ...))``."""
-        values = self(obs, actions)
+    def q_and_safety(
+        self, obs: th.Tensor, actions: th.Tensor, safety_trains_hidden: bool = True
+    ) -> tuple[tuple[th.Tensor, ...], tuple[th.Tensor, ...]]:
+        """The reward critics' Q-values and the safety critics' values, apart: ``((Q_1, ...), (S_1, ...))``.
+
+        :param safety_trains_hidden: whether a gradient of S reaches the hidden layers a ``"readout"`` shares with Q
+            (``False`` in the critic's loss; the values are the same either way)"""
+        if self.safety_critic == "readout" and not safety_trains_hidden:
+            values = self._values_with_readout_apart(obs, actions)
+        else:
+            values = self(obs, actions)
         return values[: self.n_reward_critics], values[self.n_reward_critics :]
+
+    def _values_with_readout_apart(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
+        """:meth:`forward`'s values, S read from the hidden layers' output detached: S's loss trains its row only."""
+        with th.set_grad_enabled(not self.share_features_extractor):  # as SB3's ContinuousCritic.forward
+            features = self.extract_features(obs, self.features_extractor)
+        qvalue_input = th.cat([features, actions], dim=1)
+        q_values, safety_values = [], []
+        for index, q_net in enumerate(self.q_networks):
+            hidden, output = q_net[:-1](qvalue_input), q_net[-1]
+            q_values.append(nn.functional.linear(hidden, output.weight[:1], output.bias[:1]))
+            if index < self.n_safety_critics:
+                safety_values.append(nn.functional.linear(hidden.detach(), output.weight[1:], output.bias[1:]))
+        return (*q_values, *safety_values)
 
     def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """The first reward critic's Q-value only (SB3's TD3 reads it), without its safety head's output."""
@@ -110,10 +134,10 @@ def _check_safety_options(
         raise ValueError(f"n_critics must be a positive integer, got {n_critics!r}")
     if safety_critic not in SAFETY_CRITICS:
         raise ValueError(f"safety_critic must be one of {SAFETY_CRITICS}, got {safety_critic!r}")
-    if safety_critic == "head" and n_safety_critics > n_critics:
+    if safety_critic != "separate" and n_safety_critics > n_critics:
         raise ValueError(
-            f"safety_critic='head' puts a safety head on reward critics: n_safety_critics must be at most n_critics "
-            f"({n_critics}), got n_safety_critics={n_safety_critics!r}"
+            f"safety_critic={safety_critic!r} puts a safety head on reward critics: n_safety_critics must be at most "
+            f"n_critics ({n_critics}), got n_safety_critics={n_safety_critics!r}"
         )
     if safety_net_arch is not None:
         if safety_critic != "separate":
@@ -181,7 +205,7 @@ class _SafetyCriticMixin:
     @property
     def safety_critic_networks(self) -> list[nn.Module]:
         """The Q-networks (inside ``critic``) that hold the safety critic: its own networks (``"separate"``), or the
-        reward critics that carry a safety head (``"head"``; their hidden layers are the reward critics')."""
+        reward critics that carry a safety head (``"head"``, ``"readout"``; their hidden layers are the reward critics')."""
         return self._safety_networks(self.critic)
 
     @property
@@ -211,8 +235,8 @@ class SafeSACPolicy(_SafetyCriticMixin, SACPolicy):
 
     :param n_safety_critics: safety critics; with more than one, the actor uses their minimum (pessimistic)
     :param safety_critic: ``"separate"`` (the default): independent safety Q-networks; ``"head"``: a safety output on
-        each of the first ``n_safety_critics`` reward Q-networks, sharing their hidden layers, at about SAC's cost
-        (:class:`SafetyCritic`)
+        each of the first ``n_safety_critics`` reward Q-networks, sharing their hidden layers, at about SAC's cost;
+        ``"readout"``: the same head, its loss training only its own weights (:class:`SafetyCritic`)
     :param safety_net_arch: the hidden layers of the separate safety networks (``None``: the critic's ``net_arch``)
     """
 

@@ -36,7 +36,8 @@ class SafeSAC(AsyncLearningMixin, SAC):
     automatic entropy coefficient ``alpha`` is unchanged. The safety critic lives in SAC's critic module
     (see :class:`~sb3_safe.safe_sac.policies.SafeSACPolicy`), so it shares its forward and backward passes: as
     networks of its own (``policy_kwargs=dict(safety_critic="separate")``, the default), or as a second output of
-    the reward critics' networks (``"head"``), which costs about what SAC's critic costs.
+    the reward critics' networks (``"head"``), which costs about what SAC's critic costs, or as such an output whose
+    loss trains only its own weights (``"readout"``: the reward critics' hidden layers learn as SAC's).
 
     The paper's constraint is over the *current* policy's state distribution, ``E_{rho_pi}[f_s] >= 0``. Which
     estimate of that expectation lambda's step ``lambda <- max(0, lambda - lambda_learning_rate * estimate)``
@@ -95,7 +96,8 @@ class SafeSAC(AsyncLearningMixin, SAC):
     :param kwargs: every other argument of SB3's :class:`~stable_baselines3.SAC` (``learning_rate``,
         ``buffer_size``, ``batch_size``, ``gamma``, ``gradient_steps``, ``ent_coef``, ``policy_kwargs``, ...).
         ``policy_kwargs=dict(n_safety_critics=2)`` gives twin safety critics with a pessimistic minimum;
-        ``policy_kwargs=dict(safety_critic="head")`` puts the safety critic on the reward critics' hidden layers, and
+        ``policy_kwargs=dict(safety_critic="head")`` puts the safety critic on the reward critics' hidden layers
+        (``"readout"``: without training them), and
         ``safety_net_arch`` sizes separate safety networks apart from the reward critics (:class:`SafeSACPolicy`).
     """
 
@@ -238,17 +240,20 @@ class SafeSAC(AsyncLearningMixin, SAC):
                 self.ent_coef_optimizer.step()
 
             target_q, target_s = self.td_targets(replay_data, ent_coef)
-            current_q, current_s = self.critic.q_and_safety(replay_data.observations, replay_data.actions)
+            current_q, current_s = self.critic.q_and_safety(
+                replay_data.observations, replay_data.actions, safety_trains_hidden=False
+            )
             critic_loss = 0.5 * sum(F.mse_loss(q, target_q) for q in current_q)
             safety_loss = 0.5 * sum(F.mse_loss(s, target_s) for s in current_s)
             critic_losses.append(critic_loss.item())
             safety_losses.append(safety_loss.item())
-            # One sum, unweighted, in both of the policy's safety_critic modes. Separate networks: each network's
+            # One sum, unweighted, in every safety_critic mode of the policy. Separate networks: each network's
             # gradient is its own loss's, as with separate optimizers. Safety heads on the reward critics
             # (safety_critic="head"): each head's weights still get only their own loss's gradient; the shared hidden
             # layers get the sum, where Q and S weigh by the size of their TD errors. No weight between them: Adam
             # scales each parameter's step by its gradient's running size, so only that ratio matters, and a fixed
-            # weight would have to follow the reward's and f_s's scales (the env's reward_scale, the discounts).
+            # weight would have to follow the reward's and f_s's scales (the env's reward_scale, the discounts). A
+            # "readout" keeps S's gradient out of the shared layers altogether: they learn as SAC's.
             self.critic.optimizer.zero_grad()
             (critic_loss + safety_loss).backward()
             self.critic.optimizer.step()
