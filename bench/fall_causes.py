@@ -61,7 +61,7 @@ def exploration_actions(kind: str, hold: int, rng: np.random.Generator) -> Calla
 
 def explore(settings: dict, kind: str, steps: int, hold: int, seed: int) -> dict[str, float]:
     """Falls per 1000 steps, the share of steps with ``f_s < 0``, and the tilt's 99th percentile and maximum (deg)."""
-    env = gym.make("MinitaurReal-v0", workspace=(40.0, 40.0), episode_duration_s=2.5, **settings)
+    env = gym.make("MinitaurReal-v0", workspace=(20.0, 20.0), episode_duration_s=2.5, **settings)
     rng = np.random.default_rng(seed)
     action = exploration_actions(kind, hold, rng)
     env.reset(seed=seed)

@@ -74,6 +74,11 @@ def doormat_heights(terrain: Terrain, rows: int, columns: int) -> np.ndarray:
     return np.where(grooves, 0.0, terrain.groove_depth)
 
 
+#: The most heightfield samples a grooved terrain may have: PyBullet builds 33 x 33 m of 1 cm cells (10.9M samples)
+#: and crashes the process (a segmentation fault, no Python error) at 34 x 34 m (11.6M).
+MAX_HEIGHTFIELD_SAMPLES = 10_000_000
+
+
 def build_terrain(client, terrain: Terrain, center: tuple[float, float], extent: tuple[float, float]) -> list[int]:
     """Create ``terrain`` in a PyBullet world.
 
@@ -106,6 +111,12 @@ def build_terrain(client, terrain: Terrain, center: tuple[float, float], extent:
     if terrain.groove_depth > 0:
         rows = int(np.ceil(extent[1] / terrain.cell_size)) + 1
         columns = int(np.ceil(extent[0] / terrain.cell_size)) + 1
+        if rows * columns > MAX_HEIGHTFIELD_SAMPLES:
+            raise ValueError(
+                f"a grooved terrain over {extent[0]:g} x {extent[1]:g} m needs a heightfield of {rows * columns:,} samples "
+                f"at {terrain.cell_size:g} m, more than the {MAX_HEIGHTFIELD_SAMPLES:,} PyBullet is known to build: "
+                f"use a smaller workspace"
+            )
         heights = doormat_heights(terrain, rows, columns)
         shape = client.createCollisionShape(
             client.GEOM_HEIGHTFIELD,

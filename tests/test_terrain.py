@@ -42,3 +42,10 @@ def test_doormat_heightfield_has_grooves_of_the_stated_depth():
 def test_unknown_terrain_names_itself():
     with pytest.raises(ValueError, match="lava"):
         get_terrain("lava")
+
+
+def test_a_doormat_too_large_for_pybullet_is_refused_with_a_clear_error(make_env):
+    # 44 x 44 m of 1 cm cells: PyBullet would crash the process building it.
+    with pytest.raises(ValueError, match=r"heightfield of 19,368,801 samples.*smaller workspace"):
+        make_env(terrain="doormat", workspace=(40.0, 40.0))
+    make_env(terrain="flat", workspace=(40.0, 40.0)).reset(seed=0)  # no heightfield: any size
