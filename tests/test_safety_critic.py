@@ -96,6 +96,15 @@ def test_a_readouts_loss_trains_its_own_row_and_leaves_the_shared_layers_to_q():
     assert th.count_nonzero(readout.q_networks[0][-1].weight.grad[0]) == 0
     shared = [p.grad for name, p in head.named_parameters() if name.startswith("qf0.0")]
     assert all(grad is not None and grad.abs().sum() > 0 for grad in shared)  # a head's S trains the hidden layers
+    # Q's gradient is a head's: the same values and gradients with the readout's backward as with autograd's.
+    grads = []
+    for safety_trains_hidden in (False, True):
+        readout.zero_grad()
+        q_values, _ = readout.q_and_safety(obs, actions, safety_trains_hidden=safety_trains_hidden)
+        sum(q.sum() for q in q_values).backward()
+        grads.append([p.grad.clone() for p in readout.parameters()])
+    for ours, autograds in zip(*grads):
+        th.testing.assert_close(ours, autograds)
     # The actor's S still depends on the action through the shared layers.
     acting = actions.clone().requires_grad_(True)
     _, (safety,) = readout.q_and_safety(obs, acting)

@@ -108,21 +108,37 @@ class SafetyCritic(ContinuousCritic):
         return values[: self.n_reward_critics], values[self.n_reward_critics :]
 
     def _values_with_readout_apart(self, obs: th.Tensor, actions: th.Tensor) -> tuple[th.Tensor, ...]:
-        """:meth:`forward`'s values, S read from the hidden layers' output detached: S's loss trains its row only."""
+        """:meth:`forward`'s values, the heads' output layers passing only Q's gradient on to the hidden layers."""
         with th.set_grad_enabled(not self.share_features_extractor):  # as SB3's ContinuousCritic.forward
             features = self.extract_features(obs, self.features_extractor)
         qvalue_input = th.cat([features, actions], dim=1)
-        q_values, safety_values = [], []
-        for index, q_net in enumerate(self.q_networks):
-            hidden, output = q_net[:-1](qvalue_input), q_net[-1]
-            q_values.append(nn.functional.linear(hidden, output.weight[:1], output.bias[:1]))
-            if index < self.n_safety_critics:
-                safety_values.append(nn.functional.linear(hidden.detach(), output.weight[1:], output.bias[1:]))
-        return (*q_values, *safety_values)
+        outputs = []
+        for q_net in self.q_networks:
+            output = q_net[-1]
+            if output.out_features == 2:  # a net that carries a safety head
+                outputs.append(_ReadoutLinear.apply(q_net[:-1](qvalue_input), output.weight, output.bias))
+            else:
+                outputs.append(q_net(qvalue_input))
+        return tuple(out[:, :1] for out in outputs) + tuple(out[:, 1:] for out in outputs[: self.n_safety_critics])
 
     def q1_forward(self, obs: th.Tensor, actions: th.Tensor) -> th.Tensor:
         """The first reward critic's Q-value only (SB3's TD3 reads it), without its safety head's output."""
         return super().q1_forward(obs, actions)[:, :1]
+
+
+class _ReadoutLinear(th.autograd.Function):
+    """A Linear with outputs (Q, S) whose backward passes only Q's gradient to its input: S's gradient trains S's row
+    of weights and stops there. One matrix multiply each way, as the head's own layer."""
+
+    @staticmethod
+    def forward(ctx, hidden: th.Tensor, weight: th.Tensor, bias: th.Tensor) -> th.Tensor:
+        ctx.save_for_backward(hidden, weight)
+        return nn.functional.linear(hidden, weight, bias)
+
+    @staticmethod
+    def backward(ctx, grad_output: th.Tensor) -> tuple[th.Tensor, th.Tensor, th.Tensor]:
+        hidden, weight = ctx.saved_tensors
+        return grad_output[:, :1] @ weight[:1], grad_output.t() @ hidden, grad_output.sum(dim=0)
 
 
 def _check_safety_options(
