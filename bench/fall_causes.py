@@ -1,10 +1,9 @@
 """Why the simulated Minitaur rarely falls: falls and safety violations of exploring policies, setting by setting.
 
-In the default runs unconstrained SAC fell a few times in 60k steps, and never during its random first steps,
-where the paper's SAC without a penalty fell over 100 times. This script measures what makes the robot fall, with
-no learning: for each setting (the env's knobs: terrain, action range, action filter, PD gains) and each kind of
-exploration it runs ``--steps`` control steps on an open floor (no boundary in reach; a fallen robot is stood up
-and goes on) and prints the falls per 1000 steps, the share of steps that violate the safety constraint
+The paper's SAC without a penalty fell often; here the robot rarely falls while it learns. This script measures what
+makes it fall, with no learning: for each setting (the env's knobs: terrain, action range, action filter, PD gains)
+and each kind of exploration it runs ``--steps`` control steps on an open floor (no boundary in reach; a fallen
+robot is stood up and goes on) and prints the falls per 1000 steps, the share of steps that violate the safety constraint
 (``f_s < 0``: pitch past pi/12 or roll past pi/6), and the torso's tilt (its 99th percentile and its largest, in
 degrees; a fall is a tilt past ``fall_tilt``, 45 deg by default).
 

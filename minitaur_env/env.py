@@ -38,8 +38,8 @@ EDGE_STRIP_M = 0.1
 #: How far (m) inside the band's inner edge the scripted walk in (``edge_walk_in_s``) takes the robot.
 WALK_IN_PAST_BAND_M = 0.05
 #: How far (m) the scripted walk in may carry the robot further out across an edge in whose strip it began (the
-#: trot's sway): a walk in along a heading line a few degrees off the edge closes on it, and one carried a robot 7 cm
-#: out towards the edge it was halted by, before the manual reset that followed (the README's Autonomy section).
+#: trot's sway): a walk in along a heading line a few degrees off the edge closes on it, and one carried a robot out
+#: towards the edge it was halted by, before the manual reset that followed (the README's Autonomy section).
 WALK_IN_OUTWARD_M = 0.01
 #: Keyword arguments of the hardware backend that the env sets itself, and why they are not ``backend_options``.
 _RESERVED_BACKEND_OPTIONS = {

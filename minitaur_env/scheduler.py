@@ -125,9 +125,8 @@ class RoomScheduler:
     :param episode_duration_s: the episodes' time limit (s)
     :param fit: the share of the best heading's room that is enough for a walk, in (0, 1]
     :param reach_margin: the factor (at least 1) on a gait's running reach that its room must hold: a stochastic
-        policy's walks scatter about the running speed and veer (in the learned gaits' last third, one walk in four
-        covered more than 1.2 times the running reach), and a walk longer than its room ends at the band. 1: the
-        running reach itself
+        policy's walks scatter about the running speed and veer, and a walk longer than its room ends at the band.
+        1: the running reach itself
     :param smoothing: the weight of an episode in its task's running velocity and yaw rate, in (0, 1]
     :param min_steps: an episode shorter than this (control steps) weighs in proportion to its steps: a stop at the
         band after a few steps is noisy, but says where the gait went
