@@ -37,10 +37,6 @@ BACKENDS = ("sim", "hardware")
 EDGE_STRIP_M = 0.1
 #: How far (m) inside the band's inner edge the scripted walk in (``edge_walk_in_s``) takes the robot.
 WALK_IN_PAST_BAND_M = 0.05
-#: How far (m) the scripted walk in may carry the robot further out across an edge in whose strip it began (the
-#: trot's sway): a walk in along a heading line a few degrees off the edge closes on it, and one carried a robot out
-#: towards the edge it was halted by, before the manual reset that followed (the README's Autonomy section).
-WALK_IN_OUTWARD_M = 0.01
 #: Keyword arguments of the hardware backend that the env sets itself, and why they are not ``backend_options``.
 _RESERVED_BACKEND_OPTIONS = {
     "kp": "the PD gains are the env's knobs kp and kd",
@@ -180,9 +176,7 @@ class MinitaurRealEnv(gym.Env):
       falling while held counts as a fall and is stood up.
     - ``edge_walk_in_s``: s, default 0 (not the paper's): after such a halt (none without ``edge_halt_s``), the scripted trot
       (:mod:`minitaur_env.trot`) walks the robot, the way along its heading line with more room, until it is
-      ``WALK_IN_PAST_BAND_M`` inside the band's inner edge (stopping early where it has only the band's margin of room
-      ahead, or comes ``WALK_IN_OUTWARD_M`` further out across the edge it was halted by), for at most this long, and
-      it is halted again (counted in
+      ``WALK_IN_PAST_BAND_M`` inside the band's inner edge, for at most this long, and it is halted again (counted in
       ``edge_walk_ins``, its time in ``edge_halt_time_s``; ``train.train`` uses 4.0). An early gait has no way back in
       from the edge.
     - ``edge_tolerance_m``: m, default 0 (as in the rest of the band: any outward motion): within ``EDGE_STRIP_M`` of
@@ -687,15 +681,10 @@ class MinitaurRealEnv(gym.Env):
     def _walk_in(self) -> float:
         """Trot the halted robot, the way along its heading line with more room, until it is ``WALK_IN_PAST_BAND_M``
         inside the band's inner edge, ``edge_walk_in_s`` at most, and halt it again; return the time it took (s).
-        The trot stops early where the robot falls, has no more than the band's margin of room ahead (a heading
-        along an edge walks along it, towards a corner), or has moved more than ``WALK_IN_OUTWARD_M`` further out across
-        an edge in whose strip it began."""
+        The trot stops early where the robot falls, or has no more than the band's margin of room ahead (a heading
+        along an edge walks along it, towards a corner)."""
         state = self._backend.read_state()
         start = state.time
-        start_xy = np.array(state.position[:2], dtype=float)
-        offset = start_xy - self._workspace.center
-        by_edge = self._workspace.half_extent - np.abs(offset) <= EDGE_STRIP_M
-        outward = np.sign(offset)
         heading = np.array([np.cos(state.yaw), np.sin(state.yaw)])
         ahead, behind = (self._workspace.room(state.position[:2], way * heading) for way in (1.0, -1.0))
         direction = 1 if ahead >= behind else -1
@@ -706,14 +695,7 @@ class MinitaurRealEnv(gym.Env):
             # From the edge it wobbled across (the trot's first steps may sway a robot not quite at rest) the room ahead
             # is the room from the edge.
             room = self._workspace.room(np.clip(now.position[:2], *self._workspace.bounds), way)
-            moved_out = outward * (np.asarray(now.position[:2], dtype=float) - start_xy)
-            drifting_out = bool(np.any(by_edge & (moved_out > WALK_IN_OUTWARD_M)))
-            return (
-                self._workspace.clearance(now.position) < inside
-                and room > self._workspace.margin
-                and not drifting_out
-                and not self._fallen(now)
-            )
+            return self._workspace.clearance(now.position) < inside and room > self._workspace.margin and not self._fallen(now)
 
         trot(self._backend, direction, self._edge_walk_in_s, keep_going)
         if not self._fallen(self._backend.read_state()):

@@ -247,17 +247,6 @@ def test_a_robot_halted_facing_along_the_edge_walks_along_it_towards_the_room_an
     assert env.unwrapped.workspace.room(np.array([reset_info["x"], reset_info["y"]]), np.array([0.0, -1.0])) > 0.1
 
 
-def test_a_walk_in_along_an_edge_that_drifts_out_across_it_stops(make_env):
-    # Facing along the +x edge, 0.15 rad outwards: the way with more room (forward, 0.54 m against 0.40 m) closes on
-    # the edge. Walked on to the band's margin of room ahead, it ended 2.4 cm from the edge; stopped, 6 cm.
-    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, edge_halt_s=1.0, edge_walk_in_s=4.0)
-    _stopped_in_the_strip(env, (0.92, -0.3), np.pi / 2 - 0.15, (0.3, 0.0))
-    _, reset_info = env.reset()
-    assert reset_info["reset_kind"] == "edge_halt" and reset_info["human_effort"]["edge_walk_ins"] == 1
-    assert reset_info["y"] > -0.3 + 0.05  # it walked, forward
-    assert 1.0 - reset_info["x"] > 0.05  # and stopped within a sway's distance further out than it began (7.5 cm)
-
-
 def test_a_robot_that_its_halt_leaves_outside_the_workspace_is_carried_back_not_walked(make_env, monkeypatch):
     env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, edge_halt_s=1.0, edge_walk_in_s=4.0)
     backend = _stopped_in_the_strip(env, (0.95, 0.0), np.pi, (0.3, 0.0))
