@@ -23,7 +23,7 @@ from minitaur_env.backends.sim import MotorModel, PyBulletBackend
 from minitaur_env.effort import HumanEffort
 from minitaur_env.hardware.protocol import MAX_KD, MAX_KP
 from minitaur_env.robot import CONTROL_FREQUENCY_HZ, CONTROL_PERIOD_S, GYRO_RANGE_RAD_S, NUM_MOTORS, safety_signal, torso_tilt
-from minitaur_env.scheduler import FOUR_TASKS, SCHEDULERS, RoomScheduler, centre_bearing, schedule_task, task_set
+from minitaur_env.scheduler import BACK_IN, FOUR_TASKS, SCHEDULERS, RoomScheduler, centre_bearing, schedule_task, task_set
 from minitaur_env.standup import StandUpController
 from minitaur_env.tasks import task_name, task_reward_terms, task_vector, to_frame, wrap_angle
 from minitaur_env.terrain import get_terrain
@@ -167,6 +167,11 @@ class MinitaurRealEnv(gym.Env):
     - ``boundary_grace_s``: s, default 0.2: no early termination in an episode's first 0.2 s, while the robot
       still coasts on the last episode's momentum and the new task's gait takes over, except within
       ``EDGE_STRIP_M`` (0.1 m) of the edge (a manual reset still follows if it leaves the workspace).
+    - ``boundary_turnaround_s``: s, default 0 (the grace steps only): a walk that heads clearly back in across the
+      edges whose band it is in (its task's direction at the start, ``sin 20 deg`` or more of it inwards) is not
+      stopped there for moving outward in its first ``boundary_turnaround_s`` either, except within
+      ``EDGE_STRIP_M`` of the edge: a fast gait takes longer than the grace steps to turn round from the last
+      episode's momentum, and stopped as it did, its walk back in never began (the README's Autonomy section).
     - ``boundary_stopping_s``: s, default 0 (the paper's fixed band): the band widens by the distance the robot
       covers outward in this time, room for a fast gait to turn round (``train.train`` uses 0.3).
     - ``edge_halt_s``: s, default 0 (the paper: the robot walks on into the next episode): after an episode the band
@@ -235,6 +240,7 @@ class MinitaurRealEnv(gym.Env):
         workspace_center: Sequence[float] = (0.0, 0.0),
         boundary_margin: float = 0.2,
         boundary_grace_s: float = 0.2,
+        boundary_turnaround_s: float = 0.0,
         boundary_stopping_s: float = 0.0,
         edge_halt_s: float = 0.0,
         edge_tolerance_m: float = 0.0,
@@ -289,6 +295,9 @@ class MinitaurRealEnv(gym.Env):
         boundary_grace_s = _validation.real(
             "boundary_grace_s", boundary_grace_s, low=0.0, high=episode_duration_s, high_open=True, why=" (s)"
         )
+        boundary_turnaround_s = _validation.real(
+            "boundary_turnaround_s", boundary_turnaround_s, low=0.0, high=episode_duration_s, high_open=True, why=" (s)"
+        )
         reward_scale = _validation.positive("reward_scale", reward_scale)
         smoothness_weight = _validation.non_negative("smoothness_weight", smoothness_weight)
         drift_weight = _validation.non_negative("drift_weight", drift_weight)
@@ -313,7 +322,9 @@ class MinitaurRealEnv(gym.Env):
 
         self._workspace = Workspace(*size, center, boundary_margin, boundary_stopping_s)
         self._episode_steps = int(round(episode_duration_s / CONTROL_PERIOD_S))
+        self._limit_steps = self._episode_steps  # this episode's: shorter for a room-limited walk
         self._grace_steps = int(round(boundary_grace_s / CONTROL_PERIOD_S))
+        self._turnaround_steps = int(round(boundary_turnaround_s / CONTROL_PERIOD_S))
         self._edge_halt_s = float(edge_halt_s)
         self._edge_tolerance_m = float(edge_tolerance_m)
         self._edge_walk_in_s = float(edge_walk_in_s)
@@ -418,8 +429,11 @@ class MinitaurRealEnv(gym.Env):
             # a robot that walks on from the last episode is still moving: its band is the one that stopped it
             velocity = self._velocity if reset_info["reset_kind"] == "continue" else np.zeros(2)
             if self._room_scheduler is not None:
-                scheduled = task_vector(self._room_scheduler.schedule(state.position, state.yaw))
+                scheduled_name = self._room_scheduler.schedule(state.position, state.yaw)
+                scheduled = task_vector(scheduled_name)
                 self._reorienting = not scheduled[0]  # a turn: it ends where a walk fits
+                duration = self._room_scheduler.walk_duration(scheduled_name, state.position, state.yaw)
+                self._limit_steps = min(self._episode_steps, max(1, int(round(duration / CONTROL_PERIOD_S))))
             else:
                 goal = self._workspace.scheduling_goal(state.position, velocity)
                 scheduled = task_vector(schedule_task(centre_bearing(state.position, state.yaw, goal), self._tasks))
@@ -442,6 +456,7 @@ class MinitaurRealEnv(gym.Env):
             "task": self._task_name,
             "task_vector": self._task.copy(),
             "task_switched": switched,
+            "time_limit_steps": self._limit_steps,
             "x": float(state.position[0]),
             "y": float(state.position[1]),
             "yaw": float(state.yaw),
@@ -571,13 +586,18 @@ class MinitaurRealEnv(gym.Env):
         if self._in_edge_strip(xy):
             if self._leaving_edge_strip(xy):
                 return "boundary"
-        elif self._steps > self._grace_steps and self._workspace.leaving(xy, self._velocity) and not self._turn_in_band(xy):
+        elif (
+            self._steps > self._grace_steps
+            and self._workspace.leaving(xy, self._velocity)
+            and not self._turn_in_band(xy)
+            and not self._turning_round(xy)
+        ):
             return "boundary"
         # The room scheduler's turn is done once a walk fits: the turn could go on (the critics bootstrap), but the
         # robot is where the schedule needs it.
         if self._reorienting and self._room_scheduler.turned(state.yaw):
             return "reoriented"
-        if self._steps >= self._episode_steps:
+        if self._steps >= self._limit_steps:
             return "time_limit"
         return None
 
@@ -588,6 +608,16 @@ class MinitaurRealEnv(gym.Env):
         the band's outer strip stops it: a turn let move there carried a robot to the edge, and the next walk out of
         the workspace."""
         return self._reorienting and not self._in_edge_strip(xy)
+
+    def _turning_round(self, xy: np.ndarray) -> bool:
+        """Whether a walk in its first ``boundary_turnaround_s`` heads clearly back in across every edge whose band
+        ``xy`` lies in and towards which the robot moves (``Workspace.leaving``): it is turning round."""
+        if self._steps > self._turnaround_steps or self._task[0] == 0:
+            return False
+        direction = np.sign(self._task[0]) * np.array([np.cos(self._start_yaw), np.sin(self._start_yaw)])
+        near_edge, moving_out = self._workspace.near_edges(xy, self._velocity)
+        inwards = -np.sign(np.asarray(xy[:2], dtype=float) - self._workspace.center) * direction
+        return bool(np.all(inwards[near_edge & moving_out] >= BACK_IN))
 
     def _leaving_edge_strip(self, xy: np.ndarray) -> bool:
         """Whether the robot, within the edge strip, moves out (no grace steps, no turn's sway): with
@@ -754,6 +784,7 @@ class MinitaurRealEnv(gym.Env):
         state = dict(
             human_effort=dataclasses.asdict(self.human_effort),
             task=self._task.tolist(),
+            limit_steps=self._limit_steps,
             velocity=self._velocity.tolist(),
             physical_state=physical,
         )
@@ -785,6 +816,9 @@ class MinitaurRealEnv(gym.Env):
             state = json.loads(path.read_text())
             effort = HumanEffort(**state["human_effort"])
             task, velocity = task_vector(state["task"]), np.asarray(state["velocity"], dtype=float)
+            limit_steps = _validation.integer(
+                "limit_steps", state.get("limit_steps", self._episode_steps), high=self._episode_steps
+            )
             physical = state["physical_state"]
             if self._room_scheduler is not None and "room_scheduler" in state:  # a run of the paper's scheduler has none
                 self._room_scheduler.restore(state["room_scheduler"])
@@ -796,7 +830,7 @@ class MinitaurRealEnv(gym.Env):
         restored = bool(physical) and self._backend_kind == "sim"
         if restored:
             self._backend.restore_state(folder)
-        self.human_effort, self._task, self._velocity = effort, task, velocity
+        self.human_effort, self._task, self._velocity, self._limit_steps = effort, task, velocity, limit_steps
         self._resuming, self._resumed_physically = True, restored
         return restored
 

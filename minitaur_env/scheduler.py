@@ -103,7 +103,10 @@ class RoomScheduler:
     are, and the turn is the one that gets there sooner at that rate (the nearer way round while neither turns).
     A turn that ran out of time goes on in the next episode while it still brings the heading ``min_progress``
     closer to its target; after one that made less (a turn policy still learning, a workspace too small) comes a
-    walk, so that it does not hold up the walks.
+    walk, so that it does not hold up the walks. After a turn that got there comes a walk too, the one with more
+    room; with ``turns_to_fit`` above 1 only if one fits from where the turn left the robot (a learned turn travels
+    while it turns, and the heading it reached from where it began may hold no walk from where it ended), else
+    another turn, from there, up to ``turns_to_fit`` turns in a row that got there.
 
     The turns are needed only once the walks are fast, and a turn policy learns only in the episodes it is given:
     scheduled only where needed, the turns got a few per cent of the steps and did not learn to turn (the README's
@@ -148,6 +151,14 @@ class RoomScheduler:
         Autonomy section)
     :param turn_before_competent: whether a turn is sent where no walk fits within the band's margin of an edge
         before it turns at ``competent_yaw_rate`` (``False``: the walk with more room goes instead)
+    :param turns_to_fit: how many turns in a row that got to their target headings may go before a walk goes,
+        fitting or not; 1: the walk with more room goes after each turn that got there
+    :param room_limited_walks: whether a walk sent where its room holds less than its reach runs only as long as
+        its room lasts at ``reach_margin`` times its running speed, ``min_walk_s`` at least
+        (:meth:`walk_duration`; the episode ends at that time limit): a gait whose walk is about half the
+        workspace's length walks into the band from most of the floor, whichever way it goes. ``False``: every
+        episode runs to the full time limit unless something stops it
+    :param min_walk_s: the shortest time limit (s) of a room-limited walk (``episode_duration_s`` where that is shorter)
     """
 
     def __init__(
@@ -168,6 +179,10 @@ class RoomScheduler:
         practice_turn: str = "left",
         practice_until_yaw_rate: float | None = None,
         turn_before_competent: bool = False,
+        turns_to_fit: int = 1,
+        room_limited_walks: bool = False,
+        min_walk_s: float = 1.0,
+        veer_margin: float = 0.0,
     ) -> None:
         self.workspace = workspace
         self.episode_duration_s = _validation.positive("episode_duration_s", episode_duration_s)
@@ -191,6 +206,10 @@ class RoomScheduler:
             )
         )
         self.turn_before_competent = _validation.flag("turn_before_competent", turn_before_competent)
+        self.turns_to_fit = _validation.integer("turns_to_fit", turns_to_fit)
+        self.room_limited_walks = _validation.flag("room_limited_walks", room_limited_walks)
+        self.veer_margin = _validation.non_negative("veer_margin", veer_margin)
+        self.min_walk_s = _validation.positive("min_walk_s", min_walk_s)
         self._fractions = np.linspace(0.0, 1.0, points + 1)[1:]  # of the reach, along the path
         #: each walking task's running velocity in the robot's frame (ahead, left; m/s) and yaw rate (rad/s, left
         #: positive)
@@ -206,6 +225,8 @@ class RoomScheduler:
         self._reached = False
         #: walks scheduled since the last turn
         self.walks_since_turn = 0
+        #: turns that got to their target headings since the last walk
+        self.turns_reached = 0
         #: the walk the band stopped in the episode just ended, if it was one
         self.stopped_walk: str | None = None
 
@@ -236,6 +257,19 @@ class RoomScheduler:
         ``reach_margin``."""
         return self.reach_margin * self.speed(task) * self.episode_duration_s
 
+    def walk_duration(self, task: str, position: Sequence[float], yaw: float) -> float:
+        """The time limit (s) of an episode of ``task`` from ``position`` facing ``yaw``: the episode's full length,
+        except, with ``room_limited_walks``, for a walk whose room there holds less than its reach: the time its
+        running speed takes to cover its room shrunk by ``reach_margin``, ``min_walk_s`` at least (so that the
+        walks that scatter faster than the running speed stop short of the band as the reach margin lets them)."""
+        if not self.room_limited_walks or task not in WALKS or self.speed(task) <= 1e-3:
+            return self.episode_duration_s
+        room = float(self.rooms(position, np.array([yaw]))[task][0])
+        if room >= self.reach(task):
+            return self.episode_duration_s
+        shortest = min(self.min_walk_s, self.episode_duration_s)
+        return float(np.clip(room / self.reach(task) * self.episode_duration_s, shortest, self.episode_duration_s))
+
     def rooms(self, position: Sequence[float], yaws: np.ndarray, beyond_reach: bool = False) -> dict[str, np.ndarray]:
         """Each walk's room (m) from ``position`` facing each of ``yaws``: how far along its predicted path it goes
         before the band would stop it, up to its reach (or up to 1 m for a gait that has not moved yet; with
@@ -243,37 +277,46 @@ class RoomScheduler:
         offset = np.asarray(position[:2], dtype=float) - self.workspace.center
         yaws = np.asarray(yaws, dtype=float)[:, None]
         rooms = {}
-        for task, nominal in zip(WALKS, (1.0, -1.0)):
-            speed, yaw_rate = self.speed(task), self.yaw_rates[task]
-            # A gait that has not moved yet: its task's direction, with room for a metre.
-            velocity = self.velocities[task] if speed > 1e-3 else np.array([nominal, 0.0])
-            length = max(self.reach(task), 1.0)
-            if beyond_reach:
-                length = float(np.hypot(self.workspace.length, self.workspace.width))
-            distance = length * self._fractions  # along the path
-            time = distance / np.linalg.norm(velocity)
-            # The arc of a constant body-frame velocity (u, v) turning at a constant yaw rate w: in the start frame,
-            # int_0^t R(w s) (u, v) ds = (u S - v C, u C + v S), S = sin(w t) / w, C = (1 - cos(w t)) / w.
-            turned = yaw_rate * time
-            small = np.abs(turned) < 1e-9
-            safe = np.where(small, 1.0, turned)
-            sine = np.where(small, time, np.sin(turned) / safe * time)
-            versine = np.where(small, 0.0, (1 - np.cos(turned)) / safe * time)
-            ahead = velocity[0] * sine - velocity[1] * versine
-            left = velocity[0] * versine + velocity[1] * sine
-            cos, sin = np.cos(yaws), np.sin(yaws)
-            xy = offset + np.stack([ahead * cos - left * sin, ahead * sin + left * cos], axis=-1)
-            step = np.diff(np.concatenate([np.broadcast_to(offset, (len(yaws), 1, 2)), xy], axis=1), axis=1)
-            # Stopped where the env stops it: in the band by an edge and moving towards that edge, or outside the
-            # workspace. In the band only a walk clearly back in goes on: one along the edge is stopped by the
-            # gait's first sway outwards.
-            inner = self.workspace.half_extent - self.workspace.band_inset(speed)
-            back_in = -np.sign(xy) * step >= BACK_IN * np.linalg.norm(step, axis=-1, keepdims=True)
-            stopped = np.any((np.abs(xy) > inner) & ~back_in, axis=-1)
-            stopped |= np.any(np.abs(xy) > self.workspace.half_extent, axis=-1)
-            first_stop = np.where(stopped.any(axis=1), np.argmax(stopped, axis=1), len(distance))
-            rooms[task] = np.concatenate([[0.0], distance])[first_stop]
+        for task in WALKS:
+            # The arc of the running yaw rate and those veering veer_margin more either way: the least room of them.
+            veers = (0.0,) if self.veer_margin == 0 else (-self.veer_margin, 0.0, self.veer_margin)
+            paths = [self._path_room(task, offset, yaws, beyond_reach, veer) for veer in veers]
+            rooms[task] = np.min(paths, axis=0)
         return rooms
+
+    def _path_room(self, task: str, offset: np.ndarray, yaws: np.ndarray, beyond_reach: bool, veer: float) -> np.ndarray:
+        """A walk's room along its predicted arc veering ``veer`` (rad/s) more than its running yaw rate, from
+        ``offset`` (from the centre) facing each of ``yaws`` (a column)."""
+        nominal = 1.0 if task == "forward" else -1.0
+        speed, yaw_rate = self.speed(task), self.yaw_rates[task] + veer
+        # A gait that has not moved yet: its task's direction, with room for a metre.
+        velocity = self.velocities[task] if speed > 1e-3 else np.array([nominal, 0.0])
+        length = max(self.reach(task), 1.0)
+        if beyond_reach:
+            length = float(np.hypot(self.workspace.length, self.workspace.width))
+        distance = length * self._fractions  # along the path
+        time = distance / np.linalg.norm(velocity)
+        # The arc of a constant body-frame velocity (u, v) turning at a constant yaw rate w: in the start frame,
+        # int_0^t R(w s) (u, v) ds = (u S - v C, u C + v S), S = sin(w t) / w, C = (1 - cos(w t)) / w.
+        turned = yaw_rate * time
+        small = np.abs(turned) < 1e-9
+        safe = np.where(small, 1.0, turned)
+        sine = np.where(small, time, np.sin(turned) / safe * time)
+        versine = np.where(small, 0.0, (1 - np.cos(turned)) / safe * time)
+        ahead = velocity[0] * sine - velocity[1] * versine
+        left = velocity[0] * versine + velocity[1] * sine
+        cos, sin = np.cos(yaws), np.sin(yaws)
+        xy = offset + np.stack([ahead * cos - left * sin, ahead * sin + left * cos], axis=-1)
+        step = np.diff(np.concatenate([np.broadcast_to(offset, (len(yaws), 1, 2)), xy], axis=1), axis=1)
+        # Stopped where the env stops it: in the band by an edge and moving towards that edge, or outside the
+        # workspace. In the band only a walk clearly back in goes on: one along the edge is stopped by the
+        # gait's first sway outwards.
+        inner = self.workspace.half_extent - self.workspace.band_inset(speed)
+        back_in = -np.sign(xy) * step >= BACK_IN * np.linalg.norm(step, axis=-1, keepdims=True)
+        stopped = np.any((np.abs(xy) > inner) & ~back_in, axis=-1)
+        stopped |= np.any(np.abs(xy) > self.workspace.half_extent, axis=-1)
+        first_stop = np.where(stopped.any(axis=1), np.argmax(stopped, axis=1), len(distance))
+        return np.concatenate([[0.0], distance])[first_stop]
 
     def _needed(self, best_rooms: dict[str, float]) -> dict[str, float]:
         needed = {}
@@ -308,10 +351,13 @@ class RoomScheduler:
         (the README's Autonomy section). So the next schedule leaves it out: the other walk if that fits, else as
         where no walk fits (a turn, or the other walk)."""
         stopped, self.stopped_walk = self.stopped_walk, None
+        refit = False  # a turn that got there, after which only a walk that fits goes
         if self.target_heading is not None:  # a turn has just ended
             progress = self._start_remaining - self._to_turn(yaw)
             reached, self.target_heading = self._reached, None
-            if reached or progress < self.min_progress:  # it did what it could: walk the better way now
+            self.turns_reached += reached
+            refit = reached and self.turns_reached < self.turns_to_fit
+            if (reached and not refit) or progress < self.min_progress:  # it did what it could: walk the better way
                 return self._walk(self._better_walk(position, yaw))
         walk = self.fitting_walk(position, yaw, exclude=stopped)
         if walk is not None:
@@ -337,6 +383,8 @@ class RoomScheduler:
         with np.errstate(divide="ignore"):  # a turn that may not go takes forever
             times = np.stack([left, (2 * np.pi - left) % (2 * np.pi)]) / np.array([[rate] for rate in rates])
         way, best = np.unravel_index(int(np.argmin(times)), times.shape)
+        if refit and min(left[best], 2 * np.pi - left[best]) <= self.tolerance:  # it stands where a turn would end
+            return self._walk(self._better_walk(position, yaw))
         self.target_heading, self._direction, self._reached = float(candidates[best]), (1, -1)[way], False
         self._start_remaining = self._remaining = self._to_turn(yaw)
         return self._turn(TURNS[way])
@@ -380,6 +428,7 @@ class RoomScheduler:
 
     def _walk(self, task: str) -> str:
         self.walks_since_turn += 1
+        self.turns_reached = 0
         return task
 
     def _turn(self, task: str) -> str:
@@ -409,6 +458,7 @@ class RoomScheduler:
             remaining=self._remaining,
             reached=self._reached,
             walks_since_turn=self.walks_since_turn,
+            turns_reached=self.turns_reached,
             stopped_walk=self.stopped_walk,
         )
 
@@ -438,6 +488,7 @@ class RoomScheduler:
             raise ValueError(f"scheduler turn direction must be 1 or -1, got {state['direction']!r}")
         self._reached = bool(state.get("reached", False))
         self.walks_since_turn = int(state.get("walks_since_turn", 0))
+        self.turns_reached = int(state.get("turns_reached", 0))
         stopped_walk = state.get("stopped_walk")
         if stopped_walk is not None and stopped_walk not in WALKS:
             raise ValueError(f"scheduler stopped_walk must be one of {WALKS} or None, got {stopped_walk!r}")

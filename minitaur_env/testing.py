@@ -23,10 +23,18 @@ class ScriptedWalker:
     :param turnaround_s: the time it takes to reverse from full speed one way to full speed the other, at a
         constant deceleration (0: at once). A learned gait at 1 m/s needs about 0.5 s (``bench.walking``), and
         covers ``speed * turnaround_s / 4`` m before it stops.
+    :param turn_travel: the velocity (m/s; ahead, left in the robot's frame) it moves at while it turns, as learned
+        turns travel: along a circle
     """
 
     def __init__(
-        self, speed: float = 0.4, turn_rate: float = 1.0, drift: float = 0.0, turnaround_s: float = 0.0, yaw_drift: float = 0.0
+        self,
+        speed: float = 0.4,
+        turn_rate: float = 1.0,
+        drift: float = 0.0,
+        turnaround_s: float = 0.0,
+        yaw_drift: float = 0.0,
+        turn_travel: tuple[float, float] = (0.0, 0.0),
     ):
         for name, value in dict(speed=speed, turn_rate=turn_rate, turnaround_s=turnaround_s).items():
             if not (np.isfinite(value) and value >= 0):
@@ -36,6 +44,9 @@ class ScriptedWalker:
                 raise ValueError(f"{name} must be finite, got {value!r}")
         self.speed, self.turn_rate, self.drift, self.turnaround_s = speed, turn_rate, drift, turnaround_s
         self.yaw_drift = yaw_drift
+        self.turn_travel = np.asarray(turn_travel, dtype=float)
+        if self.turn_travel.shape != (2,) or not np.isfinite(self.turn_travel).all():
+            raise ValueError(f"turn_travel must be a pair of finite numbers (m/s), got {turn_travel!r}")
         self.velocity = np.zeros(2)  # world frame, m/s
 
     def step(self, env: gym.Env):
@@ -49,6 +60,8 @@ class ScriptedWalker:
         heading = np.array([np.cos(state.yaw), np.sin(state.yaw)])
         left = np.array([-heading[1], heading[0]])
         target = np.sign(w1) * self.speed * heading + (self.drift * left if w1 else 0.0)
+        if w3 and not w1:
+            target = target + self.turn_travel[0] * heading + self.turn_travel[1] * left
         if self.turnaround_s > 0:
             change, limit = target - self.velocity, 2 * self.speed / self.turnaround_s * CONTROL_PERIOD_S
             self.velocity = self.velocity + change * min(1.0, limit / max(np.linalg.norm(change), 1e-12))

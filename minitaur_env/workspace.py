@@ -91,7 +91,7 @@ class Workspace:
         """How far inside the boundary the band begins for a robot moving straight out at ``speed`` (m/s)."""
         return self.margin + self.stopping_time_s * max(speed, 0.0)
 
-    def _near_edges(self, xy: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def near_edges(self, xy: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per axis: whether the point is in the band by that axis' nearer edge, and whether it moves towards it."""
         offset = np.asarray(xy[:2], dtype=float) - self.center
         outward_speed = np.sign(offset) * np.asarray(velocity[:2], dtype=float)
@@ -109,12 +109,12 @@ class Workspace:
         default runs: before 13 of their 17 manual resets, all through a long side). With ``margin=0`` it is the
         paper's rule everywhere.
         """
-        near_edge, _ = self._near_edges(xy, velocity)
+        near_edge, _ = self.near_edges(xy, velocity)
         center = np.asarray(self.center, dtype=float)
         return np.where(near_edge | ~near_edge.any(), center, np.asarray(xy[:2], dtype=float))
 
     def leaving(self, xy: np.ndarray, velocity: np.ndarray) -> bool:
         """Whether the point lies in the band by an edge *and* moves towards that edge (the paper's early
         termination); ``velocity`` in m/s."""
-        near_edge, moving_out = self._near_edges(xy, velocity)
+        near_edge, moving_out = self.near_edges(xy, velocity)
         return bool(np.any(near_edge & moving_out))

@@ -167,6 +167,24 @@ def test_no_early_termination_while_the_robot_coasts_at_an_episode_start(make_en
     assert info["truncation_reason"] == "boundary" and step == 11
 
 
+@pytest.mark.parametrize("task, stopped_at", [("backward", 26), ("forward", 11)])
+def test_a_walk_heading_back_in_turns_round_unstopped_for_boundary_turnaround_s(make_env, task, stopped_at):
+    # grace 0.2 s (10 steps), turnaround 0.5 s (25 steps); facing +x, so backward heads back in from the +x edge
+    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, boundary_turnaround_s=0.5, task=task)
+    env.reset(seed=0)
+    backend = env.unwrapped.backend
+    for step in range(1, 40):
+        backend.set_torso_pose((0.8 + 0.001 * step, 0.0), 0.0)  # in the band, still coasting outward
+        _, _, _, truncated, info = env.step(ZERO_ACTION)
+        if truncated:
+            break
+    assert info["truncation_reason"] == "boundary" and step == stopped_at  # forward walks out: the grace only
+    env.reset(options={"task": "backward"})
+    backend.set_torso_pose((0.911, 0.0), 0.0)  # in the edge strip nothing moves out unstopped, turning round or not
+    _, _, _, truncated, info = env.step(ZERO_ACTION)
+    assert truncated and info["truncation_reason"] == "boundary"
+
+
 def test_in_the_bands_outer_strip_an_outward_move_is_stopped_at_once_even_at_an_episode_start(make_env):
     env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2)  # grace 0.2 s: 10 steps; the strip: 0.1 m
     env.reset(seed=0)

@@ -150,6 +150,7 @@ BAD_KNOBS = {
     "workspace_center": NOT_A_PAIR,
     "boundary_margin": numbers_outside(low=0.0, high=1.0, high_open=True),  # half the large workspace's width
     "boundary_grace_s": numbers_outside(low=0.0, high=5.0, high_open=True),
+    "boundary_turnaround_s": numbers_outside(low=0.0, high=5.0, high_open=True),
     "boundary_stopping_s": numbers_outside(low=0.0),
     "episode_duration_s": numbers_outside(low=0.02),
     "task": st.one_of(

@@ -196,13 +196,23 @@ def test_room_with_an_inset_ends_at_the_line_that_far_inside_and_is_0_past_it():
 
 
 def trained_scheduler(
-    speed=0.8, yaw_rate=0.0, episode_duration_s=2.5, turn_before_competent=True, reach_margin=1.0, **workspace
+    speed=0.8,
+    yaw_rate=0.0,
+    episode_duration_s=2.5,
+    turn_before_competent=True,
+    reach_margin=1.0,
+    **scheduler_kwargs,
 ):
     """A scheduler whose walks went ``speed`` (m/s) veering at ``yaw_rate``; by default it sends the turns where no walk
     fits whatever they learned, for the tests of where they go."""
-    ws = Workspace(*WORKSPACE_PRESETS["large"], margin=0.2, stopping_time_s=0.3, **workspace)
+    ws = Workspace(*WORKSPACE_PRESETS["large"], margin=0.2, stopping_time_s=0.3)
     scheduler = RoomScheduler(
-        ws, episode_duration_s, smoothing=1.0, turn_before_competent=turn_before_competent, reach_margin=reach_margin
+        ws,
+        episode_duration_s,
+        smoothing=1.0,
+        turn_before_competent=turn_before_competent,
+        reach_margin=reach_margin,
+        **scheduler_kwargs,
     )
     for task, sign in (("forward", 1), ("backward", -1)):
         scheduler.record_episode(task, (sign * speed, 0.0), yaw_rate, steps=125)
@@ -400,6 +410,78 @@ def test_a_turn_that_ran_out_of_time_goes_on_while_it_makes_progress():
     assert scheduler.schedule((0.0, 0.0), np.radians(60)) == "right"  # another turn, from here
     assert not scheduler.turned(np.radians(57))  # only 3 degrees on: a turn still learning
     assert scheduler.schedule((0.0, 0.0), np.radians(57)) in ("forward", "backward")  # the walks go on
+
+
+def test_with_turns_to_fit_a_turn_that_got_there_is_followed_by_a_walk_only_where_one_fits_from_where_it_ended():
+    position, moved = (0.0, 0.0), (0.6, -0.2)  # a learned turn travels while it turns
+    walks = {}
+    for turns_to_fit in (1, 2):
+        scheduler = trained_scheduler(turns_to_fit=turns_to_fit)
+        assert scheduler.schedule(position, np.radians(80)) == "right"
+        target = scheduler.target_heading  # 20 degrees: a line that holds a walk from the centre only
+        assert scheduler.fitting_walk(position, target) is not None and scheduler.fitting_walk(moved, target) is None
+        assert scheduler.turned(target)  # it got there, 0.6 m further on
+        walks[turns_to_fit] = scheduler.schedule(moved, target)
+        if turns_to_fit == 2:
+            assert walks[2] in ("left", "right") and scheduler.turns_reached == 1  # another turn, from here
+            assert scheduler.turned(scheduler.target_heading)
+            assert scheduler.schedule(moved, scheduler.target_heading + 0.3) in ("forward", "backward")  # 2 in a row
+            assert scheduler.turns_reached == 0 and scheduler.target_heading is None
+    assert walks[1] in ("forward", "backward")  # the walk with more room, fitting or not
+    state = trained_scheduler(turns_to_fit=2).state()
+    assert state["turns_reached"] == 0
+    with pytest.raises(ValueError, match="turns_to_fit"):
+        trained_scheduler(turns_to_fit=0)
+
+
+def test_a_room_limited_walk_runs_only_as_long_as_its_room_lasts_at_the_reach_margin():
+    limited = trained_scheduler(reach_margin=1.3, room_limited_walks=True)  # 0.8 m/s: a reach of 2.6 m in 2.5 s
+    rooms = limited.rooms((0.3, 0.0), np.array([0.0]))  # 1.72 m ahead, 2.34 m behind (checked at 50 points)
+    assert rooms["forward"][0] == pytest.approx(1.76, abs=0.05) and rooms["backward"][0] == pytest.approx(2.36, abs=0.05)
+    for task in ("forward", "backward"):  # each room at 1.3 x 0.8 m/s: 1.65 s and 2.25 s
+        assert limited.walk_duration(task, (0.3, 0.0), 0.0) == pytest.approx(rooms[task][0] / 1.04)
+    assert limited.walk_duration("forward", (1.7, 0.0), 0.0) == 1.0  # 0.36 m: min_walk_s
+    assert limited.walk_duration("left", (1.7, 0.0), 0.0) == 2.5  # turns run their full time
+    assert limited.walk_duration("forward", (-1.0, 0.0), 0.0) == 2.5  # 3.06 m ahead: it fits
+    unlimited = trained_scheduler(reach_margin=1.3)
+    assert unlimited.walk_duration("forward", (0.3, 0.0), 0.0) == 2.5
+    with pytest.raises(ValueError, match="min_walk_s"):
+        trained_scheduler(room_limited_walks=True, min_walk_s=0.0)
+
+
+def test_the_env_ends_a_room_limited_walk_at_its_time_limit_and_a_resumed_one_keeps_it(make_env, tmp_path):
+    settings = dict(tasks=4, scheduler="room", episode_duration_s=2.5, boundary_stopping_s=0.3)
+    settings["room_scheduler_kwargs"] = dict(reach_margin=1.3, room_limited_walks=True)
+    env = make_env(**settings)
+    env.reset(seed=0)
+    scheduler = env.unwrapped.room_scheduler
+    scheduler.velocities = {"forward": np.array([0.8, 0.0]), "backward": np.array([-0.8, 0.0])}  # gaits learned
+    env.unwrapped.backend.set_torso_pose((0.0, 0.0), 0.0)  # 2.06 m either way along the axis: neither holds 2.6 m
+    _, info = env.reset()
+    expected = round(scheduler.walk_duration(info["task"], (0.0, 0.0), 0.0) / 0.02)
+    assert info["task"] in ("forward", "backward") and info["time_limit_steps"] == expected < 125
+    env.unwrapped.save_resume_state(tmp_path)
+    for step in range(1, 126):  # standing still: only the time limit ends it
+        _, _, terminated, truncated, step_info = env.step(ZERO_ACTION)
+        if terminated or truncated:
+            break
+    assert step == expected and step_info["truncation_reason"] == "time_limit"
+    resumed = make_env(**settings)
+    resumed.unwrapped.restore_resume_state(tmp_path)
+    _, info = resumed.reset()
+    assert info["reset_kind"] == "resume" and info["time_limit_steps"] == expected
+
+
+def test_a_veer_margin_asks_the_arcs_veering_that_much_more_either_way_to_stay_clear_of_the_band_too():
+    straight, wary = trained_scheduler(), trained_scheduler(veer_margin=0.1)  # 0.8 m/s: 2 m in 2.5 s
+    by_the_side = (-1.0, 0.4)  # 0.16 m inside the band by the +y side, facing +x
+    assert straight.fitting_walk(by_the_side, 0.0) == "forward"
+    # veering 0.1 rad/s to the left, the walk is 0.25 m further left after 2 m: in the band after 1.6 m
+    assert wary.rooms(by_the_side, np.array([0.0]))["forward"][0] == pytest.approx(1.6, abs=0.05)
+    assert wary.fitting_walk(by_the_side, 0.0) is None
+    assert wary.fitting_walk((-1.0, 0.0), 0.0) == "forward"  # on the long axis the veer has room either way
+    with pytest.raises(ValueError, match="veer_margin"):
+        trained_scheduler(veer_margin=-0.1)
 
 
 def test_a_scheduler_state_saved_before_turn_practice_restores_with_its_turns_unpractised():

@@ -1,0 +1,140 @@
+"""Room-scheduler candidates on a scattered scripted walker: how many episodes each ends at the band.
+
+A learned gait's walks scatter about its running speed and veer by different amounts from one episode to the next,
+and its turns travel while they turn; the scheduler sees only the running averages. The walker here
+(``minitaur_env.testing.ScriptedWalker``, reversing in ``--turnaround-s``) draws, at every reset, its speed
+(``--speed`` times ``1 + --scatter`` times a standard normal, at least 0.3 of ``--speed``), its veer (``--yaw-drift``
+plus ``--yaw-scatter`` times a standard normal, rad/s) and its turn's travel (``--turn-travel`` m/s in a uniformly
+drawn direction of the robot's frame, turning at ``--turn-rate``); no learning is involved, so the figures isolate
+the scheduling. Each candidate (an env setting on top of ``train.train``'s band, edge strip and walk in) walks
+``--steps`` control steps from the centre of the large workspace for every speed, veer and seed, and the script
+prints each walk's episodes, the share that ended at the band (``boundary`` or ``out_of_workspace``), the same share
+in the last third of its episodes, the turns the room scheduler ended (``reoriented``) and the manual resets, then each
+candidate's mean shares. The draws depend on the seed only, so a candidate's figures are the same on any machine.
+
+The candidates: ``default`` (today's ``train.train``), ``margin`` (``practice_until_yaw_rate=0.3``,
+``reach_margin=1.3``: the second candidate the README measured in training), and on top of it ``refit``
+(``turns_to_fit=2``: after a turn that got there, a walk only where one fits from where the turn ended),
+``turnaround`` (``boundary_turnaround_s=0.5``: a walk heading back in is not stopped in the band while it turns round
+from the last episode's momentum), ``both``, ``limited`` (``room_limited_walks=True``: a walk whose room holds less
+than its reach runs only as long as its room lasts) and ``refit_limited``.
+
+Usage::
+
+    python -m bench.room_candidates [--candidates default margin refit turnaround both] [--speeds 0.6 0.8]
+        [--yaw-drifts 0.1 -0.2] [--seeds 0 1] [--steps 15000] [--scatter 0.15] [--yaw-scatter 0.1]
+        [--turn-travel 0.12] [--turn-rate 0.9] [--turnaround-s 0.5]
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections import defaultdict
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import minitaur_env  # noqa: F401
+from bench.room_scheduler import EDGES
+from minitaur_env.testing import ScriptedWalker
+from train.train import TrainConfig
+
+TRAINING = TrainConfig()
+MARGIN = dict(practice_until_yaw_rate=0.3, reach_margin=1.3)
+#: The candidates: (room scheduler keywords, other env keywords).
+CANDIDATES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
+    "default": (dict(TRAINING.env_kwargs_extra.get("room_scheduler_kwargs") or {}), {}),
+    "margin": (MARGIN, {}),
+    "refit": ({**MARGIN, "turns_to_fit": 2}, {}),
+    "turnaround": (MARGIN, dict(boundary_turnaround_s=0.5)),
+    "both": ({**MARGIN, "turns_to_fit": 2}, dict(boundary_turnaround_s=0.5)),
+    "limited": ({**MARGIN, "room_limited_walks": True}, {}),
+    "refit_limited": ({**MARGIN, "turns_to_fit": 2, "room_limited_walks": True}, {}),
+    "veer": ({**MARGIN, "veer_margin": 0.1}, {}),
+    "veer_all": ({**MARGIN, "turns_to_fit": 2, "room_limited_walks": True, "veer_margin": 0.1}, {}),
+}
+AT_BAND = ("boundary", "out_of_workspace")
+
+
+def draw(walker: ScriptedWalker, rng: np.random.Generator, args: argparse.Namespace) -> None:
+    """The walker's speed, veer and turn travel for the next episode."""
+    walker.speed = args.speed_now * max(0.3, 1.0 + args.scatter * rng.standard_normal())
+    walker.yaw_drift = args.yaw_drift_now + args.yaw_scatter * rng.standard_normal()
+    angle = rng.uniform(-np.pi, np.pi)
+    walker.turn_travel = args.turn_travel * np.array([np.cos(angle), np.sin(angle)])
+
+
+def walk(candidate: str, seed: int, args: argparse.Namespace) -> dict[str, float]:
+    """One candidate's walk of ``args.steps`` steps: its episodes, shares at the band, turns ended and manual resets."""
+    room_kwargs, env_kwargs = CANDIDATES[candidate]
+    env = gym.make(
+        "MinitaurReal-v0",
+        workspace="large",
+        tasks=4,
+        scheduler="room",
+        episode_duration_s=TRAINING.episode_s,
+        room_scheduler_kwargs=room_kwargs,
+        **{**EDGES, **env_kwargs},
+    )
+    rng = np.random.default_rng(seed)
+    walker = ScriptedWalker(turn_rate=args.turn_rate, turnaround_s=args.turnaround_s)
+    env.reset(seed=seed)
+    draw(walker, rng, args)
+    ends = []
+    for _ in range(args.steps):
+        _, _, terminated, truncated, info = walker.step(env)
+        if terminated or truncated:
+            ends.append(info.get("truncation_reason") or "fall")
+            env.reset()
+            draw(walker, rng, args)
+    manual = env.unwrapped.human_effort.manual_resets
+    env.close()
+    last_third = ends[2 * len(ends) // 3 :]
+    return dict(
+        episodes=len(ends),
+        at_band=sum(end in AT_BAND for end in ends) / max(len(ends), 1),
+        last_third=sum(end in AT_BAND for end in last_third) / max(len(last_third), 1),
+        reoriented=ends.count("reoriented"),
+        manual=manual,
+    )
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--candidates", nargs="+", default=list(CANDIDATES), choices=list(CANDIDATES))
+    parser.add_argument("--speeds", type=float, nargs="+", default=[0.6, 0.8], help="m/s")
+    parser.add_argument("--yaw-drifts", type=float, nargs="+", default=[0.1, -0.2], help="rad/s while walking")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1])
+    parser.add_argument("--steps", type=int, default=15000, help="control steps per walk")
+    parser.add_argument("--scatter", type=float, default=0.15, help="the speed's relative scatter per episode")
+    parser.add_argument("--yaw-scatter", type=float, default=0.1, help="the veer's scatter per episode (rad/s)")
+    parser.add_argument("--turn-travel", type=float, default=0.12, help="a turn's speed (m/s)")
+    parser.add_argument("--turn-rate", type=float, default=0.9, help="rad/s")
+    parser.add_argument("--turnaround-s", type=float, default=0.5, help="time to reverse from full speed (s)")
+    args = parser.parse_args(argv)
+    print(
+        f"{'candidate':>10} {'speed':>5} {'veer':>6} {'seed':>4} {'episodes':>8} {'at band':>7} {'last third':>10} "
+        f"{'reoriented':>10} {'manual':>6}"
+    )
+    means: dict[str, list[tuple[float, float]]] = defaultdict(list)
+    for candidate in args.candidates:
+        for speed in args.speeds:
+            for yaw_drift in args.yaw_drifts:
+                for seed in args.seeds:
+                    args.speed_now, args.yaw_drift_now = speed, yaw_drift
+                    row = walk(candidate, seed, args)
+                    means[candidate].append((row["at_band"], row["last_third"]))
+                    print(
+                        f"{candidate:>10} {speed:5.2f} {yaw_drift:+6.2f} {seed:4d} {row['episodes']:8d} "
+                        f"{row['at_band']:7.3f} {row['last_third']:10.3f} {row['reoriented']:10d} {row['manual']:6d}",
+                        flush=True,
+                    )
+    print("mean share at the band (last third):")
+    for candidate, shares in means.items():
+        at_band, last_third = np.mean(shares, axis=0)
+        print(f"  {candidate:>10}: {at_band:.3f} ({last_third:.3f}) over {len(shares)} walks")
+
+
+if __name__ == "__main__":
+    main()
