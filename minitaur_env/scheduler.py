@@ -93,7 +93,8 @@ class RoomScheduler:
     scheduler predicts the path a walk would take from where the robot stands: an arc, as long as the gait covers in
     an episode (its *reach*), stretched by ``reach_margin``.
     Its *room* is how far along that arc the robot stays inside the band's inner edge for its speed
-    (:meth:`~minitaur_env.workspace.Workspace.band_inset`). A walk fits where its room holds its reach, or, where no
+    (:meth:`~minitaur_env.workspace.Workspace.band_inset`); with ``veer_margin``, along the arcs veering that much
+    more either way too, the least of them (a stochastic gait's veer scatters from one episode to the next). A walk fits where its room holds its reach, or, where no
     heading would give it that (a workspace shorter than the reach), ``fit`` times the most room any heading would.
     While the gaits are slow everything fits and the schedule walks, as the paper's does.
 
@@ -159,6 +160,8 @@ class RoomScheduler:
         workspace's length walks into the band from most of the floor, whichever way it goes. ``False``: every
         episode runs to the full time limit unless something stops it
     :param min_walk_s: the shortest time limit (s) of a room-limited walk (``episode_duration_s`` where that is shorter)
+    :param veer_margin: how much more (rad/s) than its running yaw rate, either way, a walk's arc may veer and still
+        stay clear of the band for the room to count; 0: the running yaw rate's arc only
     """
 
     def __init__(

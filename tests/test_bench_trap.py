@@ -9,7 +9,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.trap_diagnosis import diagnose, line_angle_deg, load_run, main, manual_resets, motion_lines
+from bench.trap_diagnosis import (
+    band_endings_by_the_episode_before,
+    diagnose,
+    line_angle_deg,
+    load_run,
+    main,
+    manual_resets,
+    motion_lines,
+)
 from sb3_safe.common.callbacks import EPISODE_COLUMNS
 
 # Four episodes of 0.02 s steps in the large workspace (5 x 2 m, band 0.2 m: the inner edges at x = +-2.3,
@@ -141,3 +149,28 @@ def test_the_one_step_stops_before_a_manual_reset_are_counted_from_where_they_be
     assert table["one_step_stops"].tolist() == [3, 0]  # the reset's own one-step episode and the two before it
     assert (table["stops_from_x"][0], table["stops_from_y"][0]) == (0.5, 0.85)  # where the first of them began
     assert table["stand_up_failures"].tolist() == [0, 1]
+
+
+def test_the_last_thirds_band_endings_are_grouped_by_the_end_of_the_episode_before():
+    ends = ["time_limit", "reoriented", "boundary", "time_limit", "reoriented", "boundary", "time_limit"]
+    tasks = ["forward", "left", "forward", "backward", "left", "forward", "backward"]
+    steps = [125, 60, 40, 125, 50, 30, 80]  # the last a room-limited walk's shortened time limit
+    episodes = pd.DataFrame(dict(end=ends, task=tasks, steps=steps, timestep=np.cumsum(steps)))
+    table = band_endings_by_the_episode_before(episodes, full_steps=125)
+    # the last third: after step 510 * 2 / 3 = 340, the episodes ending at 350, 400, 430 and 510
+    assert table["episodes"].to_dict() == {
+        ("boundary", "backward"): 2,
+        ("reoriented", "forward"): 1,
+        ("time_limit", "left"): 1,
+    }
+    assert table["boundary"].to_dict() == {
+        ("boundary", "backward"): 0,
+        ("reoriented", "forward"): 1,
+        ("time_limit", "left"): 0,
+    }
+    assert table.loc[("reoriented", "forward"), "bnd_steps_median"] == 30
+    assert table["short_time_limits"].to_dict() == {
+        ("boundary", "backward"): 1,
+        ("reoriented", "forward"): 0,
+        ("time_limit", "left"): 0,
+    }
