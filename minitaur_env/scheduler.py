@@ -94,8 +94,9 @@ class RoomScheduler:
     an episode (its *reach*), stretched by ``reach_margin``.
     Its *room* is how far along that arc the robot stays inside the band's inner edge for its speed
     (:meth:`~minitaur_env.workspace.Workspace.band_inset`); with ``veer_margin``, along the arcs veering that much
-    more either way too, the least of them (a stochastic gait's veer scatters from one episode to the next). A walk fits where its room holds its reach, or, where no
-    heading would give it that (a workspace shorter than the reach), ``fit`` times the most room any heading would.
+    more either way too, the least of them (a stochastic gait's veer scatters from one episode to the next). A walk
+    fits where its room holds its reach, or, where no heading would give it that (a workspace shorter than the
+    reach), ``fit`` times the most room any heading would.
     While the gaits are slow everything fits and the schedule walks, as the paper's does.
 
     Where no walk fits, the robot turns towards the *target heading*, the one from which a walk has the most room,
