@@ -35,7 +35,8 @@ BACKENDS = ("sim", "hardware")
 #: not a turn's sway. Without it an early gait that could not yet walk crept out by a side, a little in each episode
 #: (the README's Autonomy section).
 EDGE_STRIP_M = 0.1
-#: How far (m) inside the band's inner edge the scripted walk in (``edge_walk_in_s``) takes the robot.
+#: How far (m) inside the band's fixed margin the scripted walk in (``edge_walk_in_s``) takes the robot by default
+#: (``edge_walk_in_m``).
 WALK_IN_PAST_BAND_M = 0.05
 #: Keyword arguments of the hardware backend that the env sets itself, and why they are not ``backend_options``.
 _RESERVED_BACKEND_OPTIONS = {
@@ -181,9 +182,9 @@ class MinitaurRealEnv(gym.Env):
       falling while held counts as a fall and is stood up.
     - ``edge_walk_in_s``: s, default 0 (not the paper's): after such a halt (none without ``edge_halt_s``), the scripted trot
       (:mod:`minitaur_env.trot`) walks the robot, the way along its heading line with more room, until it is
-      ``WALK_IN_PAST_BAND_M`` inside the band's inner edge, for at most this long, and it is halted again (counted in
-      ``edge_walk_ins``, its time in ``edge_halt_time_s``; ``train.train`` uses 4.0). An early gait has no way back in
-      from the edge.
+      ``edge_walk_in_m`` (default ``WALK_IN_PAST_BAND_M``, 0.05 m) inside the band's fixed margin, for at most this
+      long, and it is halted again (counted in ``edge_walk_ins``, its time in ``edge_halt_time_s``; ``train.train``
+      uses 4.0). An early gait has no way back in from the edge.
     - ``edge_tolerance_m``: m, default 0 (as in the rest of the band: any outward motion): within ``EDGE_STRIP_M`` of
       the edge an episode is stopped once the robot stands more than this further out than where the episode began,
       or more than half the way from there to the edge (``train.train`` uses 0.01).
@@ -245,6 +246,7 @@ class MinitaurRealEnv(gym.Env):
         edge_halt_s: float = 0.0,
         edge_tolerance_m: float = 0.0,
         edge_walk_in_s: float = 0.0,
+        edge_walk_in_m: float = WALK_IN_PAST_BAND_M,
         episode_duration_s: float = 5.0,
         task: str | Sequence[float] = "forward",
         tasks: int | Sequence[str] | None = None,
@@ -289,6 +291,7 @@ class MinitaurRealEnv(gym.Env):
         edge_halt_s = _validation.non_negative("edge_halt_s", edge_halt_s)
         edge_tolerance_m = _validation.real("edge_tolerance_m", edge_tolerance_m, low=0.0, high=EDGE_STRIP_M, why=" (m)")
         edge_walk_in_s = _validation.non_negative("edge_walk_in_s", edge_walk_in_s)
+        edge_walk_in_m = _validation.non_negative("edge_walk_in_m", edge_walk_in_m)
         episode_duration_s = _validation.real(
             "episode_duration_s", episode_duration_s, low=CONTROL_PERIOD_S, why=" (one control period or more, in s)"
         )
@@ -328,6 +331,7 @@ class MinitaurRealEnv(gym.Env):
         self._edge_halt_s = float(edge_halt_s)
         self._edge_tolerance_m = float(edge_tolerance_m)
         self._edge_walk_in_s = float(edge_walk_in_s)
+        self._edge_walk_in_m = float(edge_walk_in_m)
         self._halt_pending = False  # the band ended the last episode in the edge strip: the robot halts first
         self._stopped_by_band = False  # the band ended the last episode
         self._task = task_vector(task)
@@ -709,7 +713,7 @@ class MinitaurRealEnv(gym.Env):
         done.count("edge_halt", spent)
 
     def _walk_in(self) -> float:
-        """Trot the halted robot, the way along its heading line with more room, until it is ``WALK_IN_PAST_BAND_M``
+        """Trot the halted robot, the way along its heading line with more room, until it is ``edge_walk_in_m``
         inside the band's inner edge, ``edge_walk_in_s`` at most, and halt it again; return the time it took (s).
         The trot stops early where the robot falls, or has no more than the band's margin of room ahead (a heading
         along an edge walks along it, towards a corner)."""
@@ -718,7 +722,7 @@ class MinitaurRealEnv(gym.Env):
         heading = np.array([np.cos(state.yaw), np.sin(state.yaw)])
         ahead, behind = (self._workspace.room(state.position[:2], way * heading) for way in (1.0, -1.0))
         direction = 1 if ahead >= behind else -1
-        inside = self._workspace.margin + WALK_IN_PAST_BAND_M
+        inside = self._workspace.margin + self._edge_walk_in_m
 
         def keep_going(now: RobotState) -> bool:
             way = direction * np.array([np.cos(now.yaw), np.sin(now.yaw)])

@@ -255,6 +255,22 @@ def test_a_robot_halted_in_the_outer_strip_is_walked_back_in_past_the_band(make_
         assert effort["edge_walk_ins"] == 0 and clearance < 0.1
 
 
+@pytest.mark.parametrize(("edge_walk_in_m", "edge_walk_in_s"), [(0.05, 4.0), (0.2, 10.0)])  # time enough for each
+def test_the_walk_in_takes_the_robot_edge_walk_in_m_past_the_bands_margin(make_env, edge_walk_in_m, edge_walk_in_s):
+    env = make_env(
+        workspace=(2.0, 1.4),
+        boundary_margin=0.2,
+        edge_halt_s=1.0,
+        edge_walk_in_s=edge_walk_in_s,
+        edge_walk_in_m=edge_walk_in_m,
+    )
+    _stopped_in_the_strip(env, (0.92, 0.0), np.pi - 0.5, (0.3, 0.0))  # facing in, 0.5 rad off the edge's normal
+    _, reset_info = env.reset()
+    clearance = env.unwrapped.workspace.clearance(np.array([reset_info["x"], reset_info["y"]]))
+    assert reset_info["human_effort"]["edge_walk_ins"] == 1
+    assert 0.2 + edge_walk_in_m <= clearance < 0.2 + edge_walk_in_m + 0.05  # the trot stops there (and the halt)
+
+
 def test_a_robot_halted_facing_along_the_edge_walks_along_it_towards_the_room_and_stays_inside(make_env):
     env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, edge_halt_s=1.0, edge_walk_in_s=4.0)
     _stopped_in_the_strip(env, (0.92, 0.3), np.pi / 2, (0.3, 0.0))  # facing +y, 0.4 m of room ahead, 1.0 m behind

@@ -151,6 +151,7 @@ BAD_KNOBS = {
     "boundary_margin": numbers_outside(low=0.0, high=1.0, high_open=True),  # half the large workspace's width
     "boundary_grace_s": numbers_outside(low=0.0, high=5.0, high_open=True),
     "boundary_turnaround_s": numbers_outside(low=0.0, high=5.0, high_open=True),
+    "edge_walk_in_m": numbers_outside(low=0.0),
     "boundary_stopping_s": numbers_outside(low=0.0),
     "episode_duration_s": numbers_outside(low=0.02),
     "task": st.one_of(
