@@ -57,15 +57,16 @@ CANDIDATES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
 AT_BAND = ("boundary", "out_of_workspace")
 
 
-def draw(walker: ScriptedWalker, rng: np.random.Generator, args: argparse.Namespace) -> None:
-    """The walker's speed, veer and turn travel for the next episode."""
-    walker.speed = args.speed_now * max(0.3, 1.0 + args.scatter * rng.standard_normal())
-    walker.yaw_drift = args.yaw_drift_now + args.yaw_scatter * rng.standard_normal()
+def draw(walker: ScriptedWalker, rng: np.random.Generator, speed: float, yaw_drift: float, args: argparse.Namespace) -> None:
+    """The walker's speed, veer and turn travel for the next episode, about ``speed`` (m/s) and ``yaw_drift``
+    (rad/s)."""
+    walker.speed = speed * max(0.3, 1.0 + args.scatter * rng.standard_normal())
+    walker.yaw_drift = yaw_drift + args.yaw_scatter * rng.standard_normal()
     angle = rng.uniform(-np.pi, np.pi)
     walker.turn_travel = args.turn_travel * np.array([np.cos(angle), np.sin(angle)])
 
 
-def walk(candidate: str, seed: int, args: argparse.Namespace) -> dict[str, float]:
+def walk(candidate: str, speed: float, yaw_drift: float, seed: int, args: argparse.Namespace) -> dict[str, float]:
     """One candidate's walk of ``args.steps`` steps: its episodes, shares at the band, turns ended and manual resets."""
     room_kwargs, env_kwargs = CANDIDATES[candidate]
     env = gym.make(
@@ -80,14 +81,14 @@ def walk(candidate: str, seed: int, args: argparse.Namespace) -> dict[str, float
     rng = np.random.default_rng(seed)
     walker = ScriptedWalker(turn_rate=args.turn_rate, turnaround_s=args.turnaround_s)
     env.reset(seed=seed)
-    draw(walker, rng, args)
+    draw(walker, rng, speed, yaw_drift, args)
     ends = []
     for _ in range(args.steps):
         _, _, terminated, truncated, info = walker.step(env)
         if terminated or truncated:
             ends.append(info.get("truncation_reason") or "fall")
             env.reset()
-            draw(walker, rng, args)
+            draw(walker, rng, speed, yaw_drift, args)
     manual = env.unwrapped.human_effort.manual_resets
     env.close()
     last_third = ends[2 * len(ends) // 3 :]
@@ -122,8 +123,7 @@ def main(argv: list[str] | None = None) -> None:
         for speed in args.speeds:
             for yaw_drift in args.yaw_drifts:
                 for seed in args.seeds:
-                    args.speed_now, args.yaw_drift_now = speed, yaw_drift
-                    row = walk(candidate, seed, args)
+                    row = walk(candidate, speed, yaw_drift, seed, args)
                     means[candidate].append((row["at_band"], row["last_third"]))
                     print(
                         f"{candidate:>10} {speed:5.2f} {yaw_drift:+6.2f} {seed:4d} {row['episodes']:8d} "

@@ -280,13 +280,11 @@ class RoomScheduler:
         ``beyond_reach``, up to the workspace's diagonal)."""
         offset = np.asarray(position[:2], dtype=float) - self.workspace.center
         yaws = np.asarray(yaws, dtype=float)[:, None]
-        rooms = {}
-        for task in WALKS:
-            # The arc of the running yaw rate and those veering veer_margin more either way: the least room of them.
-            veers = (0.0,) if self.veer_margin == 0 else (-self.veer_margin, 0.0, self.veer_margin)
-            paths = [self._path_room(task, offset, yaws, beyond_reach, veer) for veer in veers]
-            rooms[task] = np.min(paths, axis=0)
-        return rooms
+        # The arc of the running yaw rate and those veering veer_margin more either way: the least room of them.
+        veers = (0.0,) if self.veer_margin == 0 else (-self.veer_margin, 0.0, self.veer_margin)
+        return {
+            task: np.min([self._path_room(task, offset, yaws, beyond_reach, veer) for veer in veers], axis=0) for task in WALKS
+        }
 
     def _path_room(self, task: str, offset: np.ndarray, yaws: np.ndarray, beyond_reach: bool, veer: float) -> np.ndarray:
         """A walk's room along its predicted arc veering ``veer`` (rad/s) more than its running yaw rate, from
