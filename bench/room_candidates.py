@@ -12,16 +12,19 @@ prints each walk's episodes, the share that ended at the band (``boundary`` or `
 in the last third of its episodes, the turns the room scheduler ended (``reoriented``) and the manual resets, then each
 candidate's mean shares. The draws depend on the seed only, so a candidate's figures are the same on any machine.
 
-The candidates: ``default`` (today's ``train.train``), ``margin`` (``practice_until_yaw_rate=0.3``,
+The candidates: ``unguarded`` (the room scheduler's own defaults), ``margin`` (``practice_until_yaw_rate=0.3``,
 ``reach_margin=1.3``: the second candidate the README measured in training), and on top of it ``refit``
 (``turns_to_fit=2``: after a turn that got there, a walk only where one fits from where the turn ended),
 ``turnaround`` (``boundary_turnaround_s=0.5``: a walk heading back in is not stopped in the band while it turns round
 from the last episode's momentum), ``both``, ``limited`` (``room_limited_walks=True``: a walk whose room holds less
-than its reach runs only as long as its room lasts) and ``refit_limited``.
+than its reach runs only as long as its room lasts), ``refit_limited``, ``veer`` (``veer_margin=0.1``: the arcs
+veering 0.1 rad/s more either way must stay clear of the band too) and ``veer_all`` (``refit_limited`` and ``veer``),
+all with the shorter walk in from the edge they were first measured with (``SHORT_WALK_IN``); and ``default``, today's
+``train.train`` (its room guards and its walk in).
 
 Usage::
 
-    python -m bench.room_candidates [--candidates default margin refit turnaround both] [--speeds 0.6 0.8]
+    python -m bench.room_candidates [--candidates unguarded margin ... default] [--speeds 0.6 0.8]
         [--yaw-drifts 0.1 -0.2] [--seeds 0 1] [--steps 15000] [--scatter 0.15] [--yaw-scatter 0.1]
         [--turn-travel 0.12] [--turn-rate 0.9] [--turnaround-s 0.5]
 """
@@ -37,22 +40,27 @@ import numpy as np
 
 import minitaur_env  # noqa: F401
 from bench.room_scheduler import EDGES
+from minitaur_env.env import WALK_IN_PAST_BAND_M
 from minitaur_env.testing import ScriptedWalker
 from train.train import TrainConfig
 
 TRAINING = TrainConfig()
 MARGIN = dict(practice_until_yaw_rate=0.3, reach_margin=1.3)
-#: The candidates: (room scheduler keywords, other env keywords).
+#: The walk in from the edge that the candidates before ``default`` were measured with (4 s, to 0.05 m past the band's
+#: margin), where ``train.train``'s now walks 6 s, to 0.3 m past it.
+SHORT_WALK_IN = dict(edge_walk_in_s=4.0, edge_walk_in_m=WALK_IN_PAST_BAND_M)
+#: The candidates: (room scheduler keywords, other env keywords, over ``train.train``'s band, edge strip and walk in).
 CANDIDATES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
-    "default": (dict(TRAINING.env_kwargs_extra.get("room_scheduler_kwargs") or {}), {}),
-    "margin": (MARGIN, {}),
-    "refit": ({**MARGIN, "turns_to_fit": 2}, {}),
-    "turnaround": (MARGIN, dict(boundary_turnaround_s=0.5)),
-    "both": ({**MARGIN, "turns_to_fit": 2}, dict(boundary_turnaround_s=0.5)),
-    "limited": ({**MARGIN, "room_limited_walks": True}, {}),
-    "refit_limited": ({**MARGIN, "turns_to_fit": 2, "room_limited_walks": True}, {}),
-    "veer": ({**MARGIN, "veer_margin": 0.1}, {}),
-    "veer_all": ({**MARGIN, "turns_to_fit": 2, "room_limited_walks": True, "veer_margin": 0.1}, {}),
+    "unguarded": ({}, SHORT_WALK_IN),
+    "margin": (MARGIN, SHORT_WALK_IN),
+    "refit": ({**MARGIN, "turns_to_fit": 2}, SHORT_WALK_IN),
+    "turnaround": (MARGIN, dict(boundary_turnaround_s=0.5, **SHORT_WALK_IN)),
+    "both": ({**MARGIN, "turns_to_fit": 2}, dict(boundary_turnaround_s=0.5, **SHORT_WALK_IN)),
+    "limited": ({**MARGIN, "room_limited_walks": True}, SHORT_WALK_IN),
+    "refit_limited": ({**MARGIN, "turns_to_fit": 2, "room_limited_walks": True}, SHORT_WALK_IN),
+    "veer": ({**MARGIN, "veer_margin": 0.1}, SHORT_WALK_IN),
+    "veer_all": ({**MARGIN, "turns_to_fit": 2, "room_limited_walks": True, "veer_margin": 0.1}, SHORT_WALK_IN),
+    "default": (TRAINING.room_scheduler_kwargs, {}),
 }
 AT_BAND = ("boundary", "out_of_workspace")
 

@@ -2,13 +2,14 @@
 
 The scripted walker (``minitaur_env.testing.ScriptedWalker``) moves the simulated torso along the scheduled task at
 ``--speed``, reversing in ``--turnaround-s``, turning at ``--yaw-drift`` rad/s and moving ``--drift`` m/s to its
-left while it walks (as learned gaits veer and crab), and turning at 1 rad/s in a turn task; no learning is involved,
-so the figures isolate the scheduling. For each workspace, veer and setting it walks ``--steps`` control steps from
-the centre, with ``train.train``'s band (``boundary_margin``, ``boundary_stopping_s``) and edge strip
-(``edge_halt_s``, ``edge_tolerance_m``), and prints the episodes, the share that
-ended at the band (``boundary`` or ``out_of_workspace``), the turns the room scheduler ended (``reoriented``) and the
-manual resets. The settings: the paper's two tasks towards the centre in 5 s episodes (the first releases'
-default), and the room scheduler with four tasks in 5 s and in 2.5 s episodes (today's default).
+left while it walks (as learned gaits veer and crab), and turning at 1 rad/s in a turn task; no learning is
+involved, so the figures isolate the scheduling. For each workspace, veer and setting it walks ``--steps`` control
+steps from the centre, with ``train.train``'s band (``boundary_margin``, ``boundary_stopping_s``) and edge strip
+(``edge_halt_s``, ``edge_tolerance_m``) and walk in (``edge_walk_in_s``, ``edge_walk_in_m``), and prints the
+episodes, the share that ended at the band (``boundary`` or ``out_of_workspace``), the turns the room scheduler
+ended (``reoriented``) and the manual resets. The settings: the paper's two tasks towards the centre in 5 s
+episodes (the first releases' default), the room scheduler with four tasks in 5 s and in 2.5 s episodes, and the
+room scheduler with ``train.train``'s room guards (``room_guards``) in 2.5 s episodes (today's default).
 
 Usage::
 
@@ -35,6 +36,7 @@ EDGES = dict(
     edge_halt_s=TRAINING.edge_halt_s,
     edge_tolerance_m=TRAINING.edge_tolerance_m,
     edge_walk_in_s=TRAINING.edge_walk_in_s,
+    edge_walk_in_m=TRAINING.edge_walk_in_m,
 )
 
 #: The settings compared: (name, env keyword arguments).
@@ -42,6 +44,10 @@ SETTINGS = (
     ("paper, 2 tasks, 5 s", dict(tasks=2, episode_duration_s=5.0)),
     ("room, 4 tasks, 5 s", dict(tasks=4, scheduler="room", episode_duration_s=5.0)),
     ("room, 4 tasks, 2.5 s", dict(tasks=4, scheduler="room", episode_duration_s=2.5)),
+    (
+        "room guards, 2.5 s",
+        dict(tasks=4, scheduler="room", episode_duration_s=2.5, room_scheduler_kwargs=TRAINING.room_scheduler_kwargs),
+    ),
 )
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -27,6 +28,7 @@ from train.sweep import run_one
 from train.train import (
     EVAL_COLUMNS,
     LAMBDA_SETTINGS,
+    ROOM_GUARDS,
     SETTINGS_BEFORE_THEIR_FLAGS,
     TrainConfig,
     TrainingRun,
@@ -54,6 +56,31 @@ def test_the_room_schedulers_knobs_reach_the_training_env_and_stay_out_of_the_ev
         evaluation.close()
     with pytest.raises(ValueError, match="room scheduler's knobs.*'paper'"):
         TrainConfig(tasks=2, env_kwargs_extra=config.env_kwargs_extra)
+
+
+def test_the_room_guards_are_the_default_one_flag_away_and_an_extras_key_overrides_only_itself():
+    guarded, unguarded = parse_args([])[0], parse_args(["--no-room-guards"])[0]
+    assert guarded.room_scheduler_kwargs == ROOM_GUARDS and unguarded.room_scheduler_kwargs == {}
+    overridden = parse_args(["--env-kwargs", "room_scheduler_kwargs", "{'veer_margin': 0.2, 'practice_every': 4}"])[0]
+    assert overridden.room_scheduler_kwargs == {**ROOM_GUARDS, "veer_margin": 0.2, "practice_every": 4}
+    assert TrainConfig(tasks=2).room_scheduler_kwargs == {} and TrainConfig(tasks=1).room_scheduler_kwargs == {}
+    env = make_env(overridden)
+    try:
+        scheduler = env.unwrapped.room_scheduler
+        assert (scheduler.veer_margin, scheduler.practice_every, scheduler.turns_to_fit) == (0.2, 4, 2)
+        assert scheduler.room_limited_walks and scheduler.reach_margin == 1.3
+        assert env.unwrapped._edge_walk_in_m == 0.3  # noqa: SLF001
+    finally:
+        env.close()
+    # a run saved before the guards and the longer walk in resumes without them
+    old = {**json.loads(json.dumps(dataclasses.asdict(guarded)))}
+    for name in ("room_guards", "edge_walk_in_m"):
+        del old[name]
+    resumed = TrainConfig(**{**SETTINGS_BEFORE_THEIR_FLAGS, **old})
+    assert resumed.room_scheduler_kwargs == {} and resumed.edge_walk_in_m == 0.05
+    assert guarded.run_name != unguarded.run_name
+    with pytest.raises(ValueError, match="room_guards"):
+        TrainConfig(room_guards="yes")
 
 
 def test_the_cli_is_the_configuration_and_its_keyword_overrides_reach_sac_and_the_env(tmp_path, capsys):
@@ -344,6 +371,8 @@ def test_the_stock_baselines_train_with_a_fixed_safety_weight(tmp_path, algo, we
         ("edge_tolerance_m", 0.5),
         ("edge_walk_in_s", -1.0),
         ("edge_walk_in_s", float("inf")),
+        ("edge_walk_in_m", -0.1),
+        ("edge_walk_in_m", float("nan")),
     ],
 )
 def test_bad_configurations_are_refused_naming_the_value(field, value):
@@ -640,7 +669,7 @@ def test_the_halt_after_a_stop_by_the_edge_reaches_the_env_and_the_paper_s_walk_
     assert paper.edge_halt_s == 0.0 and paper.env_kwargs()["edge_halt_s"] == 0.0
     strict = parse_args(["--edge-tolerance-m", "0"])[0]
     assert strict.env_kwargs()["edge_tolerance_m"] == 0.0 and TrainConfig().env_kwargs()["edge_tolerance_m"] == 0.01
-    assert TrainConfig().env_kwargs()["edge_walk_in_s"] == 4.0
+    assert TrainConfig().env_kwargs()["edge_walk_in_s"] == 6.0 and TrainConfig().env_kwargs()["edge_walk_in_m"] == 0.3
     assert parse_args(["--edge-walk-in-s", "0"])[0].env_kwargs()["edge_walk_in_s"] == 0.0  # the learned gaits alone
     env = make_env(TrainConfig(edge_halt_s=0.5, edge_walk_in_s=2.0))
     try:

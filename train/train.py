@@ -68,7 +68,7 @@ from stable_baselines3.common.logger import configure
 import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
 from minitaur_env import _validation
 from minitaur_env.backends.hardware import Operator, terminal_operator
-from minitaur_env.env import EDGE_STRIP_M, MinitaurRealEnv
+from minitaur_env.env import EDGE_STRIP_M, WALK_IN_PAST_BAND_M, MinitaurRealEnv
 from minitaur_env.hardware.protocol import LinkKeyError, load_key, load_pose_key
 from minitaur_env.robot import CONTROL_PERIOD_S
 from minitaur_env.scheduler import SCHEDULERS, task_set
@@ -100,7 +100,12 @@ SETTINGS_BEFORE_THEIR_FLAGS = {
     "edge_halt_s": 0.0,
     "edge_tolerance_m": 0.0,
     "edge_walk_in_s": 0.0,
+    "edge_walk_in_m": WALK_IN_PAST_BAND_M,
+    "room_guards": False,
 }
+#: The room scheduler's knobs that ``room_guards`` sets (``RoomScheduler``'s; the README's Autonomy section says
+#: what each guards against). ``--env-kwargs room_scheduler_kwargs "{...}"`` overrides them key by key.
+ROOM_GUARDS = dict(practice_until_yaw_rate=0.3, reach_margin=1.3, turns_to_fit=2, room_limited_walks=True, veer_margin=0.1)
 #: ``--learning``: lockstep, async, or auto (async on the hardware backend, lockstep in sim).
 LEARNING_CHOICES = ("lockstep", "async", "auto")
 EVAL_COLUMNS = ["timestep", "task", "task_timesteps", "steps", "fell", "speed_m_s", "yaw_rate_rad_s", "drift_m"]
@@ -171,6 +176,7 @@ OWN_ENV_KEYWORDS = {
     "edge_halt_s": "--edge-halt-s",
     "edge_tolerance_m": "--edge-tolerance-m",
     "edge_walk_in_s": "--edge-walk-in-s",
+    "edge_walk_in_m": "--edge-walk-in-m",
     "episode_duration_s": "--episode-s",
 }
 #: The learners' keywords that a run's own settings give (``--algo-kwargs`` may not).
@@ -228,15 +234,18 @@ def _default(field: dataclasses.Field) -> Any:
 class TrainConfig:
     """One training run. ``tasks=1`` is the paper's single-task baseline: one forward policy, no scheduler.
 
-    ``reward_scale``, ``drift_weight``, ``boundary_stopping_s``, ``edge_halt_s``, ``edge_tolerance_m``, ``tasks``,
-    ``scheduler`` and ``episode_s`` are this project's defaults, not the paper's (see the README): at reward scale 1
+    ``reward_scale``, ``drift_weight``, ``boundary_stopping_s``, ``edge_halt_s``, ``edge_tolerance_m``,
+    ``edge_walk_in_s``, ``edge_walk_in_m``, ``tasks``, ``scheduler``, ``room_guards`` and ``episode_s`` are this
+    project's defaults, not the paper's (see the README): at reward scale 1
     a step's reward (a few mm) is lost beside SAC's entropy bonus; the drift cost and the band that widens with the
     outward speed keep a fast robot from leaving the workspace by a long side; the halt after a stop by the edge
     (``0``: none, the paper's) and the edge strip's tolerance (``0``: any outward motion stops, as in the rest of
     the band) keep a robot from creeping out through a string of one-step episodes; the four tasks with the room
     scheduler (``scheduler=None``: the room scheduler for four tasks, the paper's for two) and 2.5 s episodes keep a
     fast gait that veers from trapping itself against the long sides, as two tasks did (``--tasks 2 --episode-s 5``
-    is the paper's set-up).
+    is the paper's set-up). The walk in after a halt (``edge_walk_in_s``, to ``edge_walk_in_m`` past the band's margin)
+    gives a gait that cannot walk yet a way back in, and the room guards (:data:`ROOM_GUARDS`) keep a fast gait's
+    walks, which scatter and veer, and its turns, which travel, from ending in the band.
 
     ``key_file`` (hardware) names the file of the link's shared key; ``None``: ``$MINITAUR_LINK_KEY_FILE`` or
     ``$MINITAUR_LINK_KEY`` (the README's hardware section). ``pose_key_file``, the motion capture's own key;
@@ -275,6 +284,9 @@ class TrainConfig:
     """1 (the single-task forward baseline), 2 (forward, backward) or 4 (and the turns)"""
     scheduler: str | None = None
     """paper or room: the task scheduler; None: room with 4 tasks, paper with 2"""
+    room_guards: bool = True
+    """with the room scheduler: its guards against a fast, veering gait walking into the band (README: Autonomy);
+    False: its own defaults"""
     terrain: str = "flat"
     """flat, mattress or doormat"""
     workspace: str = "large"
@@ -295,9 +307,11 @@ class TrainConfig:
     edge_tolerance_m: float = 0.01
     """within 0.1 m of the edge, stop an episode once the robot is this much further out than where it began (m); 0: at
     any outward motion, as in the rest of the band"""
-    edge_walk_in_s: float = 4.0
+    edge_walk_in_s: float = 6.0
     """after a halt by the edge, trot the robot back in (scripted) for at most this long (s); 0: the paper's robot has
     no way in but its learned gaits"""
+    edge_walk_in_m: float = 0.3
+    """how far past the band's margin (m) that trot takes the robot: clear of the band a fast gait's speed widens"""
     episode_s: float = 2.5
     """the episode's time limit (s): the env's episode_duration_s"""
     gradient_steps: int = 2
@@ -412,6 +426,8 @@ class TrainConfig:
         _validation.non_negative("edge_halt_s", self.edge_halt_s)
         _validation.real("edge_tolerance_m", self.edge_tolerance_m, low=0.0, high=EDGE_STRIP_M, why=" (m)")
         _validation.non_negative("edge_walk_in_s", self.edge_walk_in_s)
+        _validation.non_negative("edge_walk_in_m", self.edge_walk_in_m)
+        _validation.flag("room_guards", self.room_guards)
         for name in ("steps", "gradient_steps", "batch_size", "rollout_steps", "checkpoint_every", "threads"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
@@ -522,8 +538,18 @@ class TrainConfig:
             edge_halt_s=self.edge_halt_s,
             edge_tolerance_m=self.edge_tolerance_m,
             edge_walk_in_s=self.edge_walk_in_s,
+            edge_walk_in_m=self.edge_walk_in_m,
             episode_duration_s=self.episode_s,
+            **({"room_scheduler_kwargs": self.room_scheduler_kwargs} if self.room_scheduler_kwargs else {}),
         )
+
+    @property
+    def room_scheduler_kwargs(self) -> dict[str, Any]:
+        """The room scheduler's knobs: :data:`ROOM_GUARDS` with ``room_guards``, then ``--env-kwargs
+        room_scheduler_kwargs`` over them key by key; none for a run without the room scheduler."""
+        if self.tasks == 1 or self.task_scheduler != "room":
+            return {}
+        return {**(ROOM_GUARDS if self.room_guards else {}), **(self.env_kwargs_extra.get("room_scheduler_kwargs") or {})}
 
     def save(self, path: Path) -> None:
         write_atomic(path, json.dumps(dataclasses.asdict(self), indent=2))
@@ -548,7 +574,9 @@ def _address(text: str, name: str) -> tuple[str, int]:
 def make_env(config: TrainConfig, operator: Operator = terminal_operator, **overrides: Any) -> gym.Env:
     """The training env: ``MinitaurReal-v0`` with the run's knobs, and the fixed safety penalty for the baselines;
     ``operator``: the hardware backend's hook for a person (default: a prompt in this terminal)."""
-    kwargs = {**config.env_kwargs(operator), **config.env_kwargs_extra, **overrides}
+    # the extras' room_scheduler_kwargs come merged over the guards' key by key (env_kwargs)
+    extras = {name: value for name, value in config.env_kwargs_extra.items() if name != "room_scheduler_kwargs"}
+    kwargs = {**config.env_kwargs(operator), **extras, **overrides}
     if kwargs.get("tasks") is None:  # one fixed task (an evaluation's): nothing to schedule
         kwargs.pop("scheduler", None)
         kwargs.pop("room_scheduler_kwargs", None)
