@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 import random
@@ -72,12 +71,6 @@ def test_the_room_guards_are_the_default_one_flag_away_and_an_extras_key_overrid
         assert env.unwrapped._edge_walk_in_m == 0.3  # noqa: SLF001
     finally:
         env.close()
-    # a run saved before the guards and the longer walk in resumes without them
-    old = {**json.loads(json.dumps(dataclasses.asdict(guarded)))}
-    for name in ("room_guards", "edge_walk_in_m"):
-        del old[name]
-    resumed = TrainConfig(**{**SETTINGS_BEFORE_THEIR_FLAGS, **old})
-    assert resumed.room_scheduler_kwargs == {} and resumed.edge_walk_in_m == 0.05
     assert guarded.run_name != unguarded.run_name
     with pytest.raises(ValueError, match="room_guards"):
         TrainConfig(room_guards="yes")
@@ -633,6 +626,12 @@ def test_a_saved_configuration_without_a_later_setting_resumes_with_what_its_run
     assert saved.edge_halt_s == 0.0 and TrainConfig().edge_halt_s > 0  # it walked on after a stop by the edge
     assert saved.edge_tolerance_m == 0.0 and TrainConfig().edge_tolerance_m > 0  # any move out in the strip stopped it
     assert saved.edge_walk_in_s == 0.0 and TrainConfig().edge_walk_in_s > 0  # no scripted walk back in
+    assert saved.edge_walk_in_m == 0.05 and saved.room_guards is False and saved.room_scheduler_kwargs == {}
+    # a walk in given through --env-kwargs before it was a setting of its own is that setting now
+    fields["env_kwargs_extra"] = dict(edge_walk_in_m=0.3, fall_tilt=0.6)
+    config_file.write_text(json.dumps(fields))
+    saved = saved_config(config_file)
+    assert saved.edge_walk_in_m == 0.3 and saved.env_kwargs_extra == dict(fall_tilt=0.6)
     assert set(LAMBDA_SETTINGS) < set(SETTINGS_BEFORE_THEIR_FLAGS)
 
 

@@ -106,6 +106,9 @@ SETTINGS_BEFORE_THEIR_FLAGS = {
 #: The room scheduler's knobs that ``room_guards`` sets (``RoomScheduler``'s; the README's Autonomy section says
 #: what each guards against). ``--env-kwargs room_scheduler_kwargs "{...}"`` overrides them key by key.
 ROOM_GUARDS = dict(practice_until_yaw_rate=0.3, reach_margin=1.3, turns_to_fit=2, room_limited_walks=True, veer_margin=0.1)
+#: The env's keywords that a run gave through ``--env-kwargs`` before they became settings of the run's own (a saved
+#: configuration with one resumes with it as that setting).
+ENV_KWARGS_NOW_SETTINGS = ("edge_walk_in_m",)
 #: ``--learning``: lockstep, async, or auto (async on the hardware backend, lockstep in sim).
 LEARNING_CHOICES = ("lockstep", "async", "auto")
 EVAL_COLUMNS = ["timestep", "task", "task_timesteps", "steps", "fell", "speed_m_s", "yaw_rate_rad_s", "drift_m"]
@@ -982,6 +985,11 @@ def saved_config(config_file: Path, **overrides: Any) -> TrainConfig:
         fields = json.loads(config_file.read_text())
         if not isinstance(fields, dict):
             raise TypeError(f"not a JSON object: {type(fields).__name__}")
+        # An env keyword given through --env-kwargs before it became a setting of its own: that setting now.
+        extras = fields.get("env_kwargs_extra")
+        if isinstance(extras, dict) and any(name in extras for name in ENV_KWARGS_NOW_SETTINGS):
+            fields = {**fields, **{name: extras[name] for name in ENV_KWARGS_NOW_SETTINGS if name in extras}}
+            fields["env_kwargs_extra"] = {name: value for name, value in extras.items() if name not in ENV_KWARGS_NOW_SETTINGS}
         # A setting the run's code did not have yet: the value that code ran with, not today's default.
         return TrainConfig(**{**SETTINGS_BEFORE_THEIR_FLAGS, **fields, **overrides})
     except LinkKeyError as error:  # the file is whole: the hardware run's key is missing on this machine
