@@ -10,6 +10,7 @@ from minitaur_env.scheduler import FOUR_TASKS, TWO_TASKS, RoomScheduler, centre_
 from minitaur_env.testing import ScriptedWalker
 from minitaur_env.testing import run_scripted as run_walker
 from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace, workspace_size
+from train.train import TrainConfig
 
 EPS = 1e-6
 
@@ -520,17 +521,19 @@ def boundary_share(env, steps, **walker):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("workspace, yaw_drift", [("large", 0.2), ("large", -0.1), ("medium", 0.2)])
-def test_a_fast_veering_walker_trapped_by_the_paper_schedule_is_walked_out_by_the_room_scheduler(
+@pytest.mark.parametrize("workspace, yaw_drift", [("large", 0.3), ("large", -0.1), ("medium", -0.2)])
+def test_a_fast_veering_walker_trapped_by_the_paper_schedule_is_walked_out_by_the_default_room_scheduler(
     make_env, workspace, yaw_drift
 ):
     # A walker at the speed of a fast learned gait (0.9 m/s, reversing in 0.5 s) that veers as learned gaits do.
-    # Forward and backward alone (5 s episodes) leave it on a steep line, every episode stopped at the band; turning
-    # onto the line with room, and walks of 2.5 s, let most walks end at their time limit. The medium area is shorter
-    # than one walk: every walk meets the band there, but none carries the robot out.
+    # Forward and backward alone (5 s episodes) leave it on a steep line, every episode stopped at the band; the
+    # training default (four tasks, the room scheduler with its guards, 2.5 s walks, the edge halt and walk in) turns
+    # it onto the line with room, and most walks end at their time limit. The medium area is shorter than one walk:
+    # every walk meets the band there, but none carries the robot out.
     walker = dict(speed=0.9, turnaround_s=0.5, yaw_drift=yaw_drift)
     paper = make_env(workspace=workspace, boundary_stopping_s=0.3, tasks=2)
-    room = make_env(workspace=workspace, boundary_stopping_s=0.3, tasks=4, scheduler="room", episode_duration_s=2.5)
+    room = make_env(**TrainConfig(workspace=workspace).env_kwargs())
+    assert room.unwrapped.room_scheduler.veer_margin > 0  # the guards are on
     paper_share, _, paper_effort = boundary_share(paper, 6000, **walker)
     room_share, episodes, room_effort = boundary_share(room, 25000, **walker)
     assert paper_share > 0.9 and paper_effort.manual_resets == 0
