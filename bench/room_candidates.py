@@ -40,7 +40,6 @@ import numpy as np
 
 import minitaur_env  # noqa: F401
 from bench.room_scheduler import EDGES
-from minitaur_env.env import WALK_IN_PAST_BAND_M
 from minitaur_env.testing import ScriptedWalker
 from train.train import TrainConfig
 
@@ -48,7 +47,7 @@ TRAINING = TrainConfig()
 MARGIN = dict(practice_until_yaw_rate=0.3, reach_margin=1.3)
 #: The walk in from the edge that the candidates before ``default`` were measured with (4 s, to 0.05 m past the band's
 #: margin), where ``train.train``'s now walks 6 s, to 0.3 m past it.
-SHORT_WALK_IN = dict(edge_walk_in_s=4.0, edge_walk_in_m=WALK_IN_PAST_BAND_M)
+SHORT_WALK_IN = dict(edge_walk_in_s=4.0, edge_walk_in_m=0.05)
 #: The candidates: (room scheduler keywords, other env keywords, over ``train.train``'s band, edge strip and walk in).
 CANDIDATES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "unguarded": ({}, SHORT_WALK_IN),

@@ -6,7 +6,7 @@ import dataclasses
 import json
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +49,22 @@ _SET_BY_THE_ENV = {
     "workspace": "the scheduler's workspace is the env's (workspace, boundary_margin, boundary_stopping_s)",
     "episode_duration_s": "the scheduler's episodes are the env's (episode_duration_s)",
 }
+
+
+def make_room_scheduler(
+    workspace: Workspace, episode_duration_s: float, room_scheduler_kwargs: Mapping[str, Any] | None
+) -> RoomScheduler:
+    """The room scheduler of an env with ``workspace`` and ``episode_duration_s``, with the knobs of its
+    ``room_scheduler_kwargs``.
+
+    :raises ValueError: for a non-mapping, an unknown knob, one the env sets, or a bad value, naming it
+    """
+    knobs = _validation.options(
+        "room_scheduler_kwargs", room_scheduler_kwargs, _validation.keyword_names(RoomScheduler), _SET_BY_THE_ENV
+    )
+    return RoomScheduler(workspace, episode_duration_s, **knobs)
+
+
 #: The keys ``reset(options=...)`` knows.
 RESET_OPTIONS = ("task",)
 #: Times a reset asks the operator to restore a lost link before it gives up.
@@ -182,9 +198,10 @@ class MinitaurRealEnv(gym.Env):
       falling while held counts as a fall and is stood up.
     - ``edge_walk_in_s``: s, default 0 (not the paper's): after such a halt (none without ``edge_halt_s``), the scripted trot
       (:mod:`minitaur_env.trot`) walks the robot, the way along its heading line with more room, until it is
-      ``edge_walk_in_m`` (default ``WALK_IN_PAST_BAND_M``, 0.05 m) inside the band's fixed margin, for at most this
-      long, and it is halted again (counted in ``edge_walk_ins``, its time in ``edge_halt_time_s``; ``train.train``
-      uses 4.0). An early gait has no way back in from the edge.
+      ``edge_walk_in_m`` (default ``WALK_IN_PAST_BAND_M``, 0.05 m) inside the band's fixed margin, and never more than
+      half the way from there to the narrower axis' centre line, for at most this long, and it is halted again
+      (counted in ``edge_walk_ins``, its time in ``edge_halt_time_s``; ``train.train`` uses 6.0 s and 0.3 m, clear of
+      the band a fast gait's speed widens). An early gait has no way back in from the edge.
     - ``edge_tolerance_m``: m, default 0 (as in the rest of the band: any outward motion): within ``EDGE_STRIP_M`` of
       the edge an episode is stopped once the robot stands more than this further out than where the episode began,
       or more than half the way from there to the edge (``train.train`` uses 0.01).
@@ -343,11 +360,8 @@ class MinitaurRealEnv(gym.Env):
             )
         if room_scheduler_kwargs is not None and scheduler != "room":
             raise ValueError(f"room_scheduler_kwargs are for scheduler='room', got scheduler={scheduler!r}")
-        room_scheduler_kwargs = _validation.options(
-            "room_scheduler_kwargs", room_scheduler_kwargs, _validation.keyword_names(RoomScheduler), _SET_BY_THE_ENV
-        )
         self._room_scheduler = (
-            RoomScheduler(self._workspace, episode_duration_s, **room_scheduler_kwargs) if scheduler == "room" else None
+            make_room_scheduler(self._workspace, episode_duration_s, room_scheduler_kwargs) if scheduler == "room" else None
         )
         self._reorienting = False  # the room scheduler's turn under way, which ends where a walk fits
         self._reward_scale = float(reward_scale)
@@ -722,7 +736,9 @@ class MinitaurRealEnv(gym.Env):
         heading = np.array([np.cos(state.yaw), np.sin(state.yaw)])
         ahead, behind = (self._workspace.room(state.position[:2], way * heading) for way in (1.0, -1.0))
         direction = 1 if ahead >= behind else -1
-        inside = self._workspace.margin + self._edge_walk_in_m
+        # past the margin, but no more than half the way to the centre line: a small workspace may have no floor that far in
+        margin = self._workspace.margin
+        inside = margin + min(self._edge_walk_in_m, (float(np.min(self._workspace.half_extent)) - margin) / 2)
 
         def keep_going(now: RobotState) -> bool:
             way = direction * np.array([np.cos(now.yaw), np.sin(now.yaw)])

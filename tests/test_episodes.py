@@ -255,7 +255,8 @@ def test_a_robot_halted_in_the_outer_strip_is_walked_back_in_past_the_band(make_
         assert effort["edge_walk_ins"] == 0 and clearance < 0.1
 
 
-@pytest.mark.parametrize(("edge_walk_in_m", "edge_walk_in_s"), [(0.05, 4.0), (0.2, 10.0)])  # time enough for each
+# time enough for each; 0.4 m past the margin is more than half the way to the 1.4 m width's centre line: that far only
+@pytest.mark.parametrize(("edge_walk_in_m", "edge_walk_in_s"), [(0.05, 4.0), (0.2, 10.0), (0.4, 10.0)])
 def test_the_walk_in_takes_the_robot_edge_walk_in_m_past_the_bands_margin(make_env, edge_walk_in_m, edge_walk_in_s):
     env = make_env(
         workspace=(2.0, 1.4),
@@ -268,7 +269,8 @@ def test_the_walk_in_takes_the_robot_edge_walk_in_m_past_the_bands_margin(make_e
     _, reset_info = env.reset()
     clearance = env.unwrapped.workspace.clearance(np.array([reset_info["x"], reset_info["y"]]))
     assert reset_info["human_effort"]["edge_walk_ins"] == 1
-    assert 0.2 + edge_walk_in_m <= clearance < 0.2 + edge_walk_in_m + 0.05  # the trot stops there (and the halt)
+    past_margin = min(edge_walk_in_m, (0.7 - 0.2) / 2)
+    assert 0.2 + past_margin <= clearance < 0.2 + past_margin + 0.05  # the trot stops there (and the halt)
 
 
 def test_a_robot_halted_facing_along_the_edge_walks_along_it_towards_the_room_and_stays_inside(make_env):

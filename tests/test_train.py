@@ -42,13 +42,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_the_room_schedulers_knobs_reach_the_training_env_and_stay_out_of_the_evaluations():
-    knobs = ["--env-kwargs", "room_scheduler_kwargs", "{'practice_until_yaw_rate': 0.3}"]
+    knobs = ["--env-kwargs", "room_scheduler_kwargs", "{'practice_until_yaw_rate': 0.4}"]
     config = parse_args(knobs)[0]
-    assert config.env_kwargs_extra == dict(room_scheduler_kwargs=dict(practice_until_yaw_rate=0.3))
+    assert config.env_kwargs_extra == dict(room_scheduler_kwargs=dict(practice_until_yaw_rate=0.4))
     training = make_env(config)
     evaluation = make_env(config, tasks=None, task="left")  # one fixed task: nothing to schedule
     try:
-        assert training.unwrapped.room_scheduler.practice_until_yaw_rate == 0.3
+        assert training.unwrapped.room_scheduler.practice_until_yaw_rate == 0.4
         assert evaluation.unwrapped.room_scheduler is None
     finally:
         training.close()
@@ -74,6 +74,20 @@ def test_the_room_guards_are_the_default_one_flag_away_and_an_extras_key_overrid
     assert guarded.run_name != unguarded.run_name
     with pytest.raises(ValueError, match="room_guards"):
         TrainConfig(room_guards="yes")
+    with pytest.raises(ValueError, match="room_scheduler_kwargs must be a dict or None, got 5"):
+        TrainConfig(env_kwargs_extra=dict(room_scheduler_kwargs=5))
+    with pytest.raises(ValueError, match="practise_until"):
+        TrainConfig(env_kwargs_extra=dict(room_scheduler_kwargs=dict(practise_until=0.4)))
+    # a knob of the user's own that clashes with a guard names the guards
+    with pytest.raises(ValueError, match="practice_until_yaw_rate.*room_guards sets"):
+        TrainConfig(env_kwargs_extra=dict(room_scheduler_kwargs=dict(competent_yaw_rate=0.4)))
+    assert TrainConfig(room_guards=False, env_kwargs_extra=dict(room_scheduler_kwargs=dict(competent_yaw_rate=0.4)))
+    # a run played with the paper's scheduler leaves the room's guards behind
+    paper = make_env(TrainConfig(), scheduler="paper")
+    try:
+        assert paper.unwrapped.room_scheduler is None
+    finally:
+        paper.close()
 
 
 def test_the_cli_is_the_configuration_and_its_keyword_overrides_reach_sac_and_the_env(tmp_path, capsys):

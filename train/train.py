@@ -68,7 +68,7 @@ from stable_baselines3.common.logger import configure
 import minitaur_env  # noqa: F401  (registers MinitaurReal-v0)
 from minitaur_env import _validation
 from minitaur_env.backends.hardware import Operator, terminal_operator
-from minitaur_env.env import EDGE_STRIP_M, WALK_IN_PAST_BAND_M, MinitaurRealEnv
+from minitaur_env.env import EDGE_STRIP_M, MinitaurRealEnv, make_room_scheduler
 from minitaur_env.hardware.protocol import LinkKeyError, load_key, load_pose_key
 from minitaur_env.robot import CONTROL_PERIOD_S
 from minitaur_env.scheduler import SCHEDULERS, task_set
@@ -100,7 +100,7 @@ SETTINGS_BEFORE_THEIR_FLAGS = {
     "edge_halt_s": 0.0,
     "edge_tolerance_m": 0.0,
     "edge_walk_in_s": 0.0,
-    "edge_walk_in_m": WALK_IN_PAST_BAND_M,
+    "edge_walk_in_m": 0.05,
     "room_guards": False,
 }
 #: The room scheduler's knobs that ``room_guards`` sets (``RoomScheduler``'s; the README's Autonomy section says
@@ -424,13 +424,28 @@ class TrainConfig:
         if self.workspace not in WORKSPACE_PRESETS:
             raise ValueError(f"unknown workspace {self.workspace!r}; choose one of {sorted(WORKSPACE_PRESETS)}")
         # the boundary band's checks, with their messages naming the value
-        Workspace(*WORKSPACE_PRESETS[self.workspace], margin=self.boundary_margin, stopping_time_s=self.boundary_stopping_s)
+        workspace = Workspace(
+            *WORKSPACE_PRESETS[self.workspace], margin=self.boundary_margin, stopping_time_s=self.boundary_stopping_s
+        )
+        _validation.flag("room_guards", self.room_guards)
+        extra = self.env_kwargs_extra.get("room_scheduler_kwargs")
+        if extra is not None and not isinstance(extra, dict):
+            raise ValueError(f"env_kwargs room_scheduler_kwargs must be a dict or None, got {extra!r}")
+        if self.room_scheduler_kwargs:  # the guards and the extras' knobs together, checked as the env will
+            try:
+                make_room_scheduler(workspace, self.episode_s, self.room_scheduler_kwargs)
+            except ValueError as error:
+                if not self.room_guards:
+                    raise
+                raise ValueError(
+                    f"{error} (room_guards sets {ROOM_GUARDS}: override one in --env-kwargs room_scheduler_kwargs, "
+                    f"or --no-room-guards)"
+                ) from None
         # the env's own checks of its edge knobs, with their messages
         _validation.non_negative("edge_halt_s", self.edge_halt_s)
         _validation.real("edge_tolerance_m", self.edge_tolerance_m, low=0.0, high=EDGE_STRIP_M, why=" (m)")
         _validation.non_negative("edge_walk_in_s", self.edge_walk_in_s)
         _validation.non_negative("edge_walk_in_m", self.edge_walk_in_m)
-        _validation.flag("room_guards", self.room_guards)
         for name in ("steps", "gradient_steps", "batch_size", "rollout_steps", "checkpoint_every", "threads"):
             if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
                 raise ValueError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
@@ -564,7 +579,8 @@ class TrainConfig:
 
     @classmethod
     def load(cls, path: Path) -> TrainConfig:
-        return cls(**json.loads(path.read_text()))
+        """A run's ``config.json``, as the run ran (:func:`saved_config` without its one-line errors)."""
+        return cls(**{**SETTINGS_BEFORE_THEIR_FLAGS, **_now_settings(json.loads(path.read_text()))})
 
 
 def _address(text: str, name: str) -> tuple[str, int]:
@@ -580,6 +596,8 @@ def make_env(config: TrainConfig, operator: Operator = terminal_operator, **over
     # the extras' room_scheduler_kwargs come merged over the guards' key by key (env_kwargs)
     extras = {name: value for name, value in config.env_kwargs_extra.items() if name != "room_scheduler_kwargs"}
     kwargs = {**config.env_kwargs(operator), **extras, **overrides}
+    if kwargs.get("scheduler") != "room" and "room_scheduler_kwargs" not in overrides:  # the guards are the room's
+        kwargs.pop("room_scheduler_kwargs", None)
     if kwargs.get("tasks") is None:  # one fixed task (an evaluation's): nothing to schedule
         kwargs.pop("scheduler", None)
         kwargs.pop("room_scheduler_kwargs", None)
@@ -978,6 +996,17 @@ def resumable_folder(out: Path, config: TrainConfig) -> Path:
     return matches[0] if matches else own
 
 
+def _now_settings(fields: dict[str, Any]) -> dict[str, Any]:
+    """``fields`` with the env keywords given through ``env_kwargs_extra`` that have since become settings of their
+    own (:data:`ENV_KWARGS_NOW_SETTINGS`) moved to those settings."""
+    extras = fields.get("env_kwargs_extra")
+    if not (isinstance(extras, dict) and any(name in extras for name in ENV_KWARGS_NOW_SETTINGS)):
+        return fields
+    moved = {name: extras[name] for name in ENV_KWARGS_NOW_SETTINGS if name in extras}
+    kept = {name: value for name, value in extras.items() if name not in ENV_KWARGS_NOW_SETTINGS}
+    return {**fields, **moved, "env_kwargs_extra": kept}
+
+
 def saved_config(config_file: Path, **overrides: Any) -> TrainConfig:
     """The configuration a run saved (with ``overrides``: e.g. ``backend="sim"`` to play a hardware run in the
     simulator, which then needs no link key), or a one-line error saying why it cannot be taken up."""
@@ -985,13 +1014,8 @@ def saved_config(config_file: Path, **overrides: Any) -> TrainConfig:
         fields = json.loads(config_file.read_text())
         if not isinstance(fields, dict):
             raise TypeError(f"not a JSON object: {type(fields).__name__}")
-        # An env keyword given through --env-kwargs before it became a setting of its own: that setting now.
-        extras = fields.get("env_kwargs_extra")
-        if isinstance(extras, dict) and any(name in extras for name in ENV_KWARGS_NOW_SETTINGS):
-            fields = {**fields, **{name: extras[name] for name in ENV_KWARGS_NOW_SETTINGS if name in extras}}
-            fields["env_kwargs_extra"] = {name: value for name, value in extras.items() if name not in ENV_KWARGS_NOW_SETTINGS}
         # A setting the run's code did not have yet: the value that code ran with, not today's default.
-        return TrainConfig(**{**SETTINGS_BEFORE_THEIR_FLAGS, **fields, **overrides})
+        return TrainConfig(**{**SETTINGS_BEFORE_THEIR_FLAGS, **_now_settings(fields), **overrides})
     except LinkKeyError as error:  # the file is whole: the hardware run's key is missing on this machine
         raise CheckpointError(f"cannot resume {config_file.parent}: {_one_line(error)}") from None
     except (json.JSONDecodeError, UnicodeDecodeError, TypeError, ValueError) as error:
@@ -1342,7 +1366,7 @@ def config_from_file(path: Path) -> TrainConfig:
     unknown = sorted(set(fields) - {field.name for field in dataclasses.fields(TrainConfig)})
     if unknown:
         raise ValueError(f"{path}: unknown setting(s) {unknown}")
-    return TrainConfig(**fields)
+    return TrainConfig(**_now_settings(fields))
 
 
 class InterruptRequest:
