@@ -1,7 +1,9 @@
 """Train the simulated Minitaur to walk with minimal human effort: the paper's system, end to end.
 
-The default is the paper's flat-ground experiment: a 5.0x2.0 m workspace, the forward and backward tasks
-scheduled by the workspace centre, one SafeSAC per task, 2 gradient steps per control step. Each run
+The default is the paper's flat-ground experiment (a 5.0x2.0 m workspace, one SafeSAC per task, 2 gradient steps per
+control step) with this project's means of keeping a fast gait inside it with nobody's help: four tasks (forward,
+backward and the two turns) scheduled by the room along the heading, with its room guards, 2.5 s episodes, and the
+halt and scripted walk in by the edge (``TrainConfig``; ``--tasks 2 --episode-s 5`` is the paper's schedule). Each run
 writes one folder, ``<out>/<run name>/``, named after its configuration and seed::
 
     config.json           the configuration (a resumed run reads it back)
