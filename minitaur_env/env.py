@@ -191,6 +191,10 @@ class MinitaurRealEnv(gym.Env):
       episode's momentum, and stopped as it did, its walk back in never began (the README's Autonomy section).
     - ``boundary_stopping_s``: s, default 0 (the paper's fixed band): the band widens by the distance the robot
       covers outward in this time, room for a fast gait to turn round (``train.train`` uses 0.3).
+    - ``turn_stopping_s``: s, default 0 (not the paper's): a room-scheduler turn, which goes on in the band while its
+      torso moves outwards, is stopped where its velocity would carry it into the ``EDGE_STRIP_M`` strip by the edge
+      within this time, not only in the strip, and is halted there as in the strip (``edge_halt_s``): a learned turn
+      that travels fast was over the edge before the halt held it (the README's Autonomy section).
     - ``edge_halt_s``: s, default 0 (the paper: the robot walks on into the next episode): after an episode the band
       ended within ``EDGE_STRIP_M`` of the edge, the robot stands and is held until it is at rest, for at most this
       long, before the next episode (reset ``info["reset_kind"]`` ``"edge_halt"``, counted in ``human_effort``'s
@@ -260,6 +264,7 @@ class MinitaurRealEnv(gym.Env):
         boundary_grace_s: float = 0.2,
         boundary_turnaround_s: float = 0.0,
         boundary_stopping_s: float = 0.0,
+        turn_stopping_s: float = 0.0,
         edge_halt_s: float = 0.0,
         edge_tolerance_m: float = 0.0,
         edge_walk_in_s: float = 0.0,
@@ -345,6 +350,7 @@ class MinitaurRealEnv(gym.Env):
         self._limit_steps = self._episode_steps  # this episode's: shorter for a room-limited walk
         self._grace_steps = int(round(boundary_grace_s / CONTROL_PERIOD_S))
         self._turnaround_steps = int(round(boundary_turnaround_s / CONTROL_PERIOD_S))
+        self._turn_stopping_s = float(_validation.non_negative("turn_stopping_s", turn_stopping_s))
         self._edge_halt_s = float(edge_halt_s)
         self._edge_tolerance_m = float(edge_tolerance_m)
         self._edge_walk_in_s = float(edge_walk_in_s)
@@ -512,7 +518,10 @@ class MinitaurRealEnv(gym.Env):
         elif truncation_reason in ("boundary", "out_of_workspace"):
             self.human_effort.boundary_truncations += 1
         self._stopped_by_band = truncation_reason == "boundary"
-        self._halt_pending = self._stopped_by_band and self._edge_halt_s > 0 and self._in_edge_strip(state.position[:2])
+        near_edge = self._in_edge_strip(state.position[:2]) or (
+            self._reorienting and self._turn_nears_edge(state.position[:2])
+        )
+        self._halt_pending = self._stopped_by_band and self._edge_halt_s > 0 and near_edge
         if terminated or truncation_reason:
             info["truncation_reason"] = truncation_reason
             info["human_effort"] = self.human_effort.as_dict()
@@ -625,7 +634,13 @@ class MinitaurRealEnv(gym.Env):
         left the robot trapped in the band, its turns stopped within a few steps (the README's Autonomy section). Only
         the band's outer strip stops it: a turn let move there carried a robot to the edge, and the next walk out of
         the workspace."""
-        return self._reorienting and not self._in_edge_strip(xy)
+        return self._reorienting and not self._in_edge_strip(xy) and not self._turn_nears_edge(xy)
+
+    def _turn_nears_edge(self, xy: np.ndarray) -> bool:
+        """Whether a turn's torso moving at its velocity reaches the edge strip within ``turn_stopping_s``."""
+        return self._turn_stopping_s > 0 and self._in_edge_strip(
+            np.asarray(xy[:2]) + self._turn_stopping_s * self._velocity[:2]
+        )
 
     def _turning_round(self, xy: np.ndarray) -> bool:
         """Whether a walk in its first ``boundary_turnaround_s`` heads clearly back in across every edge whose band

@@ -153,6 +153,7 @@ BAD_KNOBS = {
     "boundary_turnaround_s": numbers_outside(low=0.0, high=5.0, high_open=True),
     "edge_walk_in_m": numbers_outside(low=0.0),
     "boundary_stopping_s": numbers_outside(low=0.0),
+    "turn_stopping_s": numbers_outside(low=0.0),
     "episode_duration_s": numbers_outside(low=0.02),
     "task": st.one_of(
         st.text(max_size=8).filter(lambda value: value not in TASKS),

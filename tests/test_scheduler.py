@@ -578,10 +578,11 @@ def test_from_inside_the_band_only_a_walk_clearly_back_in_fits():
     assert scheduler.velocities["forward"] == pytest.approx((0.8 + 0.2 * (0.0 - 0.8), 0.2 * -0.5))
 
 
-def creeping_turn_ends(make_env, y, along=0.0):
+def creeping_turn_ends(make_env, y, along=0.0, **knobs):
     """Where (control step) and how a room-scheduler turn begun in the band at ``y``, by the -y side, ends while its
-    torso creeps outwards at 0.2 m/s, and along the side at ``along`` m/s."""
-    env = make_env(tasks=4, scheduler="room", boundary_stopping_s=0.3, episode_duration_s=2.5)
+    torso creeps outwards at 0.2 m/s, and along the side at ``along`` m/s (the env's ``knobs`` over the defaults),
+    and the next reset's kind."""
+    env = make_env(**{**dict(tasks=4, scheduler="room", boundary_stopping_s=0.3, episode_duration_s=2.5), **knobs})
     env.reset(seed=0)
     scheduler = env.unwrapped._room_scheduler
     for task, sign in (("forward", 1), ("backward", -1)):
@@ -596,16 +597,28 @@ def creeping_turn_ends(make_env, y, along=0.0):
         backend.set_torso_pose((along * 0.02 * k, y - 0.004 * k), np.radians(0.1 * k))
         _, _, _, truncated, step_info = env.step(ZERO_ACTION)
         if truncated:
-            return k, step_info["truncation_reason"]
+            return k, step_info["truncation_reason"], env.reset()[1]["reset_kind"]
     return None
 
 
 def test_a_turn_in_the_band_travels_without_being_stopped_until_it_nears_the_edge(make_env):
-    k, reason = creeping_turn_ends(make_env, -0.8, along=0.5)
+    k, reason, _ = creeping_turn_ends(make_env, -0.8, along=0.5)
     assert reason == "boundary" and k >= 25  # only once it is 0.1 m from the edge, 0.25 m or more from where it began
-    k, reason = creeping_turn_ends(make_env, -0.87)
+    k, reason, _ = creeping_turn_ends(make_env, -0.87)
     assert reason == "boundary" and k < 25  # within 0.1 m of the edge: stopped as a walk is
     assert (1.0 - 0.87 - 0.004 * k) <= 0.1 + 1e-9
+
+
+def test_with_turn_stopping_s_a_travelling_turn_is_stopped_where_it_would_reach_the_strip_and_halted(make_env):
+    # At 0.2 m/s outwards, 0.5 s of travel is 0.1 m: stopped once within 0.2 m of the edge, not 0.1 m
+    k, reason, reset_kind = creeping_turn_ends(make_env, -0.75, along=0.5, turn_stopping_s=0.5, edge_halt_s=1.0)
+    assert reason == "boundary" and reset_kind == "edge_halt"
+    to_edge = 1.0 - 0.75 - 0.004 * k
+    assert 0.1 < to_edge <= 0.2 + 1e-9
+    k_strip, _, _ = creeping_turn_ends(make_env, -0.75, along=0.5, edge_halt_s=1.0)
+    assert k_strip > k  # without it, only in the strip
+    with pytest.raises(ValueError, match="turn_stopping_s"):
+        make_env(turn_stopping_s=-0.1)
 
 
 def test_turns_are_practised_only_in_the_open():
