@@ -19,8 +19,9 @@ The candidates: ``unguarded`` (the room scheduler's own defaults), ``margin`` (`
 from the last episode's momentum), ``both``, ``limited`` (``room_limited_walks=True``: a walk whose room holds less
 than its reach runs only as long as its room lasts), ``refit_limited``, ``veer`` (``veer_margin=0.1``: the arcs
 veering 0.1 rad/s more either way must stay clear of the band too) and ``veer_all`` (``refit_limited`` and ``veer``),
-all with the shorter walk in from the edge they were first measured with (``SHORT_WALK_IN``); and ``default``, today's
-``train.train`` (its room guards and its walk in).
+all with the shorter walk in from the edge they were first measured with (``SHORT_WALK_IN``); ``default``, today's
+``train.train`` (its room guards and its walk in); and on top of it ``turn_stop`` (``turn_stopping_s=0.3``: a
+travelling turn is stopped where its velocity would carry it into the edge strip within 0.3 s).
 
 Usage::
 
@@ -60,6 +61,7 @@ CANDIDATES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "veer": ({**MARGIN, "veer_margin": 0.1}, SHORT_WALK_IN),
     "veer_all": ({**MARGIN, "turns_to_fit": 2, "room_limited_walks": True, "veer_margin": 0.1}, SHORT_WALK_IN),
     "default": (TRAINING.room_scheduler_kwargs, {}),
+    "turn_stop": (TRAINING.room_scheduler_kwargs, dict(turn_stopping_s=0.3)),
 }
 AT_BAND = ("boundary", "out_of_workspace")
 
