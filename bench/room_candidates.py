@@ -21,7 +21,9 @@ than its reach runs only as long as its room lasts), ``refit_limited``, ``veer``
 veering 0.1 rad/s more either way must stay clear of the band too) and ``veer_all`` (``refit_limited`` and ``veer``),
 all with the shorter walk in from the edge they were first measured with (``SHORT_WALK_IN``); ``default``, today's
 ``train.train`` (its room guards and its walk in); and on top of it ``turn_stop`` (``turn_stopping_s=0.3``: a
-travelling turn is stopped where its velocity would carry it into the edge strip within 0.3 s).
+travelling turn is stopped where its velocity would carry it into the edge strip within 0.3 s) and ``turn_room``
+(``turn_travel_margin=1``: a turn goes only where its running travel over its time to the target stays out of the
+edge strip).
 
 Usage::
 
@@ -62,6 +64,7 @@ CANDIDATES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "veer_all": ({**MARGIN, "turns_to_fit": 2, "room_limited_walks": True, "veer_margin": 0.1}, SHORT_WALK_IN),
     "default": (TRAINING.room_scheduler_kwargs, {}),
     "turn_stop": (TRAINING.room_scheduler_kwargs, dict(turn_stopping_s=0.3)),
+    "turn_room": ({**TRAINING.room_scheduler_kwargs, "turn_travel_margin": 1.0}, {}),
 }
 AT_BAND = ("boundary", "out_of_workspace")
 

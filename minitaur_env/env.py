@@ -28,13 +28,9 @@ from minitaur_env.standup import StandUpController
 from minitaur_env.tasks import task_name, task_reward_terms, task_vector, to_frame, wrap_angle
 from minitaur_env.terrain import get_terrain
 from minitaur_env.trot import trot
-from minitaur_env.workspace import Workspace, workspace_size
+from minitaur_env.workspace import EDGE_STRIP_M, Workspace, workspace_size
 
 BACKENDS = ("sim", "hardware")
-#: The band's outer strip (m from the workspace's edge), where nothing moves outward unstopped: not the grace steps,
-#: not a turn's sway. Without it an early gait that could not yet walk crept out by a side, a little in each episode
-#: (the README's Autonomy section).
-EDGE_STRIP_M = 0.1
 #: How far (m) inside the band's fixed margin the scripted walk in (``edge_walk_in_s``) takes the robot by default
 #: (``edge_walk_in_m``).
 WALK_IN_PAST_BAND_M = 0.05

@@ -26,7 +26,7 @@ import numpy as np
 from minitaur_env import _validation
 from minitaur_env._validation import show
 from minitaur_env.tasks import to_frame
-from minitaur_env.workspace import Workspace
+from minitaur_env.workspace import EDGE_STRIP_M, Workspace
 
 TWO_TASKS = ("forward", "backward")
 FOUR_TASKS = ("forward", "backward", "left", "right")
@@ -163,6 +163,11 @@ class RoomScheduler:
     :param min_walk_s: the shortest time limit (s) of a room-limited walk (``episode_duration_s`` where that is shorter)
     :param veer_margin: how much more (rad/s) than its running yaw rate, either way, a walk's arc may veer and still
         stay clear of the band for the room to count; 0: the running yaw rate's arc only
+    :param turn_travel_margin: a turn goes only where the robot stands at least this many times the turn's running
+        travel over its time to the target heading (at its running yaw rate, the episode's time limit at most) inside
+        the edge strip (``EDGE_STRIP_M``), where the env stops it; where neither turn has that room, the walk with
+        more room goes (a turn goes on in the band while it travels, and one that travelled fast was over the edge
+        before the halt held it: the README's Autonomy section). 0: the turns go wherever they reach soonest
     """
 
     def __init__(
@@ -187,6 +192,7 @@ class RoomScheduler:
         room_limited_walks: bool = False,
         min_walk_s: float = 1.0,
         veer_margin: float = 0.0,
+        turn_travel_margin: float = 0.0,
     ) -> None:
         self.workspace = workspace
         self.episode_duration_s = _validation.positive("episode_duration_s", episode_duration_s)
@@ -213,6 +219,7 @@ class RoomScheduler:
         self.turns_to_fit = _validation.integer("turns_to_fit", turns_to_fit)
         self.room_limited_walks = _validation.flag("room_limited_walks", room_limited_walks)
         self.veer_margin = _validation.non_negative("veer_margin", veer_margin)
+        self.turn_travel_margin = _validation.non_negative("turn_travel_margin", turn_travel_margin)
         self.min_walk_s = _validation.positive("min_walk_s", min_walk_s)
         self._fractions = np.linspace(0.0, 1.0, points + 1)[1:]  # of the reach, along the path
         #: each walking task's running velocity in the robot's frame (ahead, left; m/s) and yaw rate (rad/s, left
@@ -221,6 +228,8 @@ class RoomScheduler:
         self.yaw_rates = dict.fromkeys(WALKS, 0.0)
         #: each turn's running yaw rate in its own direction (rad/s; negative: the wrong way)
         self.turn_rates = dict.fromkeys(TURNS, 0.0)
+        #: each turn's running travel: the speed (m/s) of its episodes' mean velocity (a learned turn travels)
+        self.turn_travel = dict.fromkeys(TURNS, 0.0)
         #: the turn under way: its target heading (rad), its direction (1 left, -1 right), the angle (rad) it had to
         #: turn at its start and the angle still to turn at the last step, and whether it got there
         self.target_heading: float | None = None
@@ -251,6 +260,8 @@ class RoomScheduler:
         elif task in TURNS:
             own_direction = float(yaw_rate) if task == "left" else -float(yaw_rate)
             self.turn_rates[task] += weight * (own_direction - self.turn_rates[task])
+            travel = float(np.linalg.norm(np.asarray(velocity[:2], float)))
+            self.turn_travel[task] += weight * (travel - self.turn_travel[task])
 
     def speed(self, task: str) -> float:
         """A walking task's running speed (m/s)."""
@@ -387,6 +398,17 @@ class RoomScheduler:
         way, best = np.unravel_index(int(np.argmin(times)), times.shape)
         if refit and min(left[best], 2 * np.pi - left[best]) <= self.tolerance:  # it stands where a turn would end
             return self._walk(self._better_walk(position, yaw))
+        if self.turn_travel_margin > 0:  # only a turn whose travel stays out of the edge strip
+            room = self.workspace.clearance(position) - EDGE_STRIP_M
+            travels = [
+                self.turn_travel_margin * self.turn_travel[turn] * min(float(times[k].min()), self.episode_duration_s)
+                for k, turn in enumerate(TURNS)
+            ]
+            if travels[way] > room:
+                other = 1 - way
+                if TURNS[other] not in allowed or travels[other] > room:
+                    return self._walk(self._better_walk(position, yaw, exclude=stopped))
+                way, best = other, int(np.argmin(times[other]))
         self.target_heading, self._direction, self._reached = float(candidates[best]), (1, -1)[way], False
         self._start_remaining = self._remaining = self._to_turn(yaw)
         return self._turn(TURNS[way])
@@ -454,6 +476,7 @@ class RoomScheduler:
             velocities={task: velocity.tolist() for task, velocity in self.velocities.items()},
             yaw_rates=dict(self.yaw_rates),
             turn_rates=dict(self.turn_rates),
+            turn_travel=dict(self.turn_travel),
             target_heading=self.target_heading,
             direction=self._direction,
             start_remaining=self._start_remaining,
@@ -478,6 +501,10 @@ class RoomScheduler:
         if set(turn_rates) != set(TURNS) or not all(np.isfinite(v) for v in turn_rates.values()):
             raise ValueError(f"scheduler turn rates must be numbers for {TURNS}, got {turn_rates!r}")
         self.turn_rates = {task: float(turn_rates[task]) for task in TURNS}
+        turn_travel = state.get("turn_travel", dict.fromkeys(TURNS, 0.0))  # a state saved before: no travel learned
+        if set(turn_travel) != set(TURNS) or not all(np.isfinite(v) and v >= 0 for v in turn_travel.values()):
+            raise ValueError(f"scheduler turn travel must be non-negative numbers for {TURNS}, got {turn_travel!r}")
+        self.turn_travel = {task: float(turn_travel[task]) for task in TURNS}
         self.target_heading = None if state["target_heading"] is None else float(state["target_heading"])
         if "direction" in state:
             self._direction = int(state["direction"])

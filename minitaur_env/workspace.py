@@ -8,6 +8,10 @@ import numpy as np
 
 from minitaur_env._validation import non_negative, pair, positive, real
 
+#: The band's outer strip (m from the workspace's edge), where nothing moves outward unstopped: not the grace steps,
+#: not a turn's sway. Without it an early gait that could not yet walk crept out by a side, a little in each episode
+#: (the README's Autonomy section).
+EDGE_STRIP_M = 0.1
 #: The paper's workspace sizes (length x width, m): like the mattress, the doormat and the flat-ground areas.
 WORKSPACE_PRESETS: dict[str, tuple[float, float]] = {"small": (1.2, 0.8), "medium": (2.0, 1.4), "large": (5.0, 2.0)}
 

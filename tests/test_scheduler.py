@@ -621,6 +621,29 @@ def test_with_turn_stopping_s_a_travelling_turn_is_stopped_where_it_would_reach_
         make_env(turn_stopping_s=-0.1)
 
 
+@pytest.mark.parametrize(("travel", "expected"), [(0.4, "backward"), (0.1, "turn")])
+def test_with_turn_travel_margin_a_turn_goes_only_where_its_travel_stays_out_of_the_edge_strip(travel, expected):
+    # 0.5 m from the +y side, facing it: no walk fits, and a quarter turn at 1 rad/s takes about 1.6 s. At 0.4 m/s it
+    # travels 0.63 m, more than the 0.4 m to the edge strip: the walk with more room goes instead; at 0.1 m/s, 0.16 m.
+    guarded, unguarded = trained_scheduler(turn_travel_margin=1.0), trained_scheduler()
+    for scheduler in (guarded, unguarded):
+        for turn, rate in (("left", 1.0), ("right", -1.0)):
+            scheduler.record_episode(turn, (0.3 * travel / 0.4, 0.26 * travel / 0.4), rate, steps=125)
+    assert guarded.turn_travel["left"] == pytest.approx(np.hypot(0.3, 0.26) * travel / 0.4)
+    position, yaw = (0.0, 0.5), np.pi / 2
+    assert guarded.fitting_walk(position, yaw) is None
+    assert unguarded.schedule(position, yaw) in ("left", "right")
+    task = guarded.schedule(position, yaw)
+    assert (task if expected != "turn" else {"left": "turn", "right": "turn"}.get(task)) == expected
+    restored = trained_scheduler(turn_travel_margin=1.0)
+    restored.restore(json.loads(json.dumps(guarded.state())))
+    assert restored.turn_travel == guarded.turn_travel
+    with pytest.raises(ValueError, match="turn travel"):
+        restored.restore({**guarded.state(), "turn_travel": {"left": -1.0, "right": 0.0}})
+    with pytest.raises(ValueError, match="turn_travel_margin"):
+        trained_scheduler(turn_travel_margin=-1.0)
+
+
 def test_turns_are_practised_only_in_the_open():
     scheduler = trained_scheduler()  # 0.8 m/s: a band 0.44 m wide, open to |y| <= 1 - 0.44 - 0.3 = 0.26 m
     assert [scheduler.schedule((0.0, 0.4), 0.0) for _ in range(4)] == ["forward"] * 4  # by a side: walks only
