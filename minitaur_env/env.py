@@ -514,10 +514,11 @@ class MinitaurRealEnv(gym.Env):
         elif truncation_reason in ("boundary", "out_of_workspace"):
             self.human_effort.boundary_truncations += 1
         self._stopped_by_band = truncation_reason == "boundary"
-        near_edge = self._in_edge_strip(state.position[:2]) or (
-            self._reorienting and self._turn_nears_edge(state.position[:2])
+        self._halt_pending = (
+            self._stopped_by_band
+            and self._edge_halt_s > 0
+            and (self._in_edge_strip(state.position[:2]) or self._turn_in_band_nears_edge(state.position[:2]))
         )
-        self._halt_pending = self._stopped_by_band and self._edge_halt_s > 0 and near_edge
         if terminated or truncation_reason:
             info["truncation_reason"] = truncation_reason
             info["human_effort"] = self.human_effort.as_dict()
@@ -630,12 +631,15 @@ class MinitaurRealEnv(gym.Env):
         left the robot trapped in the band, its turns stopped within a few steps (the README's Autonomy section). Only
         the band's outer strip stops it: a turn let move there carried a robot to the edge, and the next walk out of
         the workspace."""
-        return self._reorienting and not self._in_edge_strip(xy) and not self._turn_nears_edge(xy)
+        return self._reorienting and not self._in_edge_strip(xy) and not self._turn_in_band_nears_edge(xy)
 
-    def _turn_nears_edge(self, xy: np.ndarray) -> bool:
-        """Whether a turn's torso moving at its velocity reaches the edge strip within ``turn_stopping_s``."""
-        return self._turn_stopping_s > 0 and self._in_edge_strip(
-            np.asarray(xy[:2]) + self._turn_stopping_s * self._velocity[:2]
+    def _turn_in_band_nears_edge(self, xy: np.ndarray) -> bool:
+        """Whether a room-scheduler turn's torso, moving at its velocity, reaches the edge strip within
+        ``turn_stopping_s``."""
+        return (
+            self._reorienting
+            and self._turn_stopping_s > 0
+            and self._in_edge_strip(np.asarray(xy[:2]) + self._turn_stopping_s * self._velocity[:2])
         )
 
     def _turning_round(self, xy: np.ndarray) -> bool:

@@ -634,7 +634,7 @@ def test_with_turn_travel_margin_a_turn_goes_only_where_its_travel_stays_out_of_
     assert guarded.fitting_walk(position, yaw) is None
     assert unguarded.schedule(position, yaw) in ("left", "right")
     task = guarded.schedule(position, yaw)
-    assert (task if expected != "turn" else {"left": "turn", "right": "turn"}.get(task)) == expected
+    assert task in ("left", "right") if expected == "turn" else task == expected
     restored = trained_scheduler(turn_travel_margin=1.0)
     restored.restore(json.loads(json.dumps(guarded.state())))
     assert restored.turn_travel == guarded.turn_travel
