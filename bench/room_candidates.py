@@ -18,16 +18,16 @@ The candidates: ``unguarded`` (the room scheduler's own defaults), ``margin`` (`
 ``turnaround`` (``boundary_turnaround_s=0.5``: a walk heading back in is not stopped in the band while it turns round
 from the last episode's momentum), ``both``, ``limited`` (``room_limited_walks=True``: a walk whose room holds less
 than its reach runs only as long as its room lasts), ``refit_limited``, ``veer`` (``veer_margin=0.1``: the arcs
-veering 0.1 rad/s more either way must stay clear of the band too) and ``veer_all`` (``refit_limited`` and ``veer``),
-all with the shorter walk in from the edge they were first measured with (``SHORT_WALK_IN``); ``default``, today's
-``train.train`` (its room guards and its walk in); and on top of it ``turn_stop`` (``turn_stopping_s=0.3``: a
+veering 0.1 rad/s more either way must stay clear of the band too) and ``veer_all`` (``refit_limited`` and ``veer``:
+today's ``train.train``, its room guards); ``walk_in``, candidate 4 (``veer_all`` with the walk in of
+``LONG_WALK_IN``); and on top of that ``turn_stop`` (``turn_stopping_s=0.3``: a
 travelling turn is stopped where its velocity would carry it into the edge strip within 0.3 s) and ``turn_room``
 (``turn_travel_margin=1``: a turn goes only where its running travel over its time to the target stays out of the
 edge strip).
 
 Usage::
 
-    python -m bench.room_candidates [--candidates unguarded margin ... default] [--speeds 0.6 0.8]
+    python -m bench.room_candidates [--candidates unguarded margin ... walk_in] [--speeds 0.6 0.8]
         [--yaw-drifts 0.1 -0.2] [--seeds 0 1] [--steps 15000] [--scatter 0.15] [--yaw-scatter 0.1]
         [--turn-travel 0.12] [--turn-rate 0.9] [--turnaround-s 0.5]
 """
@@ -48,23 +48,23 @@ from train.train import TrainConfig
 
 TRAINING = TrainConfig()
 MARGIN = dict(practice_until_yaw_rate=0.3, reach_margin=1.3)
-#: The walk in from the edge that the candidates before ``default`` were measured with (4 s, to 0.05 m past the band's
-#: margin), where ``train.train``'s now walks 6 s, to 0.3 m past it.
-SHORT_WALK_IN = dict(edge_walk_in_s=4.0, edge_walk_in_m=0.05)
+#: The walk in from the edge of candidate 4 (the README's Autonomy section): 6 s, to 0.3 m past the band's margin, where
+#: ``train.train``'s walks 4 s, to 0.05 m past it.
+LONG_WALK_IN = dict(edge_walk_in_s=6.0, edge_walk_in_m=0.3)
 #: The candidates: (room scheduler keywords, other env keywords, over ``train.train``'s band, edge strip and walk in).
 CANDIDATES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
-    "unguarded": ({}, SHORT_WALK_IN),
-    "margin": (MARGIN, SHORT_WALK_IN),
-    "refit": ({**MARGIN, "turns_to_fit": 2}, SHORT_WALK_IN),
-    "turnaround": (MARGIN, dict(boundary_turnaround_s=0.5, **SHORT_WALK_IN)),
-    "both": ({**MARGIN, "turns_to_fit": 2}, dict(boundary_turnaround_s=0.5, **SHORT_WALK_IN)),
-    "limited": ({**MARGIN, "room_limited_walks": True}, SHORT_WALK_IN),
-    "refit_limited": ({**MARGIN, "turns_to_fit": 2, "room_limited_walks": True}, SHORT_WALK_IN),
-    "veer": ({**MARGIN, "veer_margin": 0.1}, SHORT_WALK_IN),
-    "veer_all": ({**MARGIN, "turns_to_fit": 2, "room_limited_walks": True, "veer_margin": 0.1}, SHORT_WALK_IN),
-    "default": (TRAINING.room_scheduler_kwargs, {}),
-    "turn_stop": (TRAINING.room_scheduler_kwargs, dict(turn_stopping_s=0.3)),
-    "turn_room": ({**TRAINING.room_scheduler_kwargs, "turn_travel_margin": 1.0}, {}),
+    "unguarded": ({}, {}),
+    "margin": (MARGIN, {}),
+    "refit": ({**MARGIN, "turns_to_fit": 2}, {}),
+    "turnaround": (MARGIN, dict(boundary_turnaround_s=0.5)),
+    "both": ({**MARGIN, "turns_to_fit": 2}, dict(boundary_turnaround_s=0.5)),
+    "limited": ({**MARGIN, "room_limited_walks": True}, {}),
+    "refit_limited": ({**MARGIN, "turns_to_fit": 2, "room_limited_walks": True}, {}),
+    "veer": ({**MARGIN, "veer_margin": 0.1}, {}),
+    "veer_all": (TRAINING.room_scheduler_kwargs, {}),
+    "walk_in": (TRAINING.room_scheduler_kwargs, LONG_WALK_IN),
+    "turn_stop": (TRAINING.room_scheduler_kwargs, dict(turn_stopping_s=0.3, **LONG_WALK_IN)),
+    "turn_room": ({**TRAINING.room_scheduler_kwargs, "turn_travel_margin": 1.0}, LONG_WALK_IN),
 }
 AT_BAND = ("boundary", "out_of_workspace")
 

@@ -200,8 +200,8 @@ class MinitaurRealEnv(gym.Env):
       (:mod:`minitaur_env.trot`) walks the robot, the way along its heading line with more room, until it is
       ``edge_walk_in_m`` (default ``WALK_IN_PAST_BAND_M``, 0.05 m) inside the band's fixed margin, and never more than
       half the way from there to the narrower axis' centre line, for at most this long, and it is halted again
-      (counted in ``edge_walk_ins``, its time in ``edge_halt_time_s``; ``train.train`` uses 6.0 s and 0.3 m, clear of
-      the band a fast gait's speed widens). An early gait has no way back in from the edge.
+      (counted in ``edge_walk_ins``, its time in ``edge_halt_time_s``; ``train.train`` uses 4.0 s and the default
+      distance). An early gait has no way back in from the edge.
     - ``edge_tolerance_m``: m, default 0 (as in the rest of the band: any outward motion): within ``EDGE_STRIP_M`` of
       the edge an episode is stopped once the robot stands more than this further out than where the episode began,
       or more than half the way from there to the edge (``train.train`` uses 0.01).

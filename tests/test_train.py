@@ -68,7 +68,6 @@ def test_the_room_guards_are_the_default_one_flag_away_and_an_extras_key_overrid
         scheduler = env.unwrapped.room_scheduler
         assert (scheduler.veer_margin, scheduler.practice_every, scheduler.turns_to_fit) == (0.2, 4, 2)
         assert scheduler.room_limited_walks and scheduler.reach_margin == 1.3
-        assert env.unwrapped._edge_walk_in_m == 0.3  # noqa: SLF001
     finally:
         env.close()
     assert guarded.run_name != unguarded.run_name
@@ -682,7 +681,7 @@ def test_the_halt_after_a_stop_by_the_edge_reaches_the_env_and_the_paper_s_walk_
     assert paper.edge_halt_s == 0.0 and paper.env_kwargs()["edge_halt_s"] == 0.0
     strict = parse_args(["--edge-tolerance-m", "0"])[0]
     assert strict.env_kwargs()["edge_tolerance_m"] == 0.0 and TrainConfig().env_kwargs()["edge_tolerance_m"] == 0.01
-    assert TrainConfig().env_kwargs()["edge_walk_in_s"] == 6.0 and TrainConfig().env_kwargs()["edge_walk_in_m"] == 0.3
+    assert TrainConfig().env_kwargs()["edge_walk_in_s"] == 4.0 and TrainConfig().env_kwargs()["edge_walk_in_m"] == 0.05
     assert parse_args(["--edge-walk-in-s", "0"])[0].env_kwargs()["edge_walk_in_s"] == 0.0  # the learned gaits alone
     env = make_env(TrainConfig(edge_halt_s=0.5, edge_walk_in_s=2.0))
     try:

@@ -312,11 +312,12 @@ class TrainConfig:
     edge_tolerance_m: float = 0.01
     """within 0.1 m of the edge, stop an episode once the robot is this much further out than where it began (m); 0: at
     any outward motion, as in the rest of the band"""
-    edge_walk_in_s: float = 6.0
+    edge_walk_in_s: float = 4.0
     """after a halt by the edge, trot the robot back in (scripted) for at most this long (s); 0: the paper's robot has
     no way in but its learned gaits"""
-    edge_walk_in_m: float = 0.3
-    """how far past the band's margin (m) that trot takes the robot: clear of the band a fast gait's speed widens"""
+    edge_walk_in_m: float = 0.05
+    """how far past the band's margin (m) that trot takes the robot (0.3 with 6 s: candidate 4 of the README's Autonomy
+    section)"""
     episode_s: float = 2.5
     """the episode's time limit (s): the env's episode_duration_s"""
     gradient_steps: int = 2

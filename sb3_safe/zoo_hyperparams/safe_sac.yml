@@ -20,6 +20,6 @@ MinitaurReal-v0:
     boundary_stopping_s: 0.3
     edge_halt_s: 1.0
     edge_tolerance_m: 0.01
-    edge_walk_in_s: 6.0
-    edge_walk_in_m: 0.3
+    edge_walk_in_s: 4.0
+    edge_walk_in_m: 0.05
     episode_duration_s: 2.5
