@@ -51,6 +51,8 @@ MARGIN = dict(practice_until_yaw_rate=0.3, reach_margin=1.3)
 #: The walk in from the edge of candidate 4 (the README's Autonomy section): 6 s, to 0.3 m past the band's margin, where
 #: ``train.train``'s walks 4 s, to 0.05 m past it.
 LONG_WALK_IN = dict(edge_walk_in_s=6.0, edge_walk_in_m=0.3)
+#: Candidate 5's walk in: 6 s, to 0.05 m past the band as wide as the speed the robot was stopped at makes it.
+WIDENING_WALK_IN = dict(edge_walk_in_s=6.0, edge_walk_in_m=0.05, edge_walk_in_widens=True)
 #: The candidates: (room scheduler keywords, other env keywords, over ``train.train``'s band, edge strip and walk in).
 CANDIDATES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "unguarded": ({}, {}),
@@ -65,6 +67,7 @@ CANDIDATES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "walk_in": (TRAINING.room_scheduler_kwargs, LONG_WALK_IN),
     "turn_stop": (TRAINING.room_scheduler_kwargs, dict(turn_stopping_s=0.3, **LONG_WALK_IN)),
     "turn_room": ({**TRAINING.room_scheduler_kwargs, "turn_travel_margin": 1.0}, LONG_WALK_IN),
+    "widening": (TRAINING.room_scheduler_kwargs, WIDENING_WALK_IN),
 }
 AT_BAND = ("boundary", "out_of_workspace")
 

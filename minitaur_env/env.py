@@ -202,6 +202,9 @@ class MinitaurRealEnv(gym.Env):
       half the way from there to the narrower axis' centre line, for at most this long, and it is halted again
       (counted in ``edge_walk_ins``, its time in ``edge_halt_time_s``; ``train.train`` uses 4.0 s and the default
       distance). An early gait has no way back in from the edge.
+    - ``edge_walk_in_widens``: default ``False``: with it, the walk in goes ``edge_walk_in_m`` past the band as wide
+      as ``boundary_stopping_s`` makes it for the speed the robot was stopped at, not past the fixed margin (the
+      same cap): a walk in to the fixed band left a fast gait inside its own widened band, stopped there again.
     - ``edge_tolerance_m``: m, default 0 (as in the rest of the band: any outward motion): within ``EDGE_STRIP_M`` of
       the edge an episode is stopped once the robot stands more than this further out than where the episode began,
       or more than half the way from there to the edge (``train.train`` uses 0.01).
@@ -265,6 +268,7 @@ class MinitaurRealEnv(gym.Env):
         edge_tolerance_m: float = 0.0,
         edge_walk_in_s: float = 0.0,
         edge_walk_in_m: float = WALK_IN_PAST_BAND_M,
+        edge_walk_in_widens: bool = False,
         episode_duration_s: float = 5.0,
         task: str | Sequence[float] = "forward",
         tasks: int | Sequence[str] | None = None,
@@ -310,6 +314,7 @@ class MinitaurRealEnv(gym.Env):
         edge_tolerance_m = _validation.real("edge_tolerance_m", edge_tolerance_m, low=0.0, high=EDGE_STRIP_M, why=" (m)")
         edge_walk_in_s = _validation.non_negative("edge_walk_in_s", edge_walk_in_s)
         edge_walk_in_m = _validation.non_negative("edge_walk_in_m", edge_walk_in_m)
+        _validation.flag("edge_walk_in_widens", edge_walk_in_widens)
         episode_duration_s = _validation.real(
             "episode_duration_s", episode_duration_s, low=CONTROL_PERIOD_S, why=" (one control period or more, in s)"
         )
@@ -351,6 +356,7 @@ class MinitaurRealEnv(gym.Env):
         self._edge_tolerance_m = float(edge_tolerance_m)
         self._edge_walk_in_s = float(edge_walk_in_s)
         self._edge_walk_in_m = float(edge_walk_in_m)
+        self._edge_walk_in_widens = bool(edge_walk_in_widens)
         self._halt_pending = False  # the band ended the last episode in the edge strip: the robot halts first
         self._stopped_by_band = False  # the band ended the last episode
         self._task = task_vector(task)
@@ -743,7 +749,8 @@ class MinitaurRealEnv(gym.Env):
 
     def _walk_in(self) -> float:
         """Trot the halted robot, the way along its heading line with more room, until it is ``edge_walk_in_m``
-        inside the band's inner edge, ``edge_walk_in_s`` at most, and halt it again; return the time it took (s).
+        inside the band's inner edge (with ``edge_walk_in_widens``, of the band as wide as the speed the robot was
+        stopped at makes it), ``edge_walk_in_s`` at most, and halt it again; return the time it took (s).
         The trot stops early where the robot falls, or has no more than the band's margin of room ahead (a heading
         along an edge walks along it, towards a corner)."""
         state = self._backend.read_state()
@@ -751,9 +758,14 @@ class MinitaurRealEnv(gym.Env):
         heading = np.array([np.cos(state.yaw), np.sin(state.yaw)])
         ahead, behind = (self._workspace.room(state.position[:2], way * heading) for way in (1.0, -1.0))
         direction = 1 if ahead >= behind else -1
-        # past the margin, but no more than half the way to the centre line: a small workspace may have no floor that far in
+        # A walk in to the fixed band's edge left a fast gait inside the band its own speed widens, and its next walk
+        # was stopped there again (the README's Autonomy section); an early gait's slow creep widens it little.
         margin = self._workspace.margin
-        inside = margin + min(self._edge_walk_in_m, (float(np.min(self._workspace.half_extent)) - margin) / 2)
+        widened = (
+            self._workspace.band_inset(float(np.linalg.norm(self._velocity))) - margin if self._edge_walk_in_widens else 0.0
+        )
+        # past the margin, but no more than half the way to the centre line: a small workspace may have no floor that far in
+        inside = margin + min(widened + self._edge_walk_in_m, (float(np.min(self._workspace.half_extent)) - margin) / 2)
 
         def keep_going(now: RobotState) -> bool:
             way = direction * np.array([np.cos(now.yaw), np.sin(now.yaw)])

@@ -273,6 +273,32 @@ def test_the_walk_in_takes_the_robot_edge_walk_in_m_past_the_bands_margin(make_e
     assert 0.2 + past_margin <= clearance < 0.2 + past_margin + 0.05  # the trot stops there (and the halt)
 
 
+@pytest.mark.parametrize("edge_walk_in_widens", [True, False])
+def test_a_widening_walk_in_takes_a_robot_stopped_fast_past_the_band_its_speed_widened(make_env, edge_walk_in_widens):
+    # The band widens by 0.3 s of outward speed: stopped moving out at 0.8 m/s, the robot's next walk out is stopped
+    # some 0.24 m further in than the fixed margin, and a walk in to 0.05 m past the margin leaves it inside that band.
+    env = make_env(
+        workspace=(3.0, 2.0),
+        boundary_margin=0.2,
+        boundary_stopping_s=0.3,
+        edge_halt_s=1.0,
+        edge_walk_in_s=10.0,
+        edge_walk_in_widens=edge_walk_in_widens,
+    )
+    _stopped_in_the_strip(env, (1.42, 0.0), np.pi - 0.5, (0.8, 0.0))
+    env.unwrapped._velocity = np.array([0.8, 0.0])  # the last step's, which the teleport above made meaningless
+    widened = 0.3 * 0.8 if edge_walk_in_widens else 0.0
+    _, reset_info = env.reset()
+    clearance = env.unwrapped.workspace.clearance(np.array([reset_info["x"], reset_info["y"]]))
+    assert reset_info["human_effort"]["edge_walk_ins"] == 1
+    assert 0.2 + widened + 0.05 <= clearance < 0.2 + widened + 0.1
+
+
+def test_the_walk_in_widening_is_a_flag(make_env):
+    with pytest.raises(ValueError, match="edge_walk_in_widens"):
+        make_env(edge_walk_in_widens=1)
+
+
 def test_a_robot_halted_facing_along_the_edge_walks_along_it_towards_the_room_and_stays_inside(make_env):
     env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, edge_halt_s=1.0, edge_walk_in_s=4.0)
     _stopped_in_the_strip(env, (0.92, 0.3), np.pi / 2, (0.3, 0.0))  # facing +y, 0.4 m of room ahead, 1.0 m behind

@@ -103,6 +103,7 @@ SETTINGS_BEFORE_THEIR_FLAGS = {
     "edge_tolerance_m": 0.0,
     "edge_walk_in_s": 0.0,
     "edge_walk_in_m": 0.05,
+    "edge_walk_in_widens": False,
     "room_guards": False,
 }
 #: The room scheduler's knobs that ``room_guards`` sets (``RoomScheduler``'s; the README's Autonomy section says
@@ -182,6 +183,7 @@ OWN_ENV_KEYWORDS = {
     "edge_tolerance_m": "--edge-tolerance-m",
     "edge_walk_in_s": "--edge-walk-in-s",
     "edge_walk_in_m": "--edge-walk-in-m",
+    "edge_walk_in_widens": "--edge-walk-in-widens",
     "episode_duration_s": "--episode-s",
 }
 #: The learners' keywords that a run's own settings give (``--algo-kwargs`` may not).
@@ -318,6 +320,9 @@ class TrainConfig:
     edge_walk_in_m: float = 0.05
     """how far past the band's margin (m) that trot takes the robot (0.3 with 6 s: candidate 4 of the README's Autonomy
     section)"""
+    edge_walk_in_widens: bool = False
+    """that trot goes --edge-walk-in-m past the band as wide as the speed the robot was stopped at makes it
+    (--boundary-stopping-s), not past the fixed margin"""
     episode_s: float = 2.5
     """the episode's time limit (s): the env's episode_duration_s"""
     gradient_steps: int = 2
@@ -431,6 +436,7 @@ class TrainConfig:
             *WORKSPACE_PRESETS[self.workspace], margin=self.boundary_margin, stopping_time_s=self.boundary_stopping_s
         )
         _validation.flag("room_guards", self.room_guards)
+        _validation.flag("edge_walk_in_widens", self.edge_walk_in_widens)
         extra = self.env_kwargs_extra.get("room_scheduler_kwargs")
         if extra is not None and not isinstance(extra, dict):
             raise ValueError(f"env_kwargs room_scheduler_kwargs must be a dict or None, got {extra!r}")
@@ -560,6 +566,7 @@ class TrainConfig:
             edge_tolerance_m=self.edge_tolerance_m,
             edge_walk_in_s=self.edge_walk_in_s,
             edge_walk_in_m=self.edge_walk_in_m,
+            edge_walk_in_widens=self.edge_walk_in_widens,
             episode_duration_s=self.episode_s,
             **({"room_scheduler_kwargs": self.room_scheduler_kwargs} if self.room_scheduler_kwargs else {}),
         )
