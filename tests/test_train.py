@@ -640,6 +640,7 @@ def test_a_saved_configuration_without_a_later_setting_resumes_with_what_its_run
     assert saved.edge_tolerance_m == 0.0 and TrainConfig().edge_tolerance_m > 0  # any move out in the strip stopped it
     assert saved.edge_walk_in_s == 0.0 and TrainConfig().edge_walk_in_s > 0  # no scripted walk back in
     assert saved.edge_walk_in_m == 0.05 and saved.room_guards is False and saved.room_scheduler_kwargs == {}
+    assert saved.edge_walk_in_widens is False  # its walk in went past the fixed margin
     # a walk in given through --env-kwargs before it was a setting of its own is that setting now
     fields["env_kwargs_extra"] = dict(edge_walk_in_m=0.3, fall_tilt=0.6)
     config_file.write_text(json.dumps(fields))
@@ -683,6 +684,13 @@ def test_the_halt_after_a_stop_by_the_edge_reaches_the_env_and_the_paper_s_walk_
     assert strict.env_kwargs()["edge_tolerance_m"] == 0.0 and TrainConfig().env_kwargs()["edge_tolerance_m"] == 0.01
     assert TrainConfig().env_kwargs()["edge_walk_in_s"] == 4.0 and TrainConfig().env_kwargs()["edge_walk_in_m"] == 0.05
     assert parse_args(["--edge-walk-in-s", "0"])[0].env_kwargs()["edge_walk_in_s"] == 0.0  # the learned gaits alone
+    widening = parse_args(["--edge-walk-in-widens"])[0]
+    assert widening.env_kwargs()["edge_walk_in_widens"] is True and widening.run_name != parse_args([])[0].run_name
+    assert parse_args(["--no-edge-walk-in-widens"])[0].env_kwargs()["edge_walk_in_widens"] is False
+    with pytest.raises(ValueError, match="--edge-walk-in-widens"):
+        TrainConfig(env_kwargs_extra=dict(edge_walk_in_widens=True))
+    with pytest.raises(ValueError, match="edge_walk_in_widens"):
+        TrainConfig(edge_walk_in_widens=1)
     env = make_env(TrainConfig(edge_halt_s=0.5, edge_walk_in_s=2.0))
     try:
         assert env.unwrapped._edge_halt_s == 0.5 and env.unwrapped._edge_walk_in_s == 2.0
