@@ -153,6 +153,10 @@ class RoomScheduler:
         Autonomy section)
     :param turn_before_competent: whether a turn is sent where no walk fits within the band's margin of an edge
         before it turns at ``competent_yaw_rate`` (``False``: the walk with more room goes instead)
+    :param competent_turns_only: whether, once a turn turns at ``competent_yaw_rate``, only the competent turns are
+        sent where no walk fits, in the open too (``False``: there any turn, as it still learns). A turn that never
+        learned to turn, sent because the rate floor made it the nearer way round, made no progress episode after
+        episode beside an edge, each walk between stopped by the band (the README's Autonomy section)
     :param turns_to_fit: how many turns in a row that got to their target headings may go before a walk goes,
         fitting or not; 1: the walk with more room goes after each turn that got there
     :param room_limited_walks: whether a walk sent where its room holds less than its reach runs only as long as
@@ -188,6 +192,7 @@ class RoomScheduler:
         practice_turn: str = "left",
         practice_until_yaw_rate: float | None = None,
         turn_before_competent: bool = False,
+        competent_turns_only: bool = False,
         turns_to_fit: int = 1,
         room_limited_walks: bool = False,
         min_walk_s: float = 1.0,
@@ -216,6 +221,7 @@ class RoomScheduler:
             )
         )
         self.turn_before_competent = _validation.flag("turn_before_competent", turn_before_competent)
+        self.competent_turns_only = _validation.flag("competent_turns_only", competent_turns_only)
         self.turns_to_fit = _validation.integer("turns_to_fit", turns_to_fit)
         self.room_limited_walks = _validation.flag("room_limited_walks", room_limited_walks)
         self.veer_margin = _validation.non_negative("veer_margin", veer_margin)
@@ -376,9 +382,13 @@ class RoomScheduler:
         if walk is not None:
             practice = self._turn_to_practise(position)
             return self._walk(walk) if practice is None else self._turn(practice)
-        # The turns that may go: by an edge only the competent ones (unless turn_before_competent).
-        competent_only = not self.turn_before_competent and self._by_an_edge(position)
-        allowed = [turn for turn in TURNS if not competent_only or self.turn_rates[turn] >= self.competent_yaw_rate]
+        # The turns that may go: by an edge only the competent ones (unless turn_before_competent), and with
+        # competent_turns_only, anywhere once one is.
+        competent = [turn for turn in TURNS if self.turn_rates[turn] >= self.competent_yaw_rate]
+        competent_only = (not self.turn_before_competent and self._by_an_edge(position)) or (
+            self.competent_turns_only and bool(competent)
+        )
+        allowed = competent if competent_only else list(TURNS)
         if not allowed:
             return self._walk(self._better_walk(position, yaw, exclude=stopped))
         needed = self._needed({task: float(room.max()) for task, room in self.rooms(position, self._headings).items()})

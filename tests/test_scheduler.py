@@ -392,6 +392,25 @@ def test_by_an_edge_where_no_walk_fits_only_a_competent_turn_is_sent():
     assert anyway.schedule(by_the_edge, steep) == "right"
 
 
+@pytest.mark.parametrize("competent_turns_only", [True, False])
+def test_once_a_turn_is_competent_only_competent_turns_go_with_competent_turns_only(competent_turns_only):
+    # Near the +x end and the -y side, outside the band's fixed margin, facing along the long axis: no walk fits. The
+    # left turn turns, the right one does not yet (0.12 rad/s, below competent_yaw_rate): without the knob the right
+    # turn goes, the nearer way round at its running rate, as it went twelve times in a run without getting anywhere.
+    scheduler = trained_scheduler(turn_before_competent=False, competent_turns_only=competent_turns_only)
+    scheduler.record_episode("left", (0.0, 0.0), 0.3, steps=125)
+    scheduler.record_episode("right", (0.0, 0.0), -0.12, steps=125)
+    where = (1.9, -0.6)
+    assert scheduler.fitting_walk(where, 0.0) is None and not scheduler._by_an_edge(where)
+    assert scheduler.schedule(where, 0.0) == ("left" if competent_turns_only else "right")
+    # Before any turn is competent both go in the open, as they learn.
+    learning = trained_scheduler(turn_before_competent=False, competent_turns_only=True)
+    learning.record_episode("right", (0.0, 0.0), -0.12, steps=125)
+    assert learning.schedule(where, 0.0) == "right"
+    with pytest.raises(ValueError, match="competent_turns_only"):
+        trained_scheduler(competent_turns_only="yes")
+
+
 def test_a_turn_that_works_is_taken_the_long_way_round_where_it_gets_there_sooner():
     scheduler = trained_scheduler()
     scheduler.record_episode("left", (0.0, 0.0), 0.3, steps=125)  # a left turn that turns, a right turn that does not
