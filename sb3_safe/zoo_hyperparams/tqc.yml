@@ -22,4 +22,5 @@ MinitaurReal-v0:
     edge_tolerance_m: 0.01
     edge_walk_in_s: 4.0
     edge_walk_in_m: 0.05
+    edge_walk_in_widens: false
     episode_duration_s: 2.5
