@@ -23,9 +23,8 @@ today's ``train.train``, its room guards); ``walk_in``, candidate 4 (``veer_all`
 ``LONG_WALK_IN``); ``widening``, candidate 5 (``veer_all`` with the walk in of ``WIDENING_WALK_IN``: to 0.05 m past
 the band as wide as the speed the robot was stopped at makes it); and on top of ``walk_in`` ``turn_stop``
 (``turn_stopping_s=0.3``: a travelling turn is stopped where its velocity would carry it into the edge strip within
-0.3 s) and ``turn_room``
-(``turn_travel_margin=1``: a turn goes only where its running travel over its time to the target stays out of the
-edge strip).
+0.3 s) and ``turn_room`` (``turn_travel_margin=1``: a turn goes only where its running travel over its time to the
+target stays out of the edge strip).
 
 Usage::
 
