@@ -25,9 +25,9 @@ and per slice of ``--every`` control steps (an episode counts in the slice its l
   the run's): episode length and return (SB3's running means), critic and actor loss, entropy coefficient;
 - a summary: the boundary shares over the whole run and its last third, and the heading when trapped (the
   boundary-ended episodes of the last third);
-- the last third's episodes by how the episode before ended and by task: how many the band ended (the scheduler's
-  path they follow: a walk after a turn, after a stop by the band, after a time limit) and how many room-limited
-  walks ended at a shortened time limit;
+- the last third's episodes by how the episode before ended, its task and their own task: how many the band
+  ended (the scheduler's path they follow: a walk after a turn, after a stop by the band, after a time limit)
+  and how many room-limited walks ended at a shortened time limit;
 - the manual resets: each one's episode, and the episodes of at most one step that the band ended in a row before
   it (a robot stopped again and again by the edge while it drifted out), with where they began.
 
@@ -402,20 +402,25 @@ def trap_summary(heads: pd.DataFrame) -> pd.DataFrame:
 
 
 def band_endings_by_the_episode_before(episodes: pd.DataFrame, full_steps: int | None = None) -> pd.DataFrame:
-    """The last third's episodes (of the steps the table covers) by how the episode before them ended and by their
-    task: how many, how many the band ended (``boundary``), the median steps of those, and how many ended at a time
-    limit shorter than ``full_steps`` (a room-limited walk's, ``RoomScheduler(room_limited_walks=True)``). After a
-    turn (``reoriented``) comes the walk the scheduler sends once the robot faces where a walk fits, after a stop by
-    the band the other walk or a turn: the rows say which of the scheduler's paths the band endings follow."""
-    table = episodes.assign(before=episodes["end"].shift().fillna("start"))
+    """The last third's episodes (of the steps the table covers) by how the episode before them ended, by its task
+    (``before_task``) and by their own task: how many, how many the band ended (``boundary``), the median steps of
+    those, and how many ended at a time limit shorter than ``full_steps`` (a room-limited walk's,
+    ``RoomScheduler(room_limited_walks=True)``). After a turn (``reoriented``) comes the walk the scheduler sends once
+    the robot faces where a walk fits, after a stop by the band the other walk or a turn: the rows say which of the
+    scheduler's paths the band endings follow, and after which turn (one that has not learned to turn yet is followed
+    by walks the band ends)."""
+    table = episodes.assign(
+        before=episodes["end"].shift().fillna("start"), before_task=episodes["task"].shift().fillna("start")
+    )
     table = table[table["timestep"] > table["timestep"].max() * 2 / 3]
     rows = []
-    for (before, task), part in table.groupby(["before", "task"], sort=True):
+    for (before, before_task, task), part in table.groupby(["before", "before_task", "task"], sort=True):
         boundary = part["end"] == "boundary"
         shortened = (part["end"] == "time_limit") & (part["steps"] < full_steps) if full_steps else boundary & False
         rows.append(
             dict(
                 before=before,
+                before_task=before_task,
                 task=task,
                 episodes=len(part),
                 boundary=int(boundary.sum()),
@@ -423,7 +428,8 @@ def band_endings_by_the_episode_before(episodes: pd.DataFrame, full_steps: int |
                 short_time_limits=int(shortened.sum()),
             )
         )
-    return pd.DataFrame(rows, columns=list(rows[0]) if rows else ["before"]).set_index(["before", "task"])
+    index = ["before", "before_task", "task"]
+    return pd.DataFrame(rows, columns=list(rows[0]) if rows else index).set_index(index)
 
 
 def manual_resets(episodes: pd.DataFrame) -> pd.DataFrame:
@@ -484,7 +490,7 @@ def report(run: Run, tables: dict[str, pd.DataFrame]) -> str:
         heading_boundary="heading line to the long axis (deg) and boundary shares per slice",
         learner="learner logs per task (means over the slice's log rows)",
         summary="trap summary (bnd_: the boundary-ended episodes)",
-        band_endings="the last third's episodes by the end of the episode before and their task",
+        band_endings="the last third's episodes by the end and the task of the episode before, and their task",
         manual_resets="manual resets, and the one-step stops at the band just before each",
     )
     for key, title in titles.items():

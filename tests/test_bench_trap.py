@@ -151,7 +151,7 @@ def test_the_one_step_stops_before_a_manual_reset_are_counted_from_where_they_be
     assert table["stand_up_failures"].tolist() == [0, 1]
 
 
-def test_the_last_thirds_band_endings_are_grouped_by_the_end_of_the_episode_before():
+def test_the_last_thirds_band_endings_are_grouped_by_the_end_and_the_task_of_the_episode_before():
     ends = ["time_limit", "reoriented", "boundary", "time_limit", "reoriented", "boundary", "time_limit"]
     tasks = ["forward", "left", "forward", "backward", "left", "forward", "backward"]
     steps = [125, 60, 40, 125, 50, 30, 80]  # the last a room-limited walk's shortened time limit
@@ -159,18 +159,18 @@ def test_the_last_thirds_band_endings_are_grouped_by_the_end_of_the_episode_befo
     table = band_endings_by_the_episode_before(episodes, full_steps=125)
     # the last third: after step 510 * 2 / 3 = 340, the episodes ending at 350, 400, 430 and 510
     assert table["episodes"].to_dict() == {
-        ("boundary", "backward"): 2,
-        ("reoriented", "forward"): 1,
-        ("time_limit", "left"): 1,
+        ("boundary", "forward", "backward"): 2,
+        ("reoriented", "left", "forward"): 1,
+        ("time_limit", "backward", "left"): 1,
     }
     assert table["boundary"].to_dict() == {
-        ("boundary", "backward"): 0,
-        ("reoriented", "forward"): 1,
-        ("time_limit", "left"): 0,
+        ("boundary", "forward", "backward"): 0,
+        ("reoriented", "left", "forward"): 1,
+        ("time_limit", "backward", "left"): 0,
     }
-    assert table.loc[("reoriented", "forward"), "bnd_steps_median"] == 30
+    assert table.loc[("reoriented", "left", "forward"), "bnd_steps_median"] == 30
     assert table["short_time_limits"].to_dict() == {
-        ("boundary", "backward"): 1,
-        ("reoriented", "forward"): 0,
-        ("time_limit", "left"): 0,
+        ("boundary", "forward", "backward"): 1,
+        ("reoriented", "left", "forward"): 0,
+        ("time_limit", "backward", "left"): 0,
     }
