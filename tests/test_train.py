@@ -81,6 +81,23 @@ def test_the_room_guards_are_the_default_one_flag_away_and_an_extras_key_overrid
     with pytest.raises(ValueError, match="practice_until_yaw_rate.*room_guards sets"):
         TrainConfig(env_kwargs_extra=dict(room_scheduler_kwargs=dict(competent_yaw_rate=0.4)))
     assert TrainConfig(room_guards=False, env_kwargs_extra=dict(room_scheduler_kwargs=dict(competent_yaw_rate=0.4)))
+    # competent_turns_only is a setting of its own, one flag away, and reaches the env's scheduler
+    competent = parse_args(["--competent-turns-only"])[0]
+    assert competent.room_scheduler_kwargs == {**ROOM_GUARDS, "competent_turns_only": True}
+    assert parse_args(["--no-competent-turns-only"])[0].room_scheduler_kwargs == ROOM_GUARDS
+    assert parse_args(["--no-room-guards", "--competent-turns-only"])[0].room_scheduler_kwargs == {
+        "competent_turns_only": True
+    }
+    assert TrainConfig(tasks=2, competent_turns_only=True).room_scheduler_kwargs == {}
+    env = make_env(competent)
+    try:
+        assert env.unwrapped.room_scheduler.competent_turns_only is True
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="'competent_turns_only' is a setting of the run's own.*--competent-turns-only"):
+        TrainConfig(env_kwargs_extra=dict(room_scheduler_kwargs=dict(competent_turns_only=True)))
+    with pytest.raises(ValueError, match="competent_turns_only"):
+        TrainConfig(competent_turns_only=1)
     # a run played with the paper's scheduler leaves the room's guards behind
     paper = make_env(TrainConfig(), scheduler="paper")
     try:
@@ -646,6 +663,17 @@ def test_a_saved_configuration_without_a_later_setting_resumes_with_what_its_run
     config_file.write_text(json.dumps(fields))
     saved = saved_config(config_file)
     assert saved.edge_walk_in_m == 0.3 and saved.env_kwargs_extra == dict(fall_tilt=0.6)
+    assert saved.competent_turns_only is False  # the scheduler sent any turn
+    # ...and so is competent_turns_only given through the scheduler's keywords, the others kept where they were
+    fields["scheduler"] = "room"
+    fields["env_kwargs_extra"] = dict(room_scheduler_kwargs=dict(competent_turns_only=True, veer_margin=0.2))
+    config_file.write_text(json.dumps(fields))
+    saved = saved_config(config_file)
+    assert saved.competent_turns_only is True
+    assert saved.env_kwargs_extra == dict(room_scheduler_kwargs=dict(veer_margin=0.2))
+    fields["env_kwargs_extra"] = dict(room_scheduler_kwargs=dict(competent_turns_only=True))
+    config_file.write_text(json.dumps(fields))
+    assert saved_config(config_file).env_kwargs_extra == {}
     assert set(LAMBDA_SETTINGS) < set(SETTINGS_BEFORE_THEIR_FLAGS)
 
 

@@ -105,10 +105,14 @@ SETTINGS_BEFORE_THEIR_FLAGS = {
     "edge_walk_in_m": 0.05,
     "edge_walk_in_widens": False,
     "room_guards": False,
+    "competent_turns_only": False,
 }
 #: The room scheduler's knobs that ``room_guards`` sets (``RoomScheduler``'s; the README's Autonomy section says
 #: what each guards against). ``--env-kwargs room_scheduler_kwargs "{...}"`` overrides them key by key.
 ROOM_GUARDS = dict(practice_until_yaw_rate=0.3, reach_margin=1.3, turns_to_fit=2, room_limited_walks=True, veer_margin=0.1)
+#: The room scheduler's knobs that are settings of the run's own (``--env-kwargs room_scheduler_kwargs`` may not give
+#: them; a saved configuration that gave one there resumes with it as that setting).
+OWN_ROOM_SCHEDULER_KEYWORDS = {"competent_turns_only": "--competent-turns-only / --no-competent-turns-only"}
 #: The env's keywords that a run gave through ``--env-kwargs`` before they became settings of the run's own (a saved
 #: configuration with one resumes with it as that setting).
 ENV_KWARGS_NOW_SETTINGS = ("edge_walk_in_m",)
@@ -294,6 +298,9 @@ class TrainConfig:
     room_guards: bool = True
     """with the room scheduler: its guards against a fast, veering gait walking into the band (README: Autonomy);
     False: its own defaults"""
+    competent_turns_only: bool = False
+    """with the room scheduler: once a turn turns, only a turn that turns is sent where no walk fits (the scheduler's
+    competent_turns_only; a run saved before the option resumes without it)"""
     terrain: str = "flat"
     """flat, mattress or doormat"""
     workspace: str = "large"
@@ -440,6 +447,12 @@ class TrainConfig:
         extra = self.env_kwargs_extra.get("room_scheduler_kwargs")
         if extra is not None and not isinstance(extra, dict):
             raise ValueError(f"env_kwargs room_scheduler_kwargs must be a dict or None, got {extra!r}")
+        _validation.flag("competent_turns_only", self.competent_turns_only)
+        for key in set(extra or {}) & set(OWN_ROOM_SCHEDULER_KEYWORDS):
+            raise ValueError(
+                f"env_kwargs room_scheduler_kwargs: {key!r} is a setting of the run's own: give it with "
+                f"{OWN_ROOM_SCHEDULER_KEYWORDS[key]}"
+            )
         if self.room_scheduler_kwargs:  # the guards and the extras' knobs together, checked as the env will
             try:
                 make_room_scheduler(workspace, self.episode_s, self.room_scheduler_kwargs)
@@ -574,10 +587,15 @@ class TrainConfig:
     @property
     def room_scheduler_kwargs(self) -> dict[str, Any]:
         """The room scheduler's knobs: :data:`ROOM_GUARDS` with ``room_guards``, then ``--env-kwargs
-        room_scheduler_kwargs`` over them key by key; none for a run without the room scheduler."""
+        room_scheduler_kwargs`` over them key by key, and ``competent_turns_only`` where set; none for a run without
+        the room scheduler."""
         if self.tasks == 1 or self.task_scheduler != "room":
             return {}
-        return {**(ROOM_GUARDS if self.room_guards else {}), **(self.env_kwargs_extra.get("room_scheduler_kwargs") or {})}
+        return {
+            **(ROOM_GUARDS if self.room_guards else {}),
+            **(self.env_kwargs_extra.get("room_scheduler_kwargs") or {}),
+            **({"competent_turns_only": True} if self.competent_turns_only else {}),
+        }
 
     def save(self, path: Path) -> None:
         write_atomic(path, json.dumps(dataclasses.asdict(self), indent=2))
@@ -1008,13 +1026,20 @@ def resumable_folder(out: Path, config: TrainConfig) -> Path:
 
 def _now_settings(fields: dict[str, Any]) -> dict[str, Any]:
     """``fields`` with the env keywords given through ``env_kwargs_extra`` that have since become settings of their
-    own (:data:`ENV_KWARGS_NOW_SETTINGS`) moved to those settings."""
+    own (:data:`ENV_KWARGS_NOW_SETTINGS`), and the room scheduler's keywords given through its
+    ``room_scheduler_kwargs`` that have (:data:`OWN_ROOM_SCHEDULER_KEYWORDS`), moved to those settings."""
     extras = fields.get("env_kwargs_extra")
-    if not (isinstance(extras, dict) and any(name in extras for name in ENV_KWARGS_NOW_SETTINGS)):
+    if not isinstance(extras, dict):
         return fields
     moved = {name: extras[name] for name in ENV_KWARGS_NOW_SETTINGS if name in extras}
     kept = {name: value for name, value in extras.items() if name not in ENV_KWARGS_NOW_SETTINGS}
-    return {**fields, **moved, "env_kwargs_extra": kept}
+    scheduler_kwargs = kept.get("room_scheduler_kwargs")
+    if isinstance(scheduler_kwargs, dict) and set(scheduler_kwargs) & set(OWN_ROOM_SCHEDULER_KEYWORDS):
+        moved |= {name: value for name, value in scheduler_kwargs.items() if name in OWN_ROOM_SCHEDULER_KEYWORDS}
+        left = {name: value for name, value in scheduler_kwargs.items() if name not in OWN_ROOM_SCHEDULER_KEYWORDS}
+        kept = {name: value for name, value in kept.items() if name != "room_scheduler_kwargs"}
+        kept |= {"room_scheduler_kwargs": left} if left else {}
+    return {**fields, **moved, "env_kwargs_extra": kept} if moved else fields
 
 
 def saved_config(config_file: Path, **overrides: Any) -> TrainConfig:
