@@ -42,6 +42,9 @@ SETTINGS: dict[str, dict] = {
     "range_0.75_filter_20hz": dict(swing_range=0.75, extension_range=0.75, filter_cutoff_hz=20.0),
 }
 EXPLORATION = ("uniform", "held", "saturated")
+#: The floor explored on (m): no band within reach of exploring actions in a row's steps, and small enough for a
+#: grooved terrain's heightfield in a process that has built worlds before (``terrain.MAX_HEIGHTFIELD_SAMPLES``).
+OPEN_FLOOR = (12.0, 12.0)
 
 
 def exploration_actions(kind: str, hold: int, rng: np.random.Generator) -> Callable[[int], np.ndarray]:
@@ -60,7 +63,7 @@ def exploration_actions(kind: str, hold: int, rng: np.random.Generator) -> Calla
 
 def explore(settings: dict, kind: str, steps: int, hold: int, seed: int) -> dict[str, float]:
     """Falls per 1000 steps, the share of steps with ``f_s < 0``, and the tilt's 99th percentile and maximum (deg)."""
-    env = gym.make("MinitaurReal-v0", workspace=(20.0, 20.0), episode_duration_s=2.5, **settings)
+    env = gym.make("MinitaurReal-v0", workspace=OPEN_FLOOR, episode_duration_s=2.5, **settings)
     rng = np.random.default_rng(seed)
     action = exploration_actions(kind, hold, rng)
     env.reset(seed=seed)

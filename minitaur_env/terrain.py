@@ -74,9 +74,11 @@ def doormat_heights(terrain: Terrain, rows: int, columns: int) -> np.ndarray:
     return np.where(grooves, 0.0, terrain.groove_depth)
 
 
-#: The most heightfield samples a grooved terrain may have: PyBullet builds 33 x 33 m of 1 cm cells (10.9M samples)
-#: and crashes the process (a segmentation fault, no Python error) at 34 x 34 m (11.6M).
-MAX_HEIGHTFIELD_SAMPLES = 10_000_000
+#: The most heightfield samples a grooved terrain may have. PyBullet crashes the process building a larger one (a
+#: segmentation fault, no Python error), and where it does depends on what the process built before: as the first
+#: world, at 34 x 34 m of 1 cm cells (11.6M samples; 33 x 33 m, 10.9M, builds), but after one other world already
+#: at 20 x 20 m (4.0M), while 18 x 18 m (3.24M) built after eight.
+MAX_HEIGHTFIELD_SAMPLES = 3_000_000
 
 
 def build_terrain(client, terrain: Terrain, center: tuple[float, float], extent: tuple[float, float]) -> list[int]:
