@@ -22,7 +22,9 @@ And, informative only: for the turn tasks (``left``, ``right``; judged in rad/s)
 failures, time spent resetting (stand-ups and manual resets, minutes), the halts after a stop by the edge (no
 person's help; :func:`sb3_safe.common.callbacks.edge_halt_time_s`) and their minutes, task switches, and each task's
 share of the run's steps (the steps of episodes cut short included: they were taken); ``walk_veer_last``: the mean
-``|yaw_rate_rad_s|`` of the walking episodes the env ended in the last third (rad/s: how much the walks veer);
+``|yaw_rate_rad_s|`` of the walking episodes the env ended in the last third (rad/s: how much the walks veer), and
+``walk_veer_scatter_last`` the scatter of that veer about each walking task's mean (:func:`veer_scatter`: how much
+more than their running veer the room scheduler's ``veer_margin`` must allow for);
 ``<task>_final_speed``: a walking task's last evaluation speed (m/s); ``turn_gap_steps`` and ``turn_gap_from``:
 the most control steps between the end of one turn episode and the start of the next (or the end of the run) and
 where that stretch began (how long the turns went without practice).
@@ -143,7 +145,21 @@ def boundary_shares(episodes: pd.DataFrame, steps: int) -> dict[str, Any]:
         bnd_share_last=round(float(boundary_last.mean()), 4) if len(last) else float("nan"),
         reoriented=int((done["end"] == REORIENTED).sum()),
         walk_veer_last=round(float(last.loc[last["task"].isin(WALKING_TASKS), "yaw_rate_rad_s"].abs().mean()), 3),
+        walk_veer_scatter_last=round(veer_scatter(last), 3),
     )
+
+
+def veer_scatter(episodes: pd.DataFrame, min_steps: int = 50) -> float:
+    """The scatter of the walks' veer: the standard deviation of ``yaw_rate_rad_s`` about each walking task's own mean
+    over its episodes of at least ``min_steps`` steps (rad/s; a stop at the band after a few steps says little of a
+    gait's veer), pooled over the walking tasks; NaN with fewer than two such episodes of a task."""
+    walks = episodes[episodes["task"].isin(WALKING_TASKS) & (episodes["steps"] >= min_steps)]
+    squares, dof = 0.0, 0
+    for _, rates in walks.groupby("task")["yaw_rate_rad_s"]:
+        if len(rates) >= 2:
+            squares += float(((rates - rates.mean()) ** 2).sum())
+            dof += len(rates) - 1
+    return (squares / dof) ** 0.5 if dof else float("nan")
 
 
 def walking(task_evals: pd.DataFrame) -> tuple[int | None, float | None]:

@@ -5,10 +5,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
-from bench.autonomy import load, main, summarise
+from bench.autonomy import load, main, summarise, veer_scatter
 from sb3_safe.common.callbacks import EPISODE_COLUMNS
 from train.train import EVAL_COLUMNS
 
@@ -140,3 +141,16 @@ def test_the_halting_time_is_what_a_reset_took_beyond_its_stand_ups_manual_reset
         )
     )
     assert edge_halt_time_s(rows).tolist() == pytest.approx([0.6, 0.8, 0.0, 1.2])
+
+
+def test_the_veer_scatter_is_about_each_walking_tasks_own_mean_over_its_long_episodes() -> None:
+    episodes = pd.DataFrame(
+        dict(
+            task=["forward", "forward", "forward", "backward", "backward", "left", "forward"],
+            yaw_rate_rad_s=[0.1, 0.3, 0.2, -0.4, -0.2, 2.0, 5.0],
+            steps=[125, 125, 125, 100, 100, 125, 11],  # the last: a stop at the band, left out
+        )
+    )
+    # forward about 0.2: 0.01 + 0.01 + 0 over 2 dof; backward about -0.3: 0.01 + 0.01 over 1; pooled: 0.04 / 3
+    assert veer_scatter(episodes) == pytest.approx((0.04 / 3) ** 0.5)
+    assert np.isnan(veer_scatter(episodes[episodes["task"] == "left"]))  # no walks
