@@ -22,7 +22,9 @@ veering 0.1 rad/s more either way must stay clear of the band too) and ``veer_al
 today's ``train.train``, its room guards); ``walk_in``, candidate 4 (``veer_all`` with the walk in of
 ``LONG_WALK_IN``); ``widening``, candidate 5 (``veer_all`` with the walk in of ``WIDENING_WALK_IN``: to 0.05 m past
 the band as wide as the speed the robot was stopped at makes it); ``veer_wide`` (``veer_all`` with
-``veer_margin=0.2``: learned walks veer more than 0.1 rad/s about their running veer); and on top of ``walk_in``
+``veer_margin=0.2``: learned walks veer more than 0.1 rad/s about their running veer), ``veer_learned``
+(``veer_all`` with each walk's arcs veering its own running veer scatter more either way, ``veer_scatter_margin=1``,
+in place of the fixed 0.1 rad/s); and on top of ``walk_in``
 ``turn_stop``
 (``turn_stopping_s=0.3``: a travelling turn is stopped where its velocity would carry it into the edge strip within
 0.3 s) and ``turn_room`` (``turn_travel_margin=1``: a turn goes only where its running travel over its time to the
@@ -72,6 +74,7 @@ CANDIDATES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "turn_room": ({**TRAINING.room_scheduler_kwargs, "turn_travel_margin": 1.0}, LONG_WALK_IN),
     "widening": (TRAINING.room_scheduler_kwargs, WIDENING_WALK_IN),
     "veer_wide": ({**TRAINING.room_scheduler_kwargs, "veer_margin": 0.2}, {}),
+    "veer_learned": ({**TRAINING.room_scheduler_kwargs, "veer_margin": 0.0, "veer_scatter_margin": 1.0}, {}),
 }
 AT_BAND = ("boundary", "out_of_workspace")
 

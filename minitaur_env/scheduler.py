@@ -167,6 +167,10 @@ class RoomScheduler:
     :param min_walk_s: the shortest time limit (s) of a room-limited walk (``episode_duration_s`` where that is shorter)
     :param veer_margin: how much more (rad/s) than its running yaw rate, either way, a walk's arc may veer and still
         stay clear of the band for the room to count; 0: the running yaw rate's arc only
+    :param veer_scatter_margin: how many times its running veer scatter (the running standard deviation of its
+        episodes' yaw rates about its running yaw rate, :attr:`veer_scatter`) a walk's arc may veer more either way,
+        on top of ``veer_margin``: a learned walk's veer scatters from one episode to the next by more than a fixed
+        margin allows for (the README's Autonomy section), and by how much differs from gait to gait
     :param turn_travel_margin: a turn goes only where the robot stands at least this many times the turn's running
         travel over its time to the target heading (at its running yaw rate, the episode's time limit at most) inside
         the edge strip (``EDGE_STRIP_M``), where the env stops it; where neither turn has that room, the walk with
@@ -197,6 +201,7 @@ class RoomScheduler:
         room_limited_walks: bool = False,
         min_walk_s: float = 1.0,
         veer_margin: float = 0.0,
+        veer_scatter_margin: float = 0.0,
         turn_travel_margin: float = 0.0,
     ) -> None:
         self.workspace = workspace
@@ -225,6 +230,7 @@ class RoomScheduler:
         self.turns_to_fit = _validation.integer("turns_to_fit", turns_to_fit)
         self.room_limited_walks = _validation.flag("room_limited_walks", room_limited_walks)
         self.veer_margin = _validation.non_negative("veer_margin", veer_margin)
+        self.veer_scatter_margin = _validation.non_negative("veer_scatter_margin", veer_scatter_margin)
         self.turn_travel_margin = _validation.non_negative("turn_travel_margin", turn_travel_margin)
         self.min_walk_s = _validation.positive("min_walk_s", min_walk_s)
         self._fractions = np.linspace(0.0, 1.0, points + 1)[1:]  # of the reach, along the path
@@ -232,6 +238,8 @@ class RoomScheduler:
         #: positive)
         self.velocities = {task: np.zeros(2) for task in WALKS}
         self.yaw_rates = dict.fromkeys(WALKS, 0.0)
+        #: each walking task's running variance of its episodes' yaw rates about its running yaw rate ((rad/s)^2)
+        self.yaw_variances = dict.fromkeys(WALKS, 0.0)
         #: each turn's running yaw rate in its own direction (rad/s; negative: the wrong way)
         self.turn_rates = dict.fromkeys(TURNS, 0.0)
         #: each turn's running travel: the speed (m/s) of its episodes' mean velocity (a learned turn travels)
@@ -262,12 +270,25 @@ class RoomScheduler:
         weight = self.smoothing * min(1.0, steps / self.min_steps)
         if task in WALKS:
             self.velocities[task] = self.velocities[task] + weight * (np.asarray(velocity[:2], float) - self.velocities[task])
-            self.yaw_rates[task] += weight * (float(yaw_rate) - self.yaw_rates[task])
+            deviation = float(yaw_rate) - self.yaw_rates[task]
+            self.yaw_rates[task] += weight * deviation
+            # The exponentially weighted variance that goes with the running mean (West's update).
+            self.yaw_variances[task] = (1 - weight) * (self.yaw_variances[task] + weight * deviation**2)
         elif task in TURNS:
             own_direction = float(yaw_rate) if task == "left" else -float(yaw_rate)
             self.turn_rates[task] += weight * (own_direction - self.turn_rates[task])
             travel = float(np.linalg.norm(np.asarray(velocity[:2], float)))
             self.turn_travel[task] += weight * (travel - self.turn_travel[task])
+
+    def veer_scatter(self, task: str) -> float:
+        """A walking task's running veer scatter: the standard deviation of its episodes' yaw rates about its running
+        yaw rate (rad/s)."""
+        return float(np.sqrt(self.yaw_variances[task]))
+
+    def veer_allowance(self, task: str) -> float:
+        """How much more than its running yaw rate (rad/s), either way, a walk's arc may veer for its room to count:
+        ``veer_margin`` and ``veer_scatter_margin`` times its :meth:`veer_scatter`."""
+        return self.veer_margin + self.veer_scatter_margin * self.veer_scatter(task)
 
     def speed(self, task: str) -> float:
         """A walking task's running speed (m/s)."""
@@ -297,11 +318,13 @@ class RoomScheduler:
         ``beyond_reach``, up to the workspace's diagonal)."""
         offset = np.asarray(position[:2], dtype=float) - self.workspace.center
         yaws = np.asarray(yaws, dtype=float)[:, None]
-        # The arc of the running yaw rate and those veering veer_margin more either way: the least room of them.
-        veers = (0.0,) if self.veer_margin == 0 else (-self.veer_margin, 0.0, self.veer_margin)
-        return {
-            task: np.min([self._path_room(task, offset, yaws, beyond_reach, veer) for veer in veers], axis=0) for task in WALKS
-        }
+        # The arc of the running yaw rate and those veering its allowance more either way: the least room of them.
+        rooms = {}
+        for task in WALKS:
+            allowance = self.veer_allowance(task)
+            veers = (0.0,) if allowance == 0 else (-allowance, 0.0, allowance)
+            rooms[task] = np.min([self._path_room(task, offset, yaws, beyond_reach, veer) for veer in veers], axis=0)
+        return rooms
 
     def _path_room(self, task: str, offset: np.ndarray, yaws: np.ndarray, beyond_reach: bool, veer: float) -> np.ndarray:
         """A walk's room along its predicted arc veering ``veer`` (rad/s) more than its running yaw rate, from
@@ -485,6 +508,7 @@ class RoomScheduler:
         return dict(
             velocities={task: velocity.tolist() for task, velocity in self.velocities.items()},
             yaw_rates=dict(self.yaw_rates),
+            yaw_variances=dict(self.yaw_variances),
             turn_rates=dict(self.turn_rates),
             turn_travel=dict(self.turn_travel),
             target_heading=self.target_heading,
@@ -507,6 +531,10 @@ class RoomScheduler:
             raise ValueError(f"scheduler yaw rates must be numbers for {WALKS}, got {yaw_rates!r}")
         self.velocities = arrays
         self.yaw_rates = {task: float(yaw_rates[task]) for task in WALKS}
+        yaw_variances = state.get("yaw_variances", dict.fromkeys(WALKS, 0.0))  # a state saved before: none learned
+        if set(yaw_variances) != set(WALKS) or not all(np.isfinite(v) and v >= 0 for v in yaw_variances.values()):
+            raise ValueError(f"scheduler yaw variances must be non-negative numbers for {WALKS}, got {yaw_variances!r}")
+        self.yaw_variances = {task: float(yaw_variances[task]) for task in WALKS}
         turn_rates = state.get("turn_rates", dict.fromkeys(TURNS, 0.0))
         if set(turn_rates) != set(TURNS) or not all(np.isfinite(v) for v in turn_rates.values()):
             raise ValueError(f"scheduler turn rates must be numbers for {TURNS}, got {turn_rates!r}")

@@ -504,6 +504,36 @@ def test_a_veer_margin_asks_the_arcs_veering_that_much_more_either_way_to_stay_c
         trained_scheduler(veer_margin=-0.1)
 
 
+def test_a_veer_scatter_margin_widens_each_walks_arcs_by_its_own_learned_scatter():
+    ws = Workspace(*WORKSPACE_PRESETS["large"], margin=0.2, stopping_time_s=0.3)
+    scheduler = RoomScheduler(ws, 2.5, smoothing=0.1, veer_scatter_margin=1.0, veer_margin=0.05)
+    rates = np.random.default_rng(0).normal(0.05, 0.2, 400)  # a forward gait veering 0.05 +- 0.2 rad/s
+    for rate in rates:
+        scheduler.record_episode("forward", (0.8, 0.0), rate, steps=125)
+        scheduler.record_episode("backward", (-0.8, 0.0), 0.0, steps=125)  # a backward gait that never veers
+    assert 0.12 < scheduler.veer_scatter("forward") < 0.28 and scheduler.veer_scatter("backward") == 0.0
+    assert scheduler.veer_allowance("forward") == pytest.approx(0.05 + scheduler.veer_scatter("forward"))
+    assert scheduler.veer_allowance("backward") == pytest.approx(0.05)
+    # by the +y side, facing +x (forward) and -x (backward): the scattering walk has less room than the steady one
+    by_the_side = (-1.0, 0.4)
+    fixed = RoomScheduler(ws, 2.5, smoothing=0.1, veer_margin=0.05)
+    fixed.restore(scheduler.state())
+    forward = scheduler.rooms(by_the_side, np.array([0.0]))["forward"][0]
+    assert forward < fixed.rooms(by_the_side, np.array([0.0]))["forward"][0]
+    backward = scheduler.rooms(by_the_side, np.array([np.pi]))["backward"][0]
+    assert backward == fixed.rooms(by_the_side, np.array([np.pi]))["backward"][0]
+    # the variance is part of the state a resumed run takes up; one saved before it restores with none
+    copy = RoomScheduler(ws, 2.5, veer_scatter_margin=1.0)
+    copy.restore(json.loads(json.dumps(scheduler.state())))
+    assert copy.veer_scatter("forward") == scheduler.veer_scatter("forward")
+    copy.restore({key: value for key, value in scheduler.state().items() if key != "yaw_variances"})
+    assert copy.yaw_variances == {"forward": 0.0, "backward": 0.0}
+    with pytest.raises(ValueError, match="yaw variances"):
+        copy.restore({**scheduler.state(), "yaw_variances": {"forward": -1.0, "backward": 0.0}})
+    with pytest.raises(ValueError, match="veer_scatter_margin"):
+        RoomScheduler(ws, 2.5, veer_scatter_margin=-1.0)
+
+
 def test_a_scheduler_state_saved_before_turn_practice_restores_with_its_turns_unpractised():
     scheduler = trained_scheduler()
     scheduler.schedule((0.0, 0.0), np.radians(80))
