@@ -20,7 +20,7 @@ from stable_baselines3.common.save_util import load_from_pkl
 
 from minitaur_env.backends.hardware import terminal_operator
 from sb3_safe.common.callbacks import CUT_SHORT, EPISODE_COLUMNS
-from train import plots, watch
+from train import analysis, plots, watch
 from train.analysis import band, iqm_interval
 from train.navigate import DirectionalController, choose_gait
 from train.sweep import run_one
@@ -494,6 +494,16 @@ def test_the_analysis_scripts_run_in_a_tiny_configuration(tmp_path, experiment, 
     assert set(columns) <= set(table.columns) and len(table) == 6  # six variants, one seed
     curves = pd.read_csv(out / files[1].replace(".csv", "_curves.csv"))
     assert curves["timestep"].max() == 260 and curves["seed"].unique().tolist() == [0]
+
+
+def test_an_analysis_stopped_with_ctrl_c_exits_130_without_a_traceback(tmp_path, monkeypatch):
+    def stopped(*args, **kwargs):
+        raise KeyboardInterrupt  # as run_sweep raises it again once it has marked the runs stopped
+
+    monkeypatch.setattr(analysis, "workspace_analysis", stopped)
+    with pytest.raises(SystemExit) as exit_:
+        analysis.main(["workspace", "--small", "--out", str(tmp_path)])
+    assert exit_.value.code == 130
 
 
 def test_the_analysis_bands_are_the_iqm_with_a_bootstrap_interval_from_five_seeds_and_the_range_below():

@@ -252,6 +252,8 @@ def main(argv: list[str] | None = None) -> None:
         summary = analysis(base, seeds, out, address=args.address, max_parallel=args.jobs)
     except SweepFailed as error:
         sys.exit(f"{error}\nthe figures need every run; the table: {out / 'sweep.csv'}")
+    except KeyboardInterrupt:
+        sys.exit(130)  # (the sweep said what it left, and that the same command resumes it)
     print(f"{out}: mean over seeds {seeds}, {base.steps} control steps per run")
     print(summary.to_string())
 
