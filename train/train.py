@@ -448,10 +448,11 @@ class TrainConfig:
         if extra is not None and not isinstance(extra, dict):
             raise ValueError(f"env_kwargs room_scheduler_kwargs must be a dict or None, got {extra!r}")
         _validation.flag("competent_turns_only", self.competent_turns_only)
-        for key in set(extra or {}) & set(OWN_ROOM_SCHEDULER_KEYWORDS):
+        own = sorted(set(extra or {}) & set(OWN_ROOM_SCHEDULER_KEYWORDS))
+        if own:
             raise ValueError(
-                f"env_kwargs room_scheduler_kwargs: {key!r} is a setting of the run's own: give it with "
-                f"{OWN_ROOM_SCHEDULER_KEYWORDS[key]}"
+                f"env_kwargs room_scheduler_kwargs: {own[0]!r} is a setting of the run's own: give it with "
+                f"{OWN_ROOM_SCHEDULER_KEYWORDS[own[0]]}"
             )
         if self.room_scheduler_kwargs:  # the guards and the extras' knobs together, checked as the env will
             try:
