@@ -24,11 +24,10 @@ today's ``train.train``, its room guards); ``walk_in``, candidate 4 (``veer_all`
 the band as wide as the speed the robot was stopped at makes it); ``veer_wide`` (``veer_all`` with
 ``veer_margin=0.2``: learned walks veer more than 0.1 rad/s about their running veer), ``veer_learned``
 (``veer_all`` with each walk's arcs veering its own running veer scatter more either way, ``veer_scatter_margin=1``,
-in place of the fixed 0.1 rad/s); and on top of ``walk_in``
-``turn_stop``
-(``turn_stopping_s=0.3``: a travelling turn is stopped where its velocity would carry it into the edge strip within
-0.3 s) and ``turn_room`` (``turn_travel_margin=1``: a turn goes only where its running travel over its time to the
-target stays out of the edge strip).
+in place of the fixed 0.1 rad/s); and on top of ``walk_in`` ``turn_stop`` (``turn_stopping_s=0.3``: a travelling
+turn is stopped where its velocity would carry it into the edge strip within 0.3 s) and ``turn_room``
+(``turn_travel_margin=1``: a turn goes only where its running travel over its time to the target stays out of the
+edge strip).
 
 Usage::
 

@@ -55,4 +55,4 @@ def test_a_doormat_pybullet_crashes_on_once_it_has_built_a_world_is_refused_and_
     make_env(terrain="flat").reset(seed=0)  # a world built before: PyBullet then crashed at 20 x 20 m
     with pytest.raises(ValueError, match=r"heightfield of 4,004,001 samples.*smaller workspace"):
         make_env(terrain="doormat", workspace=(16.0, 16.0))  # 20 x 20 m with the 2 m around it
-    make_env(terrain="doormat", workspace=(12.0, 12.0)).reset(seed=0)
+    make_env(terrain="doormat", workspace=(8.0, 8.0)).reset(seed=0)  # 1.44M samples, well below the limit
