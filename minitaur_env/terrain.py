@@ -75,9 +75,9 @@ def doormat_heights(terrain: Terrain, rows: int, columns: int) -> np.ndarray:
 
 
 #: The most heightfield samples a grooved terrain may have. PyBullet crashes the process building a larger one (a
-#: segmentation fault, no Python error), and where it does depends on what the process built before: as the first
-#: world, at 34 x 34 m of 1 cm cells (11.6M samples; 33 x 33 m, 10.9M, builds), but after one other world already
-#: at 20 x 20 m (4.0M), while 18 x 18 m (3.24M) built after eight.
+#: segmentation fault, no Python error), and how large depends on what the process built before: far larger as its
+#: first world than once it has built another, and this limit is below the smallest crash of the second kind that
+#: ``python -m bench.heightfield_limit`` probes (its table is in the README's Benchmarks).
 MAX_HEIGHTFIELD_SAMPLES = 3_000_000
 
 
