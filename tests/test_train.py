@@ -59,14 +59,16 @@ def test_the_room_schedulers_knobs_reach_the_training_env_and_stay_out_of_the_ev
 
 def test_the_room_guards_are_the_default_one_flag_away_and_an_extras_key_overrides_only_itself():
     guarded, unguarded = parse_args([])[0], parse_args(["--no-room-guards"])[0]
-    assert guarded.room_scheduler_kwargs == ROOM_GUARDS and unguarded.room_scheduler_kwargs == {}
-    overridden = parse_args(["--env-kwargs", "room_scheduler_kwargs", "{'veer_margin': 0.2, 'practice_every': 4}"])[0]
-    assert overridden.room_scheduler_kwargs == {**ROOM_GUARDS, "veer_margin": 0.2, "practice_every": 4}
+    guards = {**ROOM_GUARDS, "veer_margin": TrainConfig().veer_margin}
+    assert guarded.room_scheduler_kwargs == guards == guarded.room_guards_kwargs
+    assert unguarded.room_scheduler_kwargs == {}
+    overridden = parse_args(["--env-kwargs", "room_scheduler_kwargs", "{'veer_margin': 0.25, 'practice_every': 4}"])[0]
+    assert overridden.room_scheduler_kwargs == {**guards, "veer_margin": 0.25, "practice_every": 4}
     assert TrainConfig(tasks=2).room_scheduler_kwargs == {} and TrainConfig(tasks=1).room_scheduler_kwargs == {}
     env = make_env(overridden)
     try:
         scheduler = env.unwrapped.room_scheduler
-        assert (scheduler.veer_margin, scheduler.practice_every, scheduler.turns_to_fit) == (0.2, 4, 2)
+        assert (scheduler.veer_margin, scheduler.practice_every, scheduler.turns_to_fit) == (0.25, 4, 2)
         assert scheduler.room_limited_walks and scheduler.reach_margin == 1.3
     finally:
         env.close()
@@ -81,10 +83,16 @@ def test_the_room_guards_are_the_default_one_flag_away_and_an_extras_key_overrid
     with pytest.raises(ValueError, match="practice_until_yaw_rate.*room_guards sets"):
         TrainConfig(env_kwargs_extra=dict(room_scheduler_kwargs=dict(competent_yaw_rate=0.4)))
     assert TrainConfig(room_guards=False, env_kwargs_extra=dict(room_scheduler_kwargs=dict(competent_yaw_rate=0.4)))
+    # the guards' veer margin is a setting of its own, one flag away; without the guards it does not act
+    wide = parse_args(["--veer-margin", "0.3"])[0]
+    assert wide.room_scheduler_kwargs == {**ROOM_GUARDS, "veer_margin": 0.3} and wide.run_name != guarded.run_name
+    assert parse_args(["--veer-margin", "0.3", "--no-room-guards"])[0].room_scheduler_kwargs == {}
+    with pytest.raises(ValueError, match="veer_margin"):
+        TrainConfig(veer_margin=-0.1)
     # competent_turns_only is a setting of its own, one flag away, and reaches the env's scheduler
     competent = parse_args(["--competent-turns-only"])[0]
-    assert competent.room_scheduler_kwargs == {**ROOM_GUARDS, "competent_turns_only": True}
-    assert parse_args(["--no-competent-turns-only"])[0].room_scheduler_kwargs == ROOM_GUARDS
+    assert competent.room_scheduler_kwargs == {**guards, "competent_turns_only": True}
+    assert parse_args(["--no-competent-turns-only"])[0].room_scheduler_kwargs == guards
     assert parse_args(["--no-room-guards", "--competent-turns-only"])[0].room_scheduler_kwargs == {
         "competent_turns_only": True
     }
@@ -674,6 +682,7 @@ def test_a_saved_configuration_without_a_later_setting_resumes_with_what_its_run
     saved = saved_config(config_file)
     assert saved.edge_walk_in_m == 0.3 and saved.env_kwargs_extra == dict(fall_tilt=0.6)
     assert saved.competent_turns_only is False  # the scheduler sent any turn
+    assert saved.veer_margin == 0.1  # the room guards' veer margin of before (it acts only with them)
     # ...and so is competent_turns_only given through the scheduler's keywords, the others kept where they were
     fields["scheduler"] = "room"
     fields["env_kwargs_extra"] = dict(room_scheduler_kwargs=dict(competent_turns_only=True, veer_margin=0.2))
@@ -681,6 +690,10 @@ def test_a_saved_configuration_without_a_later_setting_resumes_with_what_its_run
     saved = saved_config(config_file)
     assert saved.competent_turns_only is True
     assert saved.env_kwargs_extra == dict(room_scheduler_kwargs=dict(veer_margin=0.2))
+    # a guarded run that widened the veer margin through the scheduler's keywords resumes with its own
+    fields["room_guards"] = True
+    config_file.write_text(json.dumps(fields))
+    assert saved_config(config_file).room_scheduler_kwargs == {**ROOM_GUARDS, "veer_margin": 0.2, "competent_turns_only": True}
     fields["env_kwargs_extra"] = dict(room_scheduler_kwargs=dict(competent_turns_only=True))
     config_file.write_text(json.dumps(fields))
     assert saved_config(config_file).env_kwargs_extra == {}

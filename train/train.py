@@ -106,10 +106,12 @@ SETTINGS_BEFORE_THEIR_FLAGS = {
     "edge_walk_in_widens": False,
     "room_guards": False,
     "competent_turns_only": False,
+    "veer_margin": 0.1,
 }
 #: The room scheduler's knobs that ``room_guards`` sets (``RoomScheduler``'s; the README's Autonomy section says
-#: what each guards against). ``--env-kwargs room_scheduler_kwargs "{...}"`` overrides them key by key.
-ROOM_GUARDS = dict(practice_until_yaw_rate=0.3, reach_margin=1.3, turns_to_fit=2, room_limited_walks=True, veer_margin=0.1)
+#: what each guards against), with the run's ``veer_margin``. ``--env-kwargs room_scheduler_kwargs "{...}"``
+#: overrides them key by key.
+ROOM_GUARDS = dict(practice_until_yaw_rate=0.3, reach_margin=1.3, turns_to_fit=2, room_limited_walks=True)
 #: The room scheduler's knobs that are settings of the run's own (``--env-kwargs room_scheduler_kwargs`` may not give
 #: them; a saved configuration that gave one there resumes with it as that setting).
 OWN_ROOM_SCHEDULER_KEYWORDS = {"competent_turns_only": "--competent-turns-only / --no-competent-turns-only"}
@@ -298,6 +300,10 @@ class TrainConfig:
     room_guards: bool = True
     """with the room scheduler: its guards against a fast, veering gait walking into the band (README: Autonomy);
     False: its own defaults"""
+    veer_margin: float = 0.1
+    """with the room guards: how much more (rad/s) than a walk's running yaw rate, either way, its arcs may veer and
+    still have to stay clear of the band (the scheduler's veer_margin; a run saved before the option resumes with
+    0.1)"""
     competent_turns_only: bool = False
     """with the room scheduler: once a turn turns, only a turn that turns is sent where no walk fits (the scheduler's
     competent_turns_only; a run saved before the option resumes without it)"""
@@ -443,6 +449,7 @@ class TrainConfig:
             *WORKSPACE_PRESETS[self.workspace], margin=self.boundary_margin, stopping_time_s=self.boundary_stopping_s
         )
         _validation.flag("room_guards", self.room_guards)
+        _validation.non_negative("veer_margin", self.veer_margin)
         _validation.flag("edge_walk_in_widens", self.edge_walk_in_widens)
         extra = self.env_kwargs_extra.get("room_scheduler_kwargs")
         if extra is not None and not isinstance(extra, dict):
@@ -461,8 +468,8 @@ class TrainConfig:
                 if not self.room_guards:
                     raise
                 raise ValueError(
-                    f"{error} (room_guards sets {ROOM_GUARDS}: override one in --env-kwargs room_scheduler_kwargs, "
-                    f"or --no-room-guards)"
+                    f"{error} (room_guards sets {self.room_guards_kwargs}: override one in --env-kwargs "
+                    f"room_scheduler_kwargs, or --no-room-guards)"
                 ) from None
         # the env's own checks of its edge knobs, with their messages
         _validation.non_negative("edge_halt_s", self.edge_halt_s)
@@ -587,16 +594,21 @@ class TrainConfig:
 
     @property
     def room_scheduler_kwargs(self) -> dict[str, Any]:
-        """The room scheduler's knobs: :data:`ROOM_GUARDS` with ``room_guards``, then ``--env-kwargs
+        """The room scheduler's knobs: :attr:`room_guards_kwargs` with ``room_guards``, then ``--env-kwargs
         room_scheduler_kwargs`` over them key by key, and ``competent_turns_only`` where set; none for a run without
         the room scheduler."""
         if self.tasks == 1 or self.task_scheduler != "room":
             return {}
         return {
-            **(ROOM_GUARDS if self.room_guards else {}),
+            **(self.room_guards_kwargs if self.room_guards else {}),
             **(self.env_kwargs_extra.get("room_scheduler_kwargs") or {}),
             **({"competent_turns_only": True} if self.competent_turns_only else {}),
         }
+
+    @property
+    def room_guards_kwargs(self) -> dict[str, Any]:
+        """The knobs that ``room_guards`` sets: :data:`ROOM_GUARDS` and the run's ``veer_margin``."""
+        return {**ROOM_GUARDS, "veer_margin": self.veer_margin}
 
     def save(self, path: Path) -> None:
         write_atomic(path, json.dumps(dataclasses.asdict(self), indent=2))
