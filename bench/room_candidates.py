@@ -19,15 +19,15 @@ The candidates: ``unguarded`` (the room scheduler's own defaults), ``margin`` (`
 from the last episode's momentum), ``both``, ``limited`` (``room_limited_walks=True``: a walk whose room holds less
 than its reach runs only as long as its room lasts), ``refit_limited``, ``veer`` (``veer_margin=0.1``: the arcs
 veering 0.1 rad/s more either way must stay clear of the band too) and ``veer_all`` (``refit_limited`` and ``veer``:
-today's ``train.train``, its room guards); ``walk_in``, candidate 4 (``veer_all`` with the walk in of
-``LONG_WALK_IN``); ``widening``, candidate 5 (``veer_all`` with the walk in of ``WIDENING_WALK_IN``: to 0.05 m past
-the band as wide as the speed the robot was stopped at makes it); ``veer_wide`` (``veer_all`` with
-``veer_margin=0.2``: learned walks veer more than 0.1 rad/s about their running veer), ``veer_learned``
-(``veer_all`` with each walk's arcs veering its own running veer scatter more either way, ``veer_scatter_margin=1``,
-in place of the fixed 0.1 rad/s); and on top of ``walk_in`` ``turn_stop`` (``turn_stopping_s=0.3``: a travelling
-turn is stopped where its velocity would carry it into the edge strip within 0.3 s) and ``turn_room``
-(``turn_travel_margin=1``: a turn goes only where its running travel over its time to the target stays out of the
-edge strip).
+``train.train``'s room guards with ``--veer-margin 0.1``, candidate 3, ``GUARDS``); ``walk_in``, candidate 4
+(``veer_all`` with the walk in of ``LONG_WALK_IN``); ``widening``, candidate 5 (``veer_all`` with the walk in of
+``WIDENING_WALK_IN``: to 0.05 m past the band as wide as the speed the robot was stopped at makes it); ``veer_wide``
+(``veer_all`` with ``veer_margin=0.2``: learned walks veer more than 0.1 rad/s about their running veer),
+``veer_learned`` (``veer_all`` with each walk's arcs veering its own running veer scatter more either way,
+``veer_scatter_margin=1``, in place of the fixed 0.1 rad/s); and on top of ``walk_in`` ``turn_stop``
+(``turn_stopping_s=0.3``: a travelling turn is stopped where its velocity would carry it into the edge strip within
+0.3 s) and ``turn_room`` (``turn_travel_margin=1``: a turn goes only where its running travel over its time to the
+target stays out of the edge strip).
 
 Usage::
 
@@ -51,6 +51,8 @@ from minitaur_env.testing import ScriptedWalker
 from train.train import TrainConfig
 
 TRAINING = TrainConfig()
+#: The room guards as candidates 3 to 6 trained with them: their veer margin 0.1 rad/s.
+GUARDS = TrainConfig(veer_margin=0.1).room_scheduler_kwargs
 MARGIN = dict(practice_until_yaw_rate=0.3, reach_margin=1.3)
 #: The walk in from the edge of candidate 4 (the README's Autonomy section): 6 s, to 0.3 m past the band's margin, where
 #: ``train.train``'s walks 4 s, to 0.05 m past it.
@@ -67,13 +69,13 @@ CANDIDATES: dict[str, tuple[dict[str, Any], dict[str, Any]]] = {
     "limited": ({**MARGIN, "room_limited_walks": True}, {}),
     "refit_limited": ({**MARGIN, "turns_to_fit": 2, "room_limited_walks": True}, {}),
     "veer": ({**MARGIN, "veer_margin": 0.1}, {}),
-    "veer_all": (TRAINING.room_scheduler_kwargs, {}),
-    "walk_in": (TRAINING.room_scheduler_kwargs, LONG_WALK_IN),
-    "turn_stop": (TRAINING.room_scheduler_kwargs, dict(turn_stopping_s=0.3, **LONG_WALK_IN)),
-    "turn_room": ({**TRAINING.room_scheduler_kwargs, "turn_travel_margin": 1.0}, LONG_WALK_IN),
-    "widening": (TRAINING.room_scheduler_kwargs, WIDENING_WALK_IN),
-    "veer_wide": ({**TRAINING.room_scheduler_kwargs, "veer_margin": 0.2}, {}),
-    "veer_learned": ({**TRAINING.room_scheduler_kwargs, "veer_margin": 0.0, "veer_scatter_margin": 1.0}, {}),
+    "veer_all": (GUARDS, {}),
+    "walk_in": (GUARDS, LONG_WALK_IN),
+    "turn_stop": (GUARDS, dict(turn_stopping_s=0.3, **LONG_WALK_IN)),
+    "turn_room": ({**GUARDS, "turn_travel_margin": 1.0}, LONG_WALK_IN),
+    "widening": (GUARDS, WIDENING_WALK_IN),
+    "veer_wide": ({**GUARDS, "veer_margin": 0.2}, {}),
+    "veer_learned": ({**GUARDS, "veer_margin": 0.0, "veer_scatter_margin": 1.0}, {}),
 }
 AT_BAND = ("boundary", "out_of_workspace")
 
