@@ -157,6 +157,12 @@ class RoomScheduler:
         sent where no walk fits, in the open too (``False``: there any turn, as it still learns). A turn that never
         learned to turn, sent because the rate floor made it the nearer way round, made no progress episode after
         episode beside an edge, each walk between stopped by the band (the README's Autonomy section)
+    :param skip_stalled_turns: whether a turn that ran out of time having brought the heading less than
+        ``min_progress`` closer is left out of the turns sent where no walk fits, while the other turn may go, until a
+        walk runs without the band stopping it or a turn gets to its target (``False``: it goes again wherever it is
+        the nearer way round). An unlearned turn beside a long side, the nearer way round at the rate floor, stalled
+        eleven times in 23 episodes, all but one of the walks between them stopped by the band (the README's
+        Autonomy section)
     :param turns_to_fit: how many turns in a row that got to their target headings may go before a walk goes,
         fitting or not; 1: the walk with more room goes after each turn that got there
     :param room_limited_walks: whether a walk sent where its room holds less than its reach runs only as long as
@@ -197,6 +203,7 @@ class RoomScheduler:
         practice_until_yaw_rate: float | None = None,
         turn_before_competent: bool = False,
         competent_turns_only: bool = False,
+        skip_stalled_turns: bool = False,
         turns_to_fit: int = 1,
         room_limited_walks: bool = False,
         min_walk_s: float = 1.0,
@@ -227,6 +234,7 @@ class RoomScheduler:
         )
         self.turn_before_competent = _validation.flag("turn_before_competent", turn_before_competent)
         self.competent_turns_only = _validation.flag("competent_turns_only", competent_turns_only)
+        self.skip_stalled_turns = _validation.flag("skip_stalled_turns", skip_stalled_turns)
         self.turns_to_fit = _validation.integer("turns_to_fit", turns_to_fit)
         self.room_limited_walks = _validation.flag("room_limited_walks", room_limited_walks)
         self.veer_margin = _validation.non_negative("veer_margin", veer_margin)
@@ -256,6 +264,8 @@ class RoomScheduler:
         self.turns_reached = 0
         #: the walk the band stopped in the episode just ended, if it was one
         self.stopped_walk: str | None = None
+        #: the last turn that ran out of time short of ``min_progress``, until a walk runs unstopped or a turn gets there
+        self.stalled_turn: str | None = None
 
     def record_episode(
         self, task: str, velocity: Sequence[float], yaw_rate: float, steps: int, stopped_by_band: bool = False
@@ -264,6 +274,8 @@ class RoomScheduler:
         its yaw rate (rad/s) into the task's running values; ``stopped_by_band``: the band ended it (a walk so
         stopped is not sent again next: :meth:`schedule`)."""
         self.stopped_walk = task if stopped_by_band and task in WALKS else None
+        if task in WALKS and not stopped_by_band:  # the robot walked on: a turn that stalled may work from here
+            self.stalled_turn = None
         if steps <= 0:
             return
         # A short episode (a stop at the band) counts less: its few steps are noisy, but where it went matters.
@@ -399,6 +411,10 @@ class RoomScheduler:
             reached, self.target_heading = self._reached, None
             self.turns_reached += reached
             refit = reached and self.turns_reached < self.turns_to_fit
+            if reached:
+                self.stalled_turn = None
+            elif progress < self.min_progress:
+                self.stalled_turn = "left" if self._direction == 1 else "right"
             if (reached and not refit) or progress < self.min_progress:  # it did what it could: walk the better way
                 return self._walk(self._better_walk(position, yaw))
         walk = self.fitting_walk(position, yaw, exclude=stopped)
@@ -412,6 +428,8 @@ class RoomScheduler:
             self.competent_turns_only and bool(competent)
         )
         allowed = competent if competent_only else list(TURNS)
+        if self.skip_stalled_turns and self.stalled_turn in allowed and len(allowed) > 1:
+            allowed.remove(self.stalled_turn)
         if not allowed:
             return self._walk(self._better_walk(position, yaw, exclude=stopped))
         needed = self._needed({task: float(room.max()) for task, room in self.rooms(position, self._headings).items()})
@@ -519,6 +537,7 @@ class RoomScheduler:
             walks_since_turn=self.walks_since_turn,
             turns_reached=self.turns_reached,
             stopped_walk=self.stopped_walk,
+            stalled_turn=self.stalled_turn,
         )
 
     def restore(self, state: dict[str, Any]) -> None:
@@ -560,6 +579,10 @@ class RoomScheduler:
         if stopped_walk is not None and stopped_walk not in WALKS:
             raise ValueError(f"scheduler stopped_walk must be one of {WALKS} or None, got {stopped_walk!r}")
         self.stopped_walk = stopped_walk
+        stalled_turn = state.get("stalled_turn")  # a state saved before: none remembered
+        if stalled_turn is not None and stalled_turn not in TURNS:
+            raise ValueError(f"scheduler stalled_turn must be one of {TURNS} or None, got {stalled_turn!r}")
+        self.stalled_turn = stalled_turn
 
 
 def _angle_to(target: float, yaw: float) -> float:

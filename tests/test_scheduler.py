@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from conftest import ZERO_ACTION
 
-from minitaur_env.scheduler import FOUR_TASKS, TWO_TASKS, RoomScheduler, centre_bearing, schedule_task, task_set
+from minitaur_env.scheduler import FOUR_TASKS, TWO_TASKS, WALKS, RoomScheduler, centre_bearing, schedule_task, task_set
 from minitaur_env.testing import ScriptedWalker
 from minitaur_env.testing import run_scripted as run_walker
 from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace, workspace_size
@@ -730,3 +730,37 @@ def test_an_early_gait_creeping_out_by_a_side_is_walked_back_in_and_never_leaves
     assert walked.manual_resets == 0 and walked.edge_walk_ins >= 5 and walked.falls == 0
     left_alone = creeping_early_gait(make_env(**{**settings, "edge_walk_in_s": 0.0}), 200, yaw=np.radians(40))
     assert left_alone.manual_resets >= 1 and left_alone.edge_walk_ins == 0
+
+
+@pytest.mark.parametrize("skip_stalled_turns", [True, False])
+def test_a_turn_that_stalled_is_left_out_until_the_robot_walks_on_with_skip_stalled_turns(skip_stalled_turns):
+    # Near the +x end and the -y side, outside the band's fixed margin, facing along the long axis: no walk fits, and
+    # neither turn has learned, so both may go and the right one is the nearer way round. It runs out of time having
+    # turned nothing; the walk sent after it is stopped by the band at once. Without the knob the stalled right turn
+    # goes again, as it went eleven times in 23 episodes of a run; with it the left turn goes.
+    scheduler = trained_scheduler(turn_before_competent=False, skip_stalled_turns=skip_stalled_turns)
+    where = (1.9, -0.6)
+    assert scheduler.fitting_walk(where, 0.0) is None and not scheduler._by_an_edge(where)
+    assert scheduler.schedule(where, 0.0) == "right"
+    scheduler.record_episode("right", (0.0, 0.0), 0.0, steps=125)
+    assert scheduler.schedule(where, 0.0) in WALKS  # it did what it could: the better walk goes
+    assert scheduler.stalled_turn == "right"
+    scheduler.record_episode("backward", (0.0, 0.0), 0.0, steps=11, stopped_by_band=True)
+    assert scheduler.schedule(where, 0.0) == ("left" if skip_stalled_turns else "right")
+    # Saved and restored, the stalled turn is remembered; a state saved before it was remembers none.
+    copy = trained_scheduler(turn_before_competent=False, skip_stalled_turns=skip_stalled_turns)
+    copy.restore(scheduler.state())
+    assert copy.stalled_turn == scheduler.stalled_turn
+    copy.restore({name: value for name, value in scheduler.state().items() if name != "stalled_turn"})
+    assert copy.stalled_turn is None
+    with pytest.raises(ValueError, match="stalled_turn"):
+        copy.restore({**scheduler.state(), "stalled_turn": "forward"})
+    # A walk that runs without the band stopping it forgets the stall: the nearer way round goes again.
+    stalled = trained_scheduler(turn_before_competent=False, skip_stalled_turns=True)
+    stalled.schedule(where, 0.0)
+    stalled.record_episode("right", (0.0, 0.0), 0.0, steps=125)
+    stalled.schedule(where, 0.0)
+    stalled.record_episode("forward", (0.8, 0.0), 0.0, steps=125)
+    assert stalled.stalled_turn is None and stalled.schedule(where, 0.0) == "right"
+    with pytest.raises(ValueError, match="skip_stalled_turns"):
+        trained_scheduler(skip_stalled_turns="yes")
