@@ -24,7 +24,10 @@ person's help; :func:`sb3_safe.common.callbacks.edge_halt_time_s`) and their min
 share of the run's steps (the steps of episodes cut short included: they were taken); ``walk_veer_last``: the mean
 ``|yaw_rate_rad_s|`` of the walking episodes the env ended in the last third (rad/s: how much the walks veer), and
 ``walk_veer_scatter_last`` the scatter of that veer about each walking task's mean (:func:`veer_scatter`: how much
-more than their running veer the room scheduler's ``veer_margin`` must allow for);
+more than their running veer the room scheduler's ``veer_margin`` must allow for); ``stalled_turns``: the turn
+episodes that reached their time limit having turned less than the room scheduler's ``min_progress`` their own way
+(:func:`stalled_turns`), and ``bnd_after_stall_last`` the last third's boundary-ended walks sent right after one (what
+its ``skip_stalled_turns`` is for);
 ``<task>_final_speed``: a walking task's last evaluation speed (m/s); ``turn_gap_steps`` and ``turn_gap_from``:
 the most control steps between the end of one turn episode and the start of the next (or the end of the run) and
 where that stretch began (how long the turns went without practice).
@@ -37,6 +40,7 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 from pathlib import Path
 from typing import Any
@@ -45,7 +49,8 @@ import pandas as pd
 
 from bench.trap_diagnosis import read_table
 from bench.walking import first_reached
-from minitaur_env.scheduler import TASK_SETS, TWO_TASKS
+from minitaur_env.robot import CONTROL_PERIOD_S
+from minitaur_env.scheduler import TASK_SETS, TWO_TASKS, RoomScheduler
 from sb3_safe.common.callbacks import EFFORT_COUNTERS, EPISODE_COLUMNS, edge_halt_time_s, ended
 from train.train import EVAL_COLUMNS
 
@@ -55,6 +60,9 @@ BOUNDARY_ENDS = ("boundary", "out_of_workspace")
 REORIENTED = "reoriented"
 #: The walking tasks (judged in m/s); the others turn (rad/s).
 WALKING_TASKS = TWO_TASKS
+#: How much (rad) a turn that ran out of time must have turned its own way not to have stalled: the room scheduler's
+#: default ``min_progress``.
+STALL_RAD = inspect.signature(RoomScheduler).parameters["min_progress"].default
 MAX_MANUAL_RESETS = 0
 MAX_BOUNDARY_SHARE = 0.10
 MAX_BOUNDARY_SHARE_LAST_THIRD = 0.15
@@ -136,6 +144,8 @@ def boundary_shares(episodes: pd.DataFrame, steps: int) -> dict[str, Any]:
     done = ended(episodes)
     last = done[done["timestep"] > steps * 2 / 3]
     boundary, boundary_last = done["end"].isin(BOUNDARY_ENDS), last["end"].isin(BOUNDARY_ENDS)
+    stalled = stalled_turns(done)
+    after_stall = stalled.shift(1, fill_value=False) & done["task"].isin(WALKING_TASKS) & boundary
     return dict(
         episodes=len(done),
         bnd_episodes=int(boundary.sum()),
@@ -146,7 +156,17 @@ def boundary_shares(episodes: pd.DataFrame, steps: int) -> dict[str, Any]:
         reoriented=int((done["end"] == REORIENTED).sum()),
         walk_veer_last=round(float(last.loc[last["task"].isin(WALKING_TASKS), "yaw_rate_rad_s"].abs().mean()), 3),
         walk_veer_scatter_last=round(veer_scatter(last), 3),
+        stalled_turns=int(stalled.sum()),
+        bnd_after_stall_last=int(after_stall[last.index].sum()),
     )
+
+
+def stalled_turns(episodes: pd.DataFrame) -> pd.Series:
+    """Which episodes are turns that reached their time limit having turned less than :data:`STALL_RAD` their own way
+    (left: ``yaw_rate_rad_s`` positive; right: negative) over their ``steps``."""
+    own_way = episodes["yaw_rate_rad_s"].where(episodes["task"] == "left", -episodes["yaw_rate_rad_s"])
+    turned = own_way * episodes["steps"] * CONTROL_PERIOD_S
+    return episodes["task"].isin(("left", "right")) & (episodes["end"] == "time_limit") & (turned < STALL_RAD)
 
 
 def veer_scatter(episodes: pd.DataFrame, min_steps: int = 50) -> float:

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.autonomy import load, main, summarise, veer_scatter
+from bench.autonomy import boundary_shares, load, main, stalled_turns, summarise, veer_scatter
 from sb3_safe.common.callbacks import EPISODE_COLUMNS
 from train.train import EVAL_COLUMNS
 
@@ -154,3 +154,22 @@ def test_the_veer_scatter_is_about_each_walking_tasks_own_mean_over_its_long_epi
     # forward about 0.2: 0.01 + 0.01 + 0 over 2 dof; backward about -0.3: 0.01 + 0.01 over 1; pooled: 0.04 / 3
     assert veer_scatter(episodes) == pytest.approx((0.04 / 3) ** 0.5)
     assert np.isnan(veer_scatter(episodes[episodes["task"] == "left"]))  # no walks
+
+
+def test_stalled_turns_and_the_band_endings_of_the_walks_right_after_them_are_counted():
+    # 125-step turns (2.5 s): 10 degrees is 0.07 rad/s. Row 0 turned 0.05 rad/s left (stalled), row 2 0.2 rad/s right
+    # the wrong way (stalled), row 4 0.2 rad/s right (not), row 6 fell (not a time limit); the walks after rows 0 and 2
+    # ended at the band, the one after row 4 too, and only those after rows 2 and 4 are in the last third.
+    rows = [
+        dict(task="left", timestep=125, steps=125, end="time_limit", yaw_rate_rad_s=0.05),
+        dict(task="backward", timestep=136, steps=11, end="boundary", yaw_rate_rad_s=0.0),
+        dict(task="right", timestep=700, steps=125, end="time_limit", yaw_rate_rad_s=0.2),
+        dict(task="forward", timestep=720, steps=20, end="boundary", yaw_rate_rad_s=0.0),
+        dict(task="right", timestep=845, steps=125, end="time_limit", yaw_rate_rad_s=-0.2),
+        dict(task="forward", timestep=860, steps=15, end="boundary", yaw_rate_rad_s=0.0),
+        dict(task="left", timestep=900, steps=40, end="fall", yaw_rate_rad_s=0.0),
+    ]
+    episodes = pd.DataFrame([{**dict.fromkeys(EPISODE_COLUMNS, 0), "reset_kind": "continue", **row} for row in rows])
+    assert stalled_turns(episodes).tolist() == [True, False, True, False, False, False, False]
+    shares = boundary_shares(episodes, 900)
+    assert (shares["stalled_turns"], shares["bnd_after_stall_last"]) == (2, 1)
