@@ -108,9 +108,9 @@ SETTINGS_BEFORE_THEIR_FLAGS = {
     "competent_turns_only": False,
     "veer_margin": 0.1,
 }
-#: The room scheduler's knobs that ``room_guards`` sets (``RoomScheduler``'s; the README's Autonomy section says
-#: what each guards against), with the run's ``veer_margin``. ``--env-kwargs room_scheduler_kwargs "{...}"``
-#: overrides them key by key.
+#: The room scheduler's knobs that ``room_guards`` sets besides the run's ``veer_margin`` (``RoomScheduler``'s; the
+#: README's Autonomy section says what each guards against; both: :attr:`TrainConfig.room_guards_kwargs`).
+#: ``--env-kwargs room_scheduler_kwargs "{...}"`` overrides them key by key.
 ROOM_GUARDS = dict(practice_until_yaw_rate=0.3, reach_margin=1.3, turns_to_fit=2, room_limited_walks=True)
 #: The room scheduler's knobs that are settings of the run's own (``--env-kwargs room_scheduler_kwargs`` may not give
 #: them; a saved configuration that gave one there resumes with it as that setting).
