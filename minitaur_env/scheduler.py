@@ -161,8 +161,7 @@ class RoomScheduler:
         ``min_progress`` closer is left out of the turns sent where no walk fits, while the other turn may go, until a
         walk runs without the band stopping it or a turn gets to its target (``False``: it goes again wherever it is
         the nearer way round). An unlearned turn beside a long side, the nearer way round at the rate floor, stalled
-        eleven times in 23 episodes, all but one of the walks between them stopped by the band (the README's
-        Autonomy section)
+        again and again, the walks between them stopped by the band (the README's Autonomy section)
     :param turns_to_fit: how many turns in a row that got to their target headings may go before a walk goes,
         fitting or not; 1: the walk with more room goes after each turn that got there
     :param room_limited_walks: whether a walk sent where its room holds less than its reach runs only as long as
