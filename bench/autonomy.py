@@ -21,7 +21,8 @@ And, informative only: for the turn tasks (``left``, ``right``; judged in rad/s)
 ``|yaw_rate_rad_s|`` first reached 0.3 rad/s two in a row and their final yaw rate; the falls, stand-ups, stand-up
 failures, time spent resetting (stand-ups and manual resets, minutes), the halts after a stop by the edge (no
 person's help; :func:`sb3_safe.common.callbacks.edge_halt_time_s`) and their minutes, task switches, and each task's
-share of the run's steps (the steps of episodes cut short included: they were taken); ``walk_veer_last``: the mean
+share of the run's steps (the steps of episodes cut short included: they were taken) and falls
+(``<task>_falls``); ``walk_veer_last``: the mean
 ``|yaw_rate_rad_s|`` of the walking episodes the env ended in the last third (rad/s: how much the walks veer), and
 ``walk_veer_scatter_last`` the scatter of that veer about each walking task's mean (:func:`veer_scatter`: how much
 more than their running veer the room scheduler's ``veer_margin`` must allow for); ``stalled_turns``: the turn
@@ -244,9 +245,10 @@ def summarise(folder: Path, at_steps: int | None = None) -> dict[str, Any]:
     row["ok_walking"] = bool(walked) and all(walked)
     if any(task not in WALKING_TASKS for task in tasks):
         row["turn_gap_steps"], row["turn_gap_from"] = turn_gap(episodes, steps)
-    task_steps = episodes.groupby("task")["steps"].sum()
+    task_steps, task_falls = episodes.groupby("task")["steps"].sum(), episodes.groupby("task")["falls"].sum()
     for task in tasks:
         row[f"{task}_share"] = round(float(task_steps.get(task, 0) / task_steps.sum()), 3) if len(task_steps) else 0.0
+        row[f"{task}_falls"] = int(task_falls.get(task, 0))
     return row
 
 

@@ -173,3 +173,9 @@ def test_stalled_turns_and_the_band_endings_of_the_walks_right_after_them_are_co
     assert stalled_turns(episodes).tolist() == [True, False, True, False, False, False, False]
     shares = boundary_shares(episodes, 900)
     assert (shares["stalled_turns"], shares["bnd_after_stall_last"]) == (2, 1)
+
+
+def test_each_tasks_falls_are_counted_apart(tmp_path: Path) -> None:
+    row = summarise(write_run(tmp_path / "run"))
+    # the falls of rows 0 (forward), 3 (right) and 9 (backward, under way)
+    assert [row[f"{task}_falls"] for task in ("forward", "backward", "left", "right")] == [1, 1, 0, 1]
