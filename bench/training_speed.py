@@ -7,8 +7,10 @@ control step ``--warmup`` (no checkpoints are taken). Its learners take ``--lear
 100 and not ``train.train``'s 1000, so that all four learn within the warm-up (with 1000 the turn that is not
 practised begins learning only once it has been needed 1000 steps' worth): a control step past them costs what it
 costs in a default run. It prints the wall-clock per 10k control steps, the gradient steps per control step taken in that time
-(2 in lockstep once every learner learns), and each variant's time against the first's. ``--unthrottled`` adds
-asynchronous variants whose learner takes as many gradient steps as it can (``train.train --unthrottled``).
+(2 in lockstep once every learner learns; an asynchronous learner may pass 2 in a window while it catches up a
+backlog it owed when the window opened, :func:`throttle_backlog`), and each variant's time against the first's.
+``--unthrottled`` adds asynchronous variants whose learner takes as many gradient steps as it can
+(``train.train --unthrottled``).
 
 The goal (the README's "Asynchronous learning"): at most 0.8x the lockstep, separate-networks wall-clock on 2 cores.
 Lockstep variants are reproducible; asynchronous ones are not, and their updates per step depend on the machine.
@@ -43,12 +45,14 @@ class LearningClock(BaseCallback):
         self.start, self.steps = start, steps
         self.started: tuple[float, int, int] | None = None  # (wall-clock, control steps, gradient steps)
         self.last: tuple[float, int, int] | None = None
+        self.backlog_at_start = 0  # gradient steps the learners were short of their throttle when the clock started
 
     def _on_step(self) -> bool:
         if self.model.num_timesteps < self.start:
             return True
         self.last = (time.perf_counter(), self.model.num_timesteps, gradient_steps(self.model))
-        self.started = self.started or self.last
+        if self.started is None:
+            self.started, self.backlog_at_start = self.last, throttle_backlog(self.model)
         return self.last[1] - self.started[1] < self.steps
 
 
@@ -60,9 +64,23 @@ def gradient_steps(model) -> int:
     return int(getattr(model, "learner_updates", model._n_updates))  # noqa: SLF001 (stock SB3: lockstep only)
 
 
+def throttle_backlog(model) -> int:
+    """The gradient steps a model's learners are short of their throttle, ``gradient_steps`` per control step past
+    ``learning_starts``: an asynchronous learner catches them up later, so that over a window its updates per step
+    may exceed ``gradient_steps`` by this backlog spread over the window's steps."""
+    if hasattr(model, "learners"):
+        learners = [(learner, model.learner_updates(task)) for task, learner in model.learners.items()]
+    else:
+        learners = [(model, gradient_steps(model))]
+    return sum(
+        max(0, learner.gradient_steps * max(0, learner.num_timesteps - learner.learning_starts) - updates)
+        for learner, updates in learners
+    )
+
+
 def measure(config: TrainConfig, warmup: int, steps: int) -> dict[str, float]:
-    """A run's seconds per 10k control steps, and gradient steps per control step, over ``steps`` control steps from
-    control step ``warmup``."""
+    """A run's seconds per 10k control steps, gradient steps per control step, and the learners' backlog at the start
+    per control step (:func:`throttle_backlog`), over ``steps`` control steps from control step ``warmup``."""
     clock = LearningClock(warmup, steps)
     with tempfile.TemporaryDirectory() as out:
         run = TrainingRun(dataclasses.replace(config, steps=10**9, checkpoint_every=10**9), out=out)
@@ -73,7 +91,12 @@ def measure(config: TrainConfig, warmup: int, steps: int) -> dict[str, float]:
     if clock.started is None or clock.last[1] == clock.started[1]:
         raise RuntimeError(f"the run ended before control step {warmup + 1}")
     (t0, steps0, updates0), (t1, steps1, updates1) = clock.started, clock.last
-    return dict(s_per_10k=(t1 - t0) / (steps1 - steps0) * 10_000, updates_per_step=(updates1 - updates0) / (steps1 - steps0))
+    window = steps1 - steps0
+    return dict(
+        s_per_10k=(t1 - t0) / window * 10_000,
+        updates_per_step=(updates1 - updates0) / window,
+        backlog_per_step=clock.backlog_at_start / window,
+    )
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -13,6 +13,8 @@ TINY = dict(learning_starts=30, net_arch=(8,), batch_size=8, episode_s=0.7)
 def test_a_lockstep_run_takes_its_gradient_steps_per_learning_step():
     result = measure(TrainConfig(tasks=1, **TINY), warmup=40, steps=20)
     assert result["updates_per_step"] == pytest.approx(2.0)  # 2 per control step past the 30 random steps
+    # Lockstep owes only the step the clock started on: SB3 trains after the step's callbacks.
+    assert result["backlog_per_step"] == pytest.approx(2 / 20)
 
 
 @pytest.mark.subprocess
@@ -20,5 +22,7 @@ def test_a_lockstep_run_takes_its_gradient_steps_per_learning_step():
 def test_an_async_sim_run_reports_the_updates_its_learner_took(tasks):
     result = measure(TrainConfig(learning="async", tasks=tasks, **TINY), warmup=70, steps=40)
     # In sim the robot waits for 2 updates per step, less a chunk per learner at each end of the window; a
-    # learner still in its random steps (a task not yet scheduled) takes none.
-    assert (1.5 if tasks == 1 else 0.5) <= result["updates_per_step"] <= 2.0 + 1e-9
+    # learner still in its random steps (a task not yet scheduled) takes none. No learner passes its throttle, so a
+    # rate above 2 is only the backlog the learners owed when the window opened (an idle task's learner catching up).
+    assert (1.5 if tasks == 1 else 0.5) <= result["updates_per_step"]
+    assert result["updates_per_step"] <= 2.0 + result["backlog_per_step"] + 1e-9
