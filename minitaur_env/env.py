@@ -205,6 +205,11 @@ class MinitaurRealEnv(gym.Env):
     - ``edge_walk_in_widens``: default ``False``: with it, the walk in goes ``edge_walk_in_m`` past the band as wide
       as ``boundary_stopping_s`` makes it for the speed the robot was stopped at, not past the fixed margin (the
       same cap): a walk in to the fixed band left a fast gait inside its own widened band, stopped there again.
+    - ``band_tolerance_m``: m, default 0 (the paper: any outward motion): in the band outside ``EDGE_STRIP_M`` of
+      the edge, an episode is stopped once the robot, moving outward across an edge in whose band it is, stands more
+      than this further out across it than where the episode began, less than the band's margin. A slow gait's sway
+      moves it outward at some step of any walk, and one heading back in from the band was stopped there after the
+      grace steps, again and again (the README's Autonomy section).
     - ``edge_tolerance_m``: m, default 0 (as in the rest of the band: any outward motion): within ``EDGE_STRIP_M`` of
       the edge an episode is stopped once the robot stands more than this further out than where the episode began,
       or more than half the way from there to the edge (``train.train`` uses 0.01).
@@ -264,6 +269,7 @@ class MinitaurRealEnv(gym.Env):
         boundary_turnaround_s: float = 0.0,
         boundary_stopping_s: float = 0.0,
         turn_stopping_s: float = 0.0,
+        band_tolerance_m: float = 0.0,
         edge_halt_s: float = 0.0,
         edge_tolerance_m: float = 0.0,
         edge_walk_in_s: float = 0.0,
@@ -311,6 +317,11 @@ class MinitaurRealEnv(gym.Env):
         _validation.non_negative("boundary_margin", boundary_margin)  # the workspace checks it against its size
         boundary_stopping_s = _validation.non_negative("boundary_stopping_s", boundary_stopping_s)
         edge_halt_s = _validation.non_negative("edge_halt_s", edge_halt_s)
+        band_tolerance_m = _validation.non_negative("band_tolerance_m", band_tolerance_m)
+        if band_tolerance_m > 0 and band_tolerance_m >= float(boundary_margin):
+            raise ValueError(
+                f"band_tolerance_m must be less than boundary_margin={boundary_margin!r} m, got {band_tolerance_m!r}"
+            )
         edge_tolerance_m = _validation.real("edge_tolerance_m", edge_tolerance_m, low=0.0, high=EDGE_STRIP_M, why=" (m)")
         edge_walk_in_s = _validation.non_negative("edge_walk_in_s", edge_walk_in_s)
         edge_walk_in_m = _validation.non_negative("edge_walk_in_m", edge_walk_in_m)
@@ -354,6 +365,7 @@ class MinitaurRealEnv(gym.Env):
         self._turn_stopping_s = float(_validation.non_negative("turn_stopping_s", turn_stopping_s))
         self._edge_halt_s = float(edge_halt_s)
         self._edge_tolerance_m = float(edge_tolerance_m)
+        self._band_tolerance_m = float(band_tolerance_m)
         self._edge_walk_in_s = float(edge_walk_in_s)
         self._edge_walk_in_m = float(edge_walk_in_m)
         self._edge_walk_in_widens = bool(edge_walk_in_widens)
@@ -618,7 +630,7 @@ class MinitaurRealEnv(gym.Env):
                 return "boundary"
         elif (
             self._steps > self._grace_steps
-            and self._workspace.leaving(xy, self._velocity)
+            and self._leaving_band(xy)
             and not self._turn_in_band(xy)
             and not self._turning_round(xy)
         ):
@@ -630,6 +642,17 @@ class MinitaurRealEnv(gym.Env):
         if self._steps >= self._limit_steps:
             return "time_limit"
         return None
+
+    def _leaving_band(self, xy: np.ndarray) -> bool:
+        """Whether the robot, in the band by an edge, moves towards it (the paper's early termination): with
+        ``band_tolerance_m`` 0 at any outward speed; else once it also stands more than that further out across such an
+        edge than where the episode began."""
+        if self._band_tolerance_m == 0:
+            return self._workspace.leaving(xy, self._velocity)
+        near_edge, moving_out = self._workspace.near_edges(xy, self._velocity)
+        offset = np.asarray(xy[:2], dtype=float) - self._workspace.center
+        moved_out = np.sign(offset) * (np.asarray(xy[:2], dtype=float) - self._start_xy)
+        return bool(np.any(near_edge & moving_out & (moved_out > self._band_tolerance_m)))
 
     def _turn_in_band(self, xy: np.ndarray) -> bool:
         """Whether a room-scheduler turn under way may go on in the band although its torso moves outwards: a turn in

@@ -383,6 +383,31 @@ def test_in_the_outer_strip_with_a_tolerance_a_sway_goes_on_and_a_net_move_out_i
     assert truncated and info["truncation_reason"] == "boundary"
 
 
+def test_in_the_band_with_a_tolerance_a_walk_back_in_that_sways_goes_on_and_a_net_move_out_is_stopped(make_env):
+    # 0.86 m from the centre: in the 0.2 m band of the +x edge, outside its outer strip. A slow gait heading back in
+    # sways out at some steps; with the tolerance only a net move out of more than 2 cm past where it began stops it.
+    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, boundary_grace_s=0.0, band_tolerance_m=0.02)
+    backend = _begin_episode_at(env, 0.86)
+    for x in (0.855, 0.858, 0.85, 0.853, 0.862, 0.879):  # back in, out 3 mm, in, out again; at most 19 mm past 0.86
+        backend.set_torso_pose((x, 0.0), 0.0)
+        _, _, terminated, truncated, _ = env.step(ZERO_ACTION)
+        assert not terminated and not truncated, x
+    backend.set_torso_pose((0.881, 0.0), 0.0)  # 21 mm out of where it began
+    _, _, _, truncated, info = env.step(ZERO_ACTION)
+    assert truncated and info["truncation_reason"] == "boundary"
+    # Without the tolerance (the paper's band) the first outward sway stops it.
+    strict = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, boundary_grace_s=0.0)
+    backend = _begin_episode_at(strict, 0.86)
+    backend.set_torso_pose((0.855, 0.0), 0.0)
+    assert not strict.step(ZERO_ACTION)[3]
+    backend.set_torso_pose((0.858, 0.0), 0.0)
+    _, _, _, truncated, info = strict.step(ZERO_ACTION)
+    assert truncated and info["truncation_reason"] == "boundary"
+    for bad in (-0.01, 0.2, float("nan")):
+        with pytest.raises(ValueError, match="band_tolerance_m"):
+            make_env(workspace=(2.0, 1.4), boundary_margin=0.2, band_tolerance_m=bad)
+
+
 def test_close_to_the_edge_an_episode_may_move_out_at_most_half_its_room(make_env):
     # Stopped again and again along an edge, each episode's full tolerance would ratchet the robot out.
     env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, edge_tolerance_m=0.01)
