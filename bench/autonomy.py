@@ -245,10 +245,11 @@ def summarise(folder: Path, at_steps: int | None = None) -> dict[str, Any]:
     row["ok_walking"] = bool(walked) and all(walked)
     if any(task not in WALKING_TASKS for task in tasks):
         row["turn_gap_steps"], row["turn_gap_from"] = turn_gap(episodes, steps)
-    task_steps, task_falls = episodes.groupby("task")["steps"].sum(), episodes.groupby("task")["falls"].sum()
+    per_task = episodes.groupby("task")[["steps", "falls"]].sum()
     for task in tasks:
-        row[f"{task}_share"] = round(float(task_steps.get(task, 0) / task_steps.sum()), 3) if len(task_steps) else 0.0
-        row[f"{task}_falls"] = int(task_falls.get(task, 0))
+        share = per_task["steps"].get(task, 0) / per_task["steps"].sum() if len(per_task) else 0.0
+        row[f"{task}_share"] = round(float(share), 3)
+        row[f"{task}_falls"] = int(per_task["falls"].get(task, 0))
     return row
 
 
