@@ -206,10 +206,12 @@ class MinitaurRealEnv(gym.Env):
       as ``boundary_stopping_s`` makes it for the speed the robot was stopped at, not past the fixed margin (the
       same cap): a walk in to the fixed band left a fast gait inside its own widened band, stopped there again.
     - ``band_tolerance_m``: m, default 0 (the paper: any outward motion): in the band outside ``EDGE_STRIP_M`` of
-      the edge, an episode is stopped once the robot, moving outward across an edge in whose band it is, stands more
-      than this further out across it than where the episode began, less than the band's margin. A slow gait's sway
-      moves it outward at some step of any walk, and one heading back in from the band was stopped there after the
-      grace steps, again and again (the README's Autonomy section).
+      the edge, a walk that heads clearly back in across the edges whose band it is in (as ``boundary_turnaround_s``
+      judges it) is stopped for moving outward only once it stands more than this further out across one of them
+      than where the episode began; less than the band's margin. A slow gait's sway moves it outward at some step of
+      any walk, and walks heading back in from the band were stopped there after the grace steps, again and again
+      (the README's Autonomy section). A walk along an edge or out is stopped as without it: with the tolerance for
+      every walk, the robot walked along a side in the band.
     - ``edge_tolerance_m``: m, default 0 (as in the rest of the band: any outward motion): within ``EDGE_STRIP_M`` of
       the edge an episode is stopped once the robot stands more than this further out than where the episode began,
       or more than half the way from there to the edge (``train.train`` uses 0.01).
@@ -644,11 +646,12 @@ class MinitaurRealEnv(gym.Env):
         return None
 
     def _leaving_band(self, xy: np.ndarray) -> bool:
-        """Whether the robot, in the band by an edge, moves towards it (the paper's early termination): with
-        ``band_tolerance_m`` 0 at any outward speed; else once it also stands more than that further out across such an
-        edge than where the episode began."""
-        if self._band_tolerance_m == 0:
-            return self._workspace.leaving(xy, self._velocity)
+        """Whether the robot, in the band by an edge, moves towards it (the paper's early termination); with
+        ``band_tolerance_m``, a walk that heads clearly back in (:meth:`_heads_back_in`) only once it also stands more
+        than that further out across such an edge than where the episode began."""
+        leaving = self._workspace.leaving(xy, self._velocity)
+        if not leaving or self._band_tolerance_m == 0 or not self._heads_back_in(xy):
+            return leaving
         near_edge, moving_out = self._workspace.near_edges(xy, self._velocity)
         offset = np.asarray(xy[:2], dtype=float) - self._workspace.center
         moved_out = np.sign(offset) * (np.asarray(xy[:2], dtype=float) - self._start_xy)
@@ -672,9 +675,15 @@ class MinitaurRealEnv(gym.Env):
         )
 
     def _turning_round(self, xy: np.ndarray) -> bool:
-        """Whether a walk in its first ``boundary_turnaround_s`` heads clearly back in across every edge whose band
-        ``xy`` lies in and towards which the robot moves (``Workspace.leaving``): it is turning round."""
-        if self._steps > self._turnaround_steps or self._task[0] == 0:
+        """Whether a walk in its first ``boundary_turnaround_s`` heads clearly back in (:meth:`_heads_back_in`): it is
+        turning round."""
+        return self._steps <= self._turnaround_steps and self._heads_back_in(xy)
+
+    def _heads_back_in(self, xy: np.ndarray) -> bool:
+        """Whether the episode's walk heads clearly back in (its task's direction at the start, ``BACK_IN`` or more of
+        it inwards) across every edge whose band ``xy`` lies in and towards which the robot moves
+        (``Workspace.leaving``); a turn does not."""
+        if self._task[0] == 0:
             return False
         direction = np.sign(self._task[0]) * np.array([np.cos(self._start_yaw), np.sin(self._start_yaw)])
         near_edge, moving_out = self._workspace.near_edges(xy, self._velocity)

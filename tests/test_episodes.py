@@ -383,29 +383,34 @@ def test_in_the_outer_strip_with_a_tolerance_a_sway_goes_on_and_a_net_move_out_i
     assert truncated and info["truncation_reason"] == "boundary"
 
 
+def _sway_in_the_band(env, yaw: float) -> tuple[int, str | None]:
+    """Begin a forward walk at (0.86, 0) facing ``yaw``, in the 0.2 m band of the +x edge outside its outer strip, and
+    sway it: back in, out 3 mm, in, out again to 19 mm past where it began, then 21 mm. Return the step it was stopped
+    at (1-based; 8 if never) and why."""
+    env.reset(seed=0)
+    backend = env.unwrapped.backend
+    backend.set_torso_pose((0.86, 0.0), yaw)
+    env.step(ZERO_ACTION)
+    env.reset()
+    for k, x in enumerate((0.855, 0.858, 0.85, 0.853, 0.862, 0.879, 0.881), start=1):
+        backend.set_torso_pose((x, 0.0), yaw)
+        _, _, terminated, truncated, info = env.step(ZERO_ACTION)
+        assert not terminated
+        if truncated:
+            return k, info["truncation_reason"]
+    return 8, None
+
+
 def test_in_the_band_with_a_tolerance_a_walk_back_in_that_sways_goes_on_and_a_net_move_out_is_stopped(make_env):
-    # 0.86 m from the centre: in the 0.2 m band of the +x edge, outside its outer strip. A slow gait heading back in
-    # sways out at some steps; with the tolerance only a net move out of more than 2 cm past where it began stops it.
-    env = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, boundary_grace_s=0.0, band_tolerance_m=0.02)
-    backend = _begin_episode_at(env, 0.86)
-    for x in (0.855, 0.858, 0.85, 0.853, 0.862, 0.879):  # back in, out 3 mm, in, out again; at most 19 mm past 0.86
-        backend.set_torso_pose((x, 0.0), 0.0)
-        _, _, terminated, truncated, _ = env.step(ZERO_ACTION)
-        assert not terminated and not truncated, x
-    backend.set_torso_pose((0.881, 0.0), 0.0)  # 21 mm out of where it began
-    _, _, _, truncated, info = env.step(ZERO_ACTION)
-    assert truncated and info["truncation_reason"] == "boundary"
-    # Without the tolerance (the paper's band) the first outward sway stops it.
-    strict = make_env(workspace=(2.0, 1.4), boundary_margin=0.2, boundary_grace_s=0.0)
-    backend = _begin_episode_at(strict, 0.86)
-    backend.set_torso_pose((0.855, 0.0), 0.0)
-    assert not strict.step(ZERO_ACTION)[3]
-    backend.set_torso_pose((0.858, 0.0), 0.0)
-    _, _, _, truncated, info = strict.step(ZERO_ACTION)
-    assert truncated and info["truncation_reason"] == "boundary"
+    settings = dict(workspace=(2.0, 1.4), boundary_margin=0.2, boundary_grace_s=0.0)
+    # Facing -x, the forward walk heads back in: only a net move out of more than 2 cm past where it began stops it.
+    assert _sway_in_the_band(make_env(**settings, band_tolerance_m=0.02), np.pi) == (7, "boundary")
+    # Facing +x it heads out, and without the tolerance (the paper's band) either way: the first outward sway stops it.
+    assert _sway_in_the_band(make_env(**settings, band_tolerance_m=0.02), 0.0) == (2, "boundary")
+    assert _sway_in_the_band(make_env(**settings), np.pi) == (2, "boundary")
     for bad in (-0.01, 0.2, float("nan")):
         with pytest.raises(ValueError, match="band_tolerance_m"):
-            make_env(workspace=(2.0, 1.4), boundary_margin=0.2, band_tolerance_m=bad)
+            make_env(**settings, band_tolerance_m=bad)
 
 
 def test_close_to_the_edge_an_episode_may_move_out_at_most_half_its_room(make_env):
