@@ -87,3 +87,26 @@ def run_scripted(env: gym.Env, steps: int, seed: int = 0, **walker) -> tuple[np.
         if terminated or truncated:
             tasks.append(env.reset()[1]["task"])
     return np.array(path), tasks
+
+
+def creep_from_a_side(
+    env: gym.Env, episodes: int, yaw: float, start: tuple[float, float] = (0.0, -0.75), drift: float = -0.05
+) -> list[dict]:
+    """Drive ``env`` from ``start`` (by default 0.25 m inside the large workspace's -y side), facing ``yaw``, with an
+    early gait that cannot walk yet: every task crabs to the robot's right at ``-drift`` m/s (``drift`` to its left),
+    and the turns do not turn. A policy of a default run's first 10k steps moved the robot so, and left the workspace
+    by a long side (the README's Autonomy section).
+
+    :return: per episode, its reason for ending, where it ended (``x``, ``y``, ``yaw``) and the next reset's kind
+    """
+    env.reset(seed=0)
+    env.unwrapped.backend.manual_reset(start, yaw)
+    env.reset()
+    walker, ended = ScriptedWalker(speed=0.0, turn_rate=0.0, drift=drift), []
+    while len(ended) < episodes:
+        _, _, terminated, truncated, info = walker.step(env)
+        if terminated or truncated:
+            reason = "fall" if terminated else info["truncation_reason"]
+            reset_kind = env.reset()[1]["reset_kind"]
+            ended.append(dict(end=reason, x=info["x"], y=info["y"], yaw=info["yaw"], reset_kind=reset_kind))
+    return ended

@@ -7,7 +7,7 @@ import pytest
 from conftest import ZERO_ACTION
 
 from minitaur_env.scheduler import FOUR_TASKS, TWO_TASKS, WALKS, RoomScheduler, centre_bearing, schedule_task, task_set
-from minitaur_env.testing import ScriptedWalker
+from minitaur_env.testing import ScriptedWalker, creep_from_a_side
 from minitaur_env.testing import run_scripted as run_walker
 from minitaur_env.workspace import WORKSPACE_PRESETS, Workspace, workspace_size
 from train.train import TrainConfig
@@ -702,17 +702,8 @@ def test_turns_are_practised_only_in_the_open():
 
 
 def creeping_early_gait(env, episodes, yaw):
-    """Drive ``env`` from 0.25 m inside its -y side, facing ``yaw``, with an early gait that cannot walk yet: every task
-    crabs to the robot's right at 0.05 m/s, and the turns do not turn. Return the human effort after ``episodes``."""
-    env.reset(seed=0)
-    env.unwrapped.backend.manual_reset((0.0, -0.75), yaw)
-    env.reset()
-    walker, ended = ScriptedWalker(speed=0.0, turn_rate=0.0, drift=-0.05), 0
-    while ended < episodes:
-        _, _, terminated, truncated, _ = walker.step(env)
-        if terminated or truncated:
-            ended += 1
-            env.reset()
+    """:func:`~minitaur_env.testing.creep_from_a_side` for ``episodes``, facing ``yaw``; the human effort after them."""
+    creep_from_a_side(env, episodes, yaw)
     return env.unwrapped.human_effort
 
 
