@@ -404,6 +404,8 @@ def test_the_stock_baselines_train_with_a_fixed_safety_weight(tmp_path, algo, we
         ("edge_walk_in_s", float("inf")),
         ("edge_walk_in_m", -0.1),
         ("edge_walk_in_m", float("nan")),
+        ("band_tolerance_m", -0.01),
+        ("band_tolerance_m", 0.2),
     ],
 )
 def test_bad_configurations_are_refused_naming_the_value(field, value):
@@ -681,6 +683,12 @@ def test_a_saved_configuration_without_a_later_setting_resumes_with_what_its_run
     config_file.write_text(json.dumps(fields))
     saved = saved_config(config_file)
     assert saved.edge_walk_in_m == 0.3 and saved.env_kwargs_extra == dict(fall_tilt=0.6)
+    assert saved.band_tolerance_m == 0.0  # any outward motion in the band stopped a walk
+    fields["env_kwargs_extra"] = dict(band_tolerance_m=0.005)  # candidate 9's runs gave it so
+    config_file.write_text(json.dumps(fields))
+    saved = saved_config(config_file)
+    assert saved.band_tolerance_m == 0.005 and saved.env_kwargs()["band_tolerance_m"] == 0.005
+    assert saved.env_kwargs_extra == {}
     assert saved.competent_turns_only is False  # the scheduler sent any turn
     assert saved.veer_margin == 0.1  # the room guards' veer margin of before (it acts only with them)
     # ...and so is competent_turns_only given through the scheduler's keywords, the others kept where they were
@@ -734,6 +742,10 @@ def test_the_halt_after_a_stop_by_the_edge_reaches_the_env_and_the_paper_s_walk_
     strict = parse_args(["--edge-tolerance-m", "0"])[0]
     assert strict.env_kwargs()["edge_tolerance_m"] == 0.0 and TrainConfig().env_kwargs()["edge_tolerance_m"] == 0.01
     assert TrainConfig().env_kwargs()["edge_walk_in_s"] == 4.0 and TrainConfig().env_kwargs()["edge_walk_in_m"] == 0.05
+    tolerant = parse_args(["--band-tolerance-m", "0.005"])[0]
+    assert tolerant.env_kwargs()["band_tolerance_m"] == 0.005 and tolerant.run_name != parse_args([])[0].run_name
+    with pytest.raises(ValueError, match="--band-tolerance-m"):
+        TrainConfig(env_kwargs_extra=dict(band_tolerance_m=0.005))
     assert parse_args(["--edge-walk-in-s", "0"])[0].env_kwargs()["edge_walk_in_s"] == 0.0  # the learned gaits alone
     widening = parse_args(["--edge-walk-in-widens"])[0]
     assert widening.env_kwargs()["edge_walk_in_widens"] is True and widening.run_name != parse_args([])[0].run_name

@@ -101,6 +101,7 @@ SETTINGS_BEFORE_THEIR_FLAGS = {
     "learning": "lockstep",
     "edge_halt_s": 0.0,
     "edge_tolerance_m": 0.0,
+    "band_tolerance_m": 0.0,
     "edge_walk_in_s": 0.0,
     "edge_walk_in_m": 0.05,
     "edge_walk_in_widens": False,
@@ -117,7 +118,7 @@ ROOM_GUARDS = dict(practice_until_yaw_rate=0.3, reach_margin=1.3, turns_to_fit=2
 OWN_ROOM_SCHEDULER_KEYWORDS = {"competent_turns_only": "--competent-turns-only / --no-competent-turns-only"}
 #: The env's keywords that a run gave through ``--env-kwargs`` before they became settings of the run's own (a saved
 #: configuration with one resumes with it as that setting).
-ENV_KWARGS_NOW_SETTINGS = ("edge_walk_in_m",)
+ENV_KWARGS_NOW_SETTINGS = ("edge_walk_in_m", "band_tolerance_m")
 #: ``--learning``: lockstep, async, or auto (async on the hardware backend, lockstep in sim).
 LEARNING_CHOICES = ("lockstep", "async", "auto")
 EVAL_COLUMNS = ["timestep", "task", "task_timesteps", "steps", "fell", "speed_m_s", "yaw_rate_rad_s", "drift_m"]
@@ -187,6 +188,7 @@ OWN_ENV_KEYWORDS = {
     "boundary_stopping_s": "--boundary-stopping-s",
     "edge_halt_s": "--edge-halt-s",
     "edge_tolerance_m": "--edge-tolerance-m",
+    "band_tolerance_m": "--band-tolerance-m",
     "edge_walk_in_s": "--edge-walk-in-s",
     "edge_walk_in_m": "--edge-walk-in-m",
     "edge_walk_in_widens": "--edge-walk-in-widens",
@@ -327,6 +329,9 @@ class TrainConfig:
     edge_tolerance_m: float = 0.01
     """within 0.1 m of the edge, stop an episode once the robot is this much further out than where it began (m); 0: at
     any outward motion, as in the rest of the band"""
+    band_tolerance_m: float = 0.0
+    """in the rest of the band, stop a walk heading clearly back in once the robot is this much further out than where
+    it began (m, less than --boundary-margin); 0: at any outward motion (the paper); a walk along an edge or out always"""
     edge_walk_in_s: float = 4.0
     """after a halt by the edge, trot the robot back in (scripted) for at most this long (s); 0: the paper's robot has
     no way in but its learned gaits"""
@@ -474,6 +479,11 @@ class TrainConfig:
         # the env's own checks of its edge knobs, with their messages
         _validation.non_negative("edge_halt_s", self.edge_halt_s)
         _validation.real("edge_tolerance_m", self.edge_tolerance_m, low=0.0, high=EDGE_STRIP_M, why=" (m)")
+        _validation.non_negative("band_tolerance_m", self.band_tolerance_m)
+        if self.band_tolerance_m > 0 and self.band_tolerance_m >= self.boundary_margin:
+            raise ValueError(
+                f"band_tolerance_m must be less than boundary_margin={self.boundary_margin!r} m, got {self.band_tolerance_m!r}"
+            )
         _validation.non_negative("edge_walk_in_s", self.edge_walk_in_s)
         _validation.non_negative("edge_walk_in_m", self.edge_walk_in_m)
         for name in ("steps", "gradient_steps", "batch_size", "rollout_steps", "checkpoint_every", "threads"):
@@ -585,6 +595,7 @@ class TrainConfig:
             boundary_stopping_s=self.boundary_stopping_s,
             edge_halt_s=self.edge_halt_s,
             edge_tolerance_m=self.edge_tolerance_m,
+            band_tolerance_m=self.band_tolerance_m,
             edge_walk_in_s=self.edge_walk_in_s,
             edge_walk_in_m=self.edge_walk_in_m,
             edge_walk_in_widens=self.edge_walk_in_widens,
