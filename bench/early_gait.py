@@ -36,7 +36,7 @@ CANDIDATES = ("default", "no_walk_in", "walk_in", "band_tolerance")
 
 def candidate_settings(name: str, band_tolerance_m: float) -> dict[str, Any]:
     """The env keywords of candidate ``name``: ``train.train``'s band, edge strip and walk in, and the candidate's."""
-    edges = {key: value for key, value in TrainConfig().env_kwargs().items() if key.startswith(("edge_", "boundary_"))}
+    edges = TrainConfig().band_kwargs
     extra = {
         "default": {},
         "no_walk_in": dict(edge_walk_in_s=0.0),

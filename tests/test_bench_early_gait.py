@@ -12,7 +12,7 @@ def test_each_candidate_is_train_trains_edges_with_its_own_keywords():
     default = candidate_settings("default", 0.005)
     trained = TrainConfig().env_kwargs()
     assert default["edge_walk_in_s"] == trained["edge_walk_in_s"] > 0 and default["edge_halt_s"] == trained["edge_halt_s"]
-    assert "band_tolerance_m" not in default
+    assert default["band_tolerance_m"] == TrainConfig().band_tolerance_m
     assert candidate_settings("band_tolerance", 0.005) == {**default, "band_tolerance_m": 0.005}
     assert candidate_settings("no_walk_in", 0.005) == {**default, "edge_walk_in_s": 0.0}
     assert set(CANDIDATES) == {"default", "no_walk_in", "walk_in", "band_tolerance"}

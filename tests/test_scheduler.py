@@ -715,7 +715,7 @@ def test_an_early_gait_creeping_out_by_a_side_is_walked_back_in_and_never_leaves
     # along the heading line, and moves the robot in.
     from train.train import TrainConfig
 
-    edges = {key: value for key, value in TrainConfig().env_kwargs().items() if key.startswith(("edge_", "boundary_"))}
+    edges = TrainConfig().band_kwargs
     settings = dict(workspace="large", tasks=4, scheduler="room", episode_duration_s=2.5, **edges)
     walked = creeping_early_gait(make_env(**settings), 200, yaw=np.radians(40))
     assert walked.manual_resets == 0 and walked.edge_walk_ins >= 5 and walked.falls == 0

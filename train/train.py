@@ -604,6 +604,12 @@ class TrainConfig:
         )
 
     @property
+    def band_kwargs(self) -> dict[str, Any]:
+        """The env's keywords of the band, its edge strip and the walk in (``boundary_*``, ``band_*``, ``edge_*``): what
+        a scripted walker takes of this run's settings (``bench.early_gait``)."""
+        return {key: value for key, value in self.env_kwargs().items() if key.startswith(("boundary_", "band_", "edge_"))}
+
+    @property
     def room_scheduler_kwargs(self) -> dict[str, Any]:
         """The room scheduler's knobs: :attr:`room_guards_kwargs` with ``room_guards``, then ``--env-kwargs
         room_scheduler_kwargs`` over them key by key, and ``competent_turns_only`` where set; none for a run without
