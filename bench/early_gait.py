@@ -8,15 +8,16 @@ candidate (env keywords over ``train.train``'s band, edge strip and walk in) the
 episodes, the episodes the band ended, the walks in, the manual resets, the episode of the first and where the robot
 left. No learning is involved and nothing is drawn at random: the figures are the same on any machine.
 
-The candidates: ``default`` (``train.train``'s settings), ``no_walk_in`` (``edge_walk_in_s=0``), ``walk_in``
-(candidate 4's walk in, ``edge_walk_in_s=6, edge_walk_in_m=0.3``) and ``band_tolerance`` (``band_tolerance_m``
+The candidates: ``default`` (``train.train``'s settings, candidate 9), ``strict_band`` (``band_tolerance_m=0``, the
+paper's band: candidate 3), ``no_walk_in`` (``edge_walk_in_s=0``), ``walk_in`` (candidate 4's walk in,
+``edge_walk_in_s=6, edge_walk_in_m=0.3``, with the strict band) and ``band_tolerance`` (``band_tolerance_m``
 ``--band-tolerance-m``: a walk heading back in is stopped in the band only once it stands that much further out than
-where its episode began, candidate 9).
+where its episode began).
 
 Usage::
 
     python -m bench.early_gait [--episodes 300] [--yaw 40] [--drift 0.05] [--band-tolerance-m 0.005]
-        [--candidates default band_tolerance]
+        [--candidates default strict_band]
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ import minitaur_env  # noqa: F401  (registers the env)
 from minitaur_env.testing import creep_from_a_side
 from train.train import TrainConfig
 
-CANDIDATES = ("default", "no_walk_in", "walk_in", "band_tolerance")
+CANDIDATES = ("default", "strict_band", "no_walk_in", "walk_in", "band_tolerance")
 
 
 def candidate_settings(name: str, band_tolerance_m: float) -> dict[str, Any]:
@@ -40,7 +41,8 @@ def candidate_settings(name: str, band_tolerance_m: float) -> dict[str, Any]:
     extra = {
         "default": {},
         "no_walk_in": dict(edge_walk_in_s=0.0),
-        "walk_in": dict(edge_walk_in_s=6.0, edge_walk_in_m=0.3),
+        "strict_band": dict(band_tolerance_m=0.0),
+        "walk_in": dict(edge_walk_in_s=6.0, edge_walk_in_m=0.3, band_tolerance_m=0.0),
         "band_tolerance": dict(band_tolerance_m=band_tolerance_m),
     }[name]
     return dict(workspace="large", tasks=4, scheduler="room", episode_duration_s=2.5, **{**edges, **extra})

@@ -683,7 +683,7 @@ def test_a_saved_configuration_without_a_later_setting_resumes_with_what_its_run
     config_file.write_text(json.dumps(fields))
     saved = saved_config(config_file)
     assert saved.edge_walk_in_m == 0.3 and saved.env_kwargs_extra == dict(fall_tilt=0.6)
-    assert saved.band_tolerance_m == 0.0  # any outward motion in the band stopped a walk
+    assert saved.band_tolerance_m == 0.0 and TrainConfig().band_tolerance_m > 0  # any outward motion stopped a walk
     fields["env_kwargs_extra"] = dict(band_tolerance_m=0.005)  # candidate 9's runs gave it so
     config_file.write_text(json.dumps(fields))
     saved = saved_config(config_file)
@@ -742,8 +742,9 @@ def test_the_halt_after_a_stop_by_the_edge_reaches_the_env_and_the_paper_s_walk_
     strict = parse_args(["--edge-tolerance-m", "0"])[0]
     assert strict.env_kwargs()["edge_tolerance_m"] == 0.0 and TrainConfig().env_kwargs()["edge_tolerance_m"] == 0.01
     assert TrainConfig().env_kwargs()["edge_walk_in_s"] == 4.0 and TrainConfig().env_kwargs()["edge_walk_in_m"] == 0.05
-    tolerant = parse_args(["--band-tolerance-m", "0.005"])[0]
-    assert tolerant.env_kwargs()["band_tolerance_m"] == 0.005 and tolerant.run_name != parse_args([])[0].run_name
+    assert TrainConfig().env_kwargs()["band_tolerance_m"] == 0.005
+    paper_band = parse_args(["--band-tolerance-m", "0"])[0]
+    assert paper_band.env_kwargs()["band_tolerance_m"] == 0.0 and paper_band.run_name != parse_args([])[0].run_name
     with pytest.raises(ValueError, match="--band-tolerance-m"):
         TrainConfig(env_kwargs_extra=dict(band_tolerance_m=0.005))
     assert parse_args(["--edge-walk-in-s", "0"])[0].env_kwargs()["edge_walk_in_s"] == 0.0  # the learned gaits alone

@@ -250,7 +250,8 @@ class TrainConfig:
     """One training run. ``tasks=1`` is the paper's single-task baseline: one forward policy, no scheduler.
 
     ``reward_scale``, ``drift_weight``, ``boundary_stopping_s``, ``edge_halt_s``, ``edge_tolerance_m``,
-    ``edge_walk_in_s``, ``edge_walk_in_m``, ``tasks``, ``scheduler``, ``room_guards`` and ``episode_s`` are this
+    ``band_tolerance_m``, ``edge_walk_in_s``, ``edge_walk_in_m``, ``tasks``, ``scheduler``, ``room_guards`` and
+    ``episode_s`` are this
     project's defaults, not the paper's (see the README): at reward scale 1
     a step's reward (a few mm) is lost beside SAC's entropy bonus; the drift cost and the band that widens with the
     outward speed keep a fast robot from leaving the workspace by a long side; the halt after a stop by the edge
@@ -259,8 +260,10 @@ class TrainConfig:
     scheduler (``scheduler=None``: the room scheduler for four tasks, the paper's for two) and 2.5 s episodes keep a
     fast gait that veers from trapping itself against the long sides, as two tasks did (``--tasks 2 --episode-s 5``
     is the paper's set-up). The walk in after a halt (``edge_walk_in_s``, to ``edge_walk_in_m`` past the band's margin)
-    gives a gait that cannot walk yet a way back in, and the room guards (:data:`ROOM_GUARDS`) keep a fast gait's
-    walks, which scatter and veer, and its turns, which travel, from ending in the band.
+    gives a gait that cannot walk yet a way back in, the band's tolerance (``band_tolerance_m``; ``0``: any outward
+    motion stops, the paper's) lets a slow walk heading back in out of the band through its sway, and the room guards
+    (:data:`ROOM_GUARDS`) keep a fast gait's walks, which scatter and veer, and its turns, which travel, from ending
+    in the band.
 
     ``key_file`` (hardware) names the file of the link's shared key; ``None``: ``$MINITAUR_LINK_KEY_FILE`` or
     ``$MINITAUR_LINK_KEY`` (the README's hardware section). ``pose_key_file``, the motion capture's own key;
@@ -329,7 +332,7 @@ class TrainConfig:
     edge_tolerance_m: float = 0.01
     """within 0.1 m of the edge, stop an episode once the robot is this much further out than where it began (m); 0: at
     any outward motion, as in the rest of the band"""
-    band_tolerance_m: float = 0.0
+    band_tolerance_m: float = 0.005
     """in the rest of the band, stop a walk heading clearly back in once the robot is this much further out than where
     it began (m, less than --boundary-margin); 0: at any outward motion (the paper); a walk along an edge or out always"""
     edge_walk_in_s: float = 4.0
