@@ -9,7 +9,8 @@ steps from the centre, with ``train.train``'s band (``boundary_margin``, ``bound
 episodes, the share that ended at the band (``boundary`` or ``out_of_workspace``), the turns the room scheduler
 ended (``reoriented``) and the manual resets. The settings: the paper's two tasks towards the centre in 5 s
 episodes (the first releases' default), the room scheduler with four tasks in 5 s and in 2.5 s episodes, and the
-room scheduler with ``train.train``'s room guards (``room_guards``) in 2.5 s episodes (today's default).
+room scheduler with ``train.train``'s room guards (``room_guards``) in 2.5 s episodes (today's default, but for its
+``band_tolerance_m``: the band here is the paper's, as the figures the README quotes were measured, candidate 3).
 
 Usage::
 
@@ -29,7 +30,7 @@ from minitaur_env.testing import ScriptedWalker
 from train.train import TrainConfig
 
 TRAINING = TrainConfig()
-#: ``train.train``'s band and edge strip, for every setting.
+#: ``train.train``'s band and edge strip, for every setting (not its ``band_tolerance_m``: candidate 3's band).
 EDGES = dict(
     boundary_margin=TRAINING.boundary_margin,
     boundary_stopping_s=TRAINING.boundary_stopping_s,
