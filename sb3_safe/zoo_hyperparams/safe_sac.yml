@@ -20,6 +20,7 @@ MinitaurReal-v0:
     boundary_stopping_s: 0.3
     edge_halt_s: 1.0
     edge_tolerance_m: 0.01
+    band_tolerance_m: 0.005
     edge_walk_in_s: 4.0
     edge_walk_in_m: 0.05
     edge_walk_in_widens: false
