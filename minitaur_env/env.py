@@ -649,13 +649,13 @@ class MinitaurRealEnv(gym.Env):
         """Whether the robot, in the band by an edge, moves towards it (the paper's early termination); with
         ``band_tolerance_m``, a walk that heads clearly back in (:meth:`_heads_back_in`) only once it also stands more
         than that further out across such an edge than where the episode began."""
-        leaving = self._workspace.leaving(xy, self._velocity)
-        if not leaving or self._band_tolerance_m == 0 or not self._heads_back_in(xy):
-            return leaving
         near_edge, moving_out = self._workspace.near_edges(xy, self._velocity)
-        offset = np.asarray(xy[:2], dtype=float) - self._workspace.center
-        moved_out = np.sign(offset) * (np.asarray(xy[:2], dtype=float) - self._start_xy)
-        return bool(np.any(near_edge & moving_out & (moved_out > self._band_tolerance_m)))
+        leaving = near_edge & moving_out  # Workspace.leaving, per axis
+        if not leaving.any() or self._band_tolerance_m == 0 or not self._heads_back_in(xy):
+            return bool(leaving.any())
+        xy = np.asarray(xy[:2], dtype=float)
+        moved_out = np.sign(xy - self._workspace.center) * (xy - self._start_xy)
+        return bool(np.any(leaving & (moved_out > self._band_tolerance_m)))
 
     def _turn_in_band(self, xy: np.ndarray) -> bool:
         """Whether a room-scheduler turn under way may go on in the band although its torso moves outwards: a turn in
