@@ -20,6 +20,7 @@ from sb3_safe import MultiTaskSafeSAC, SafeSAC
 from sb3_safe.common.async_learning import (
     AsyncLearningMixin,
     AsyncOptions,
+    BehindMonitor,
     LearnerBehindWarning,
     LearnerError,
     learner_niceness,
@@ -318,6 +319,35 @@ def test_a_stalled_learner_warns_then_counts_as_hung():
     behind_warnings = [w for w in caught if issubclass(w.category, LearnerBehindWarning)]
     assert len(behind_warnings) == 1 and "no weights published" in str(behind_warnings[0].message)
     assert model.learner is None
+
+
+def test_a_task_that_waited_idle_is_not_stale_when_it_acts_again_and_one_the_learner_neglects_while_it_acts_is():
+    # Two tasks at lockstep's 2 updates per step, one chunk of 2. While task 1 acts, the learner serves it first and
+    # task 0 keeps its last chunk owed: when task 0 acts again 30 s later, it is due with weights 30 s old.
+    options = AsyncOptions(publish_every=2, max_updates_per_step=2, stale_after_s=10.0)
+    monitor = BehindMonitor(2, options)
+    clock, published = 0.0, [0.0, 0.0]
+    steps, updates = [0, 0], [0, 0]
+
+    def step(task: int, served: bool, period_s: float = 0.02) -> str | None:
+        nonlocal clock
+        clock += period_s
+        steps[task] += 1
+        if served:  # as in lockstep pace: the actor waited for the updates of the steps before; none came since
+            updates[task], published[task] = 2 * (steps[task] - 1) - 2, clock
+        return monitor.record(task, steps[task], updates[task], published[task], clock)
+
+    assert [step(0, served=True) for _ in range(200)] == [None] * 200  # due at each step, published at each
+    assert [step(1, served=True) for _ in range(1500)] == [None] * 1500  # 30 s of the other task
+    assert published[0] == pytest.approx(4.0) and updates[0] + 4 <= 2 * steps[0]  # task 0 owes 2 chunks
+    assert step(0, served=False) is None  # its 30 s idle are not the learner's delay
+    quiet = [step(0, served=False, period_s=1.0) for _ in range(9)]  # now the learner neglects it as it acts
+    assert quiet == [None] * 9
+    reason = step(0, served=False, period_s=1.5)  # 10.5 s of its acting without its weights
+    assert reason == "no weights published for 40.5 s (stale_after_s=10.0)"
+    assert step(0, served=False) is None  # warned once, until it is no longer behind
+    assert step(0, served=True) is None and step(0, served=False) is None
+    assert step(0, served=False, period_s=11.0) is not None
 
 
 @pytest.mark.subprocess

@@ -16,8 +16,9 @@ the ``spawn`` method) holds the authoritative model and trains it continuously w
   count): a save holds the learner's latest networks, not the actor's copy;
 - the actor checks the learner before every action: a learner process that died, or sent no heartbeat for
   ``heartbeat_timeout_s``, raises :class:`LearnerError`; one that falls behind (no weights published for
-  ``stale_after_s`` while it has data to learn from, or fewer than ``min_updates_per_step`` updates per step over
-  the last ``behind_window`` steps) gives a :class:`LearnerBehindWarning`, and the metrics say by how much.
+  ``stale_after_s`` of a model's acting while it has data to learn from, or fewer than ``min_updates_per_step``
+  updates per step over the last ``behind_window`` steps) gives a :class:`LearnerBehindWarning`, and the metrics
+  say by how much.
 
 Logged by the actor: ``train/updates_per_step`` (the learner's gradient steps per control step over the last
 ``behind_window`` steps), ``train/learner_updates`` (its gradient steps in all), ``train/weights_version`` (the
@@ -82,8 +83,9 @@ class AsyncOptions:
     :param min_updates_per_step: a :class:`LearnerBehindWarning` when the learner's updates per control step over the
         last ``behind_window`` steps fall below this; ``None``: no such warning (the metric is logged anyway)
     :param behind_window: the control steps over which ``train/updates_per_step`` is measured
-    :param stale_after_s: a :class:`LearnerBehindWarning` when the learner published no weights for this long while it
-        had data to learn from and room under ``max_updates_per_step``
+    :param stale_after_s: a :class:`LearnerBehindWarning` when the learner published no weights of a model for this
+        long of the model's acting while it had data to learn from and room under ``max_updates_per_step``
+        (:class:`BehindMonitor`)
     :param heartbeat_timeout_s: a learner that sends no heartbeat (it sends one between training chunks) for this
         long is taken for hung: :class:`LearnerError`
     :param start_timeout_s: how long the actor waits for the learner process to start (import torch, load the model)
@@ -420,9 +422,7 @@ class AsyncLearner:
         self._snapshots: list[np.ndarray] = []
         self._seen_seq = [0] * n  # the sequence number of the weights each policy acts with
         self._acting_updates = [model._n_updates for model in models]  # noqa: SLF001 (and the updates they had)
-        self._window = [deque(maxlen=options.behind_window + 1) for _ in range(n)]
-        self._due_since: list[float | None] = [None] * n
-        self._warned = [False] * n
+        self._behind = BehindMonitor(n, options)
         self._stats_requested_at: float | None = None
         self._last_request = 0.0
         self.process = None
@@ -685,28 +685,68 @@ class AsyncLearner:
             raise LearnerError("lost the connection to the asynchronous learner process") from None
 
     def _record(self, index: int, model: BaseAlgorithm) -> None:
-        row, options = self._learner_table[index], self.options
+        row = self._learner_table[index]
         updates, steps = int(row[L_UPDATES]), model.num_timesteps - model.learning_starts
-        window = self._window[index]
-        if steps > 0:
-            window.append((steps, updates))
-        logger = getattr(model, "_logger", None)
         now = time.time()
-        age = now - float(row[L_PUBLISHED_AT])
-        rate = None
-        if len(window) >= 2:
-            (steps0, updates0), (steps1, updates1) = window[0], window[-1]
-            rate = (updates1 - updates0) / max(1, steps1 - steps0)
+        reason = self._behind.record(index, steps, updates, float(row[L_PUBLISHED_AT]), now)
+        logger = getattr(model, "_logger", None)
         if logger is not None:
             logger.record("train/learner_updates", updates)
             logger.record("train/weights_version", self.weights_version(index))
             logger.record("train/weights_lag_updates", max(0, updates - self._acting_updates[index]))
-            logger.record("train/weights_age_s", age)
+            logger.record("train/weights_age_s", now - float(row[L_PUBLISHED_AT]))
+            rate = self._behind.updates_per_step(index)
             if rate is not None:
                 logger.record("train/updates_per_step", rate)
-        # Behind: room to learn (data, under the throttle) but no weights for stale_after_s, or too few updates.
-        # Due: more than one chunk short of the throttle. A task that is not acting sits within a chunk of it while
-        # the learner serves the acting task (the fewest updates per step), and that is not falling behind.
+        if reason is not None:
+            warnings.warn(f"the asynchronous learner falls behind the actor: {reason}", LearnerBehindWarning, stacklevel=2)
+
+
+class BehindMonitor:
+    """Whether the asynchronous learner falls behind the actor, model by model, from what the actor reads after each
+    of its steps. Behind is *stale* or *slow*:
+
+    - stale: the model's learner is *due* (more than one training chunk short of the throttle, with data to learn
+      from) and published none of its weights for ``stale_after_s`` of the model's own acting. The clock runs only
+      while the model acts: it starts again at the first step of a model that another one's steps came before.
+      While one task acts, the learner serves it first (the fewest updates per step), so a task that stopped acting
+      may wait a chunk for its last updates until it acts again; the time it spent idle is not the learner's delay.
+    - slow: fewer than ``min_updates_per_step`` updates per control step over the last ``behind_window`` steps.
+
+    :param n: the number of models
+    :param options: :class:`AsyncOptions` (``publish_every``, ``max_updates_per_step``, ``stale_after_s``,
+        ``min_updates_per_step``, ``behind_window``)
+    """
+
+    def __init__(self, n: int, options: AsyncOptions) -> None:
+        self.options = options
+        self._window = [deque(maxlen=options.behind_window + 1) for _ in range(n)]
+        self._due_since: list[float | None] = [None] * n
+        self._warned = [False] * n
+        self._acting: int | None = None  # the model of the last step recorded
+
+    def updates_per_step(self, index: int) -> float | None:
+        """The learner's updates per control step of ``index`` over the window (``None`` before two steps)."""
+        window = self._window[index]
+        if len(window) < 2:
+            return None
+        (steps0, updates0), (steps1, updates1) = window[0], window[-1]
+        return (updates1 - updates0) / max(1, steps1 - steps0)
+
+    def record(self, index: int, steps: int, updates: int, published_at: float, now: float) -> str | None:
+        """Record a step of model ``index``.
+
+        :param steps: the model's control steps past ``learning_starts``, this one counted
+        :param updates: the model's gradient steps in all, as the learner last published them
+        :param published_at: when the learner last published the model's weights (``time.time()``)
+        :param now: the time of this step
+        :return: why the learner is behind, the first step it is since it last was not; ``None`` otherwise
+        """
+        options = self.options
+        if index != self._acting:  # the model acts again (or for the first time): its idle time does not count
+            self._acting, self._due_since[index] = index, None
+        if steps > 0:
+            self._window[index].append((steps, updates))
         due = steps > 0 and (
             options.max_updates_per_step is None or updates + 2 * options.publish_every <= options.max_updates_per_step * steps
         )
@@ -714,24 +754,26 @@ class AsyncLearner:
             self._due_since[index] = None
         elif self._due_since[index] is None:
             self._due_since[index] = now
-        stale = due and now - max(float(row[L_PUBLISHED_AT]), self._due_since[index] or now) > options.stale_after_s
+        stale = due and now - max(published_at, self._due_since[index]) > options.stale_after_s
+        rate = self.updates_per_step(index)
         slow = (
             options.min_updates_per_step is not None
             and rate is not None
-            and len(window) > options.behind_window
+            and len(self._window[index]) > options.behind_window
             and rate < options.min_updates_per_step
         )
-        if (stale or slow) and not self._warned[index]:
-            self._warned[index] = True
-            reason = (
-                f"no weights published for {age:.1f} s (stale_after_s={options.stale_after_s})"
-                if stale
-                else f"{rate:.2f} updates per step over the last {options.behind_window} steps "
-                f"(min_updates_per_step={options.min_updates_per_step})"
-            )
-            warnings.warn(f"the asynchronous learner falls behind the actor: {reason}", LearnerBehindWarning, stacklevel=2)
-        elif not (stale or slow):
+        if not (stale or slow):
             self._warned[index] = False
+            return None
+        if self._warned[index]:
+            return None
+        self._warned[index] = True
+        if stale:
+            return f"no weights published for {now - published_at:.1f} s (stale_after_s={options.stale_after_s})"
+        return (
+            f"{rate:.2f} updates per step over the last {options.behind_window} steps "
+            f"(min_updates_per_step={options.min_updates_per_step})"
+        )
 
 
 #: Where Linux keeps POSIX shared memory (a tmpfs; a container's is often small).
