@@ -5,6 +5,9 @@ from __future__ import annotations
 import json
 import os
 import signal
+import subprocess
+import sys
+import textwrap
 import time
 import warnings
 
@@ -271,6 +274,28 @@ def test_a_save_in_async_mode_holds_the_learners_networks_optimizers_alpha_and_l
     th.testing.assert_close(saved.critic.optimizer.state_dict()["state"][0]["exp_avg"], seen["optimizer"])
     assert float(saved.log_ent_coef.item()) != log_alpha and saved.lagrange_multiplier != lam
     assert saved.learning == "async" and saved.learner is None
+
+
+@pytest.mark.subprocess
+def test_a_script_without_a_main_guard_gets_a_clear_error_not_a_hang(tmp_path):
+    # Spawn imports the script again in the learner process, which dies starting a process of its own. The model's
+    # bytes (256-256 networks: far more than a pipe holds) must not be in the way of the actor hearing of it.
+    script = tmp_path / "unguarded.py"
+    script.write_text(
+        textwrap.dedent(
+            """
+            from sb3_safe import SafeSAC
+            from sb3_safe.common.envs import UnsafeBandit
+
+            model = SafeSAC("MlpPolicy", UnsafeBandit(), learning="async", learning_starts=10, seed=0)
+            model.learn(20)
+            """
+        )
+    )
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600, cwd=tmp_path)
+    assert done.returncode == 1
+    assert "LearnerError: the asynchronous learner process died as it started" in done.stderr
+    assert 'if __name__ == "__main__":' in done.stderr
 
 
 @pytest.mark.subprocess

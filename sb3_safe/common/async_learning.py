@@ -63,6 +63,10 @@ class LearnerError(RuntimeError):
     """The asynchronous learner process died, hung, or failed; the actor stops rather than act on stale weights."""
 
 
+class _LearnerFailed(LearnerError):
+    """The learner process raised, and sent its traceback (the message holds it)."""
+
+
 class LearnerBehindWarning(UserWarning):
     """The asynchronous learner falls behind the actor (few updates per step, or no weights published lately)."""
 
@@ -134,6 +138,9 @@ class AsyncOptions:
             if isinstance(value, bool) or not (isinstance(value, (int, float)) and value > 0):
                 raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
 
+
+#: How long the actor waits for a learner process whose pipe broke to end, so that its exit code can be read.
+LOST_PROCESS_JOIN_S = 5.0
 
 #: ``AsyncOptions.learner_niceness`` where it is ``None`` and the actor does not wait for the learner.
 ROBOT_LEARNER_NICENESS = 10
@@ -294,8 +301,9 @@ def _publish(model: BaseAlgorithm, weights: _SharedArrays, row: np.ndarray) -> N
     row[L_SEQ] += 1
 
 
-def _learner_main(connection, control_spec: tuple, slots: list[_Slot], options: AsyncOptions, seed: int | None) -> None:
-    """The learner process: take up the models, then train whichever is furthest behind its share, for ever."""
+def _learner_main(connection, control_spec: tuple, options: AsyncOptions, seed: int | None) -> None:
+    """The learner process: take up the models (its first message), then train whichever is furthest behind its
+    share, for ever."""
     try:
         from sb3_safe.common.threads import set_threads
 
@@ -303,6 +311,8 @@ def _learner_main(connection, control_spec: tuple, slots: list[_Slot], options: 
         # Ctrl-C in the terminal reaches the whole process group: the actor handles it (and stops this process after
         # taking its state back), so the learner does not die under it first.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        connection.send(("started", os.getpid()))
+        slots: list[_Slot] = connection.recv()
         set_threads(options.threads)
         if seed is not None:
             set_random_seed(seed)
@@ -460,8 +470,11 @@ class AsyncLearner:
             context = mp.get_context("spawn")
             self._connection, child = context.Pipe(duplex=True)
             seed = next((model.seed for model in models if model.seed is not None), None)
+            # The models go by the pipe once the process runs, not with its start: spawn writes what it starts a
+            # process with into a pipe it holds both ends of until the write is done, so a child that dies before
+            # reading (a script without a main guard) would leave a start with megabytes to write hanging for ever.
             self.process = context.Process(
-                target=_learner_main, args=(child, self._control.spec, slots, options, seed), daemon=True, name="sb3-learner"
+                target=_learner_main, args=(child, self._control.spec, options, seed), daemon=True, name="sb3-learner"
             )
             # Ctrl-C reaches the whole process group: a learner still importing, before it ignores SIGINT itself,
             # would die of it. Ignored while it starts, the signal stays ignored in it (an exec keeps an ignored one).
@@ -473,12 +486,33 @@ class AsyncLearner:
                 if previous is not None:
                     signal.signal(signal.SIGINT, previous)
             child.close()
+            self._receive_start()
+            try:
+                self._connection.send(slots)
+            except OSError:
+                self._lost("start")
             self._receive(("ready",), options.start_timeout_s, "start")
             # The learner's first publication is the policy's own weights.
             self._seen_seq = [int(self._learner_table[index, L_SEQ]) for index in range(n)]
         except BaseException:
             self.close(sync=False)
             raise
+
+    def _receive_start(self) -> None:
+        """Wait for the learner process to run (:raises LearnerError: if it dies first, with the likely cause)."""
+        try:
+            self._receive(("started",), self.options.start_timeout_s, "start")
+        except _LearnerFailed:
+            raise  # its own traceback says why
+        except LearnerError:
+            if self.process.is_alive():
+                raise  # it did not start in time
+            raise LearnerError(
+                f"the asynchronous learner process died as it started (exit code {self.process.exitcode}). It is "
+                f"started with the 'spawn' method, which imports the main module again: a script that learns "
+                f'asynchronously must start learning under `if __name__ == "__main__":`. The process\'s own error, '
+                f"if any, is on stderr above."
+            ) from None
 
     # The actor's step -----------------------------------------------------------------------------------------
 
@@ -550,8 +584,9 @@ class AsyncLearner:
                 f"weights that no longer learn: its networks are those of the last sync (the last save)"
                 + (f"; the learner's error:\n{detail}" if detail else "")
             )
-        silent = time.time() - float(self._heartbeat[0])
-        if silent > self.options.heartbeat_timeout_s:
+        last_heartbeat = float(self._heartbeat[0])  # 0 until the learner has taken up its models
+        silent = time.time() - last_heartbeat
+        if last_heartbeat > 0 and silent > self.options.heartbeat_timeout_s:
             raise LearnerError(
                 f"the asynchronous learner process (pid {self.process.pid}) sent no heartbeat for {silent:.0f} s "
                 f"(heartbeat_timeout_s={self.options.heartbeat_timeout_s}): taken for hung"
@@ -568,8 +603,7 @@ class AsyncLearner:
         try:
             self._connection.send(("sync", index))
         except OSError:
-            self.check()
-            raise LearnerError("lost the connection to the asynchronous learner process during 'sync'") from None
+            self._lost("sync")
         _, _, state, seq, stats = self._receive(("state", index), self.options.heartbeat_timeout_s, "sync")
         self._record_stats({index: stats})  # the training records that go with the state
         state = th.load(io.BytesIO(state), map_location=model.device, weights_only=False)
@@ -636,8 +670,7 @@ class AsyncLearner:
                 ready = self._connection.poll(0.05)
                 message = self._connection.recv() if ready else None
             except (EOFError, OSError):  # the other end is gone
-                self.check()
-                raise LearnerError(f"lost the connection to the asynchronous learner process during {what!r}") from None
+                self._lost(what)
             if message is not None:
                 if message[: len(expected)] == expected:
                     return message
@@ -646,9 +679,20 @@ class AsyncLearner:
                 self.check()
         raise LearnerError(f"the asynchronous learner did not answer {what!r} within {timeout_s} s")
 
+    def _lost(self, what: str) -> None:
+        """The pipe to the learner broke during ``what``: the process is on its way out, so give it a moment to
+        end, and say how it ended.
+
+        :raises LearnerError: always
+        """
+        if self.process is not None:
+            self.process.join(LOST_PROCESS_JOIN_S)
+        self.check()
+        raise LearnerError(f"lost the connection to the asynchronous learner process during {what!r}") from None
+
     def _take(self, message: tuple) -> None:
         if message[0] == "error":
-            raise LearnerError(f"the asynchronous learner failed:\n{message[1]}")
+            raise _LearnerFailed(f"the asynchronous learner failed:\n{message[1]}")
         if message[0] == "stats":
             self._stats_requested_at = None  # answered: the next request may go
             self._record_stats(message[1])
@@ -681,8 +725,7 @@ class AsyncLearner:
                 self._connection.send(("stats",))
                 self._stats_requested_at = self._last_request = now
         except (EOFError, OSError):  # the other end is gone
-            self.check()
-            raise LearnerError("lost the connection to the asynchronous learner process") from None
+            self._lost("a step")
 
     def _record(self, index: int, model: BaseAlgorithm) -> None:
         row = self._learner_table[index]
