@@ -487,23 +487,41 @@ def test_navigation_needs_the_four_tasks(tmp_path):
 
 
 @pytest.mark.parametrize(
-    ("experiment", "files", "columns"),
+    ("experiment", "files", "columns", "variants"),
     [
-        ("workspace", ["workspace_failures.png", "workspace_failures.csv"], ["variant", "seed", "out_of_workspace"]),
-        ("algorithms", ["algorithms.png", "algorithms.csv"], ["variant", "seed", "falls", "final_task_return"]),
+        ("workspace", ["workspace_failures.png", "workspace_failures.csv"], ["variant", "seed", "out_of_workspace"], 6),
+        ("algorithms", ["algorithms.png", "algorithms.csv"], ["variant", "seed", "falls", "final_task_return"], 7),
     ],
 )
 @pytest.mark.subprocess
-def test_the_analysis_scripts_run_in_a_tiny_configuration(tmp_path, experiment, files, columns):
+def test_the_analysis_scripts_run_in_a_tiny_configuration(tmp_path, experiment, files, columns, variants):
     command = [sys.executable, "-m", "train.analysis", experiment, "--small", "--steps", "260", "--seeds", "0"]
     result = subprocess.run([*command, "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     out = tmp_path / experiment
     assert (out / files[0]).stat().st_size > 10_000  # the figure
     table = pd.read_csv(out / files[1])
-    assert set(columns) <= set(table.columns) and len(table) == 6  # six variants, one seed
+    assert set(columns) <= set(table.columns) and len(table) == variants  # one seed
     curves = pd.read_csv(out / files[1].replace(".csv", "_curves.csv"))
     assert curves["timestep"].max() == 260 and curves["seed"].unique().tolist() == [0]
+    if experiment == "algorithms":  # lambda over training, for the SafeSAC variants only
+        lambdas = curves.groupby("variant", sort=False)["lambda"].apply(lambda values: values.notna().any())
+        assert lambdas[lambdas].index.tolist() == ["SafeSAC", "SafeSAC replay lambda"]
+        last = curves[curves.timestep == 260].set_index("variant")["lambda"]
+        assert 0 <= last["SafeSAC"] and 0 <= last["SafeSAC replay lambda"]
+        forms = {json.loads(path.read_text())["lambda_estimate"] for path in out.glob("safe_sac-*/config.json")}
+        assert forms == {"critic", "replay"}
+
+
+def test_the_analysis_gives_every_run_the_env_keywords_and_refuses_bad_ones(tmp_path, monkeypatch, capsys):
+    bases = []
+    monkeypatch.setattr(analysis, "algorithms_analysis", lambda base, *args, **kwargs: bases.append(base) or pd.DataFrame())
+    analysis.main(["algorithms", "--small", "--out", str(tmp_path), "--env-kwargs", "swing_range", "0.75"])
+    assert bases[0].env_kwargs_extra == {"swing_range": 0.75} and bases[0].steps == analysis.SMALL["steps"]
+    for bad, named in ((["swing_range"], "NAME VALUE pairs"), (["no_such_keyword", "1"], "no_such_keyword")):
+        with pytest.raises(SystemExit) as exit_:
+            analysis.main(["algorithms", "--small", "--out", str(tmp_path), "--env-kwargs", *bad])
+        assert exit_.value.code == 2 and named in capsys.readouterr().err
 
 
 def test_an_analysis_stopped_with_ctrl_c_exits_130_without_a_traceback(tmp_path, monkeypatch):

@@ -5,8 +5,10 @@
     (forward and backward, scheduled) against the single-task baseline (one forward policy, no scheduler),
     in the 1.2x0.8, 2.0x1.4 and 5.0x2.0 m workspaces. The paper: multi-task has 5-10 % of the baseline's.
 ``algorithms``
-    Task reward and falls over training, single-task forward: SafeSAC against stock SAC with a fixed safety
-    weight w = 0, 1, 100, TD3 and PPO (w = 1). The paper: SafeSAC about 40 falls, SAC with w = 0 over 100.
+    Task reward and falls over training, single-task forward: SafeSAC (lambda's step on the current policy, the
+    default, and on replayed transitions, the paper's literal form) against stock SAC with a fixed safety weight
+    w = 0, 1, 100, TD3 and PPO (w = 1), with SafeSAC's lambda over training. The paper: SafeSAC about 40 falls, SAC
+    with w = 0 over 100.
 
 Each (variant, seed) is one ``train.train`` run folder under ``--out``; the runs are a sweep (``train.sweep``):
 Ray tasks on a local Ray instance, ``--jobs`` at a time (each with one CPU and its configuration's ``threads``, 1 by
@@ -18,7 +20,7 @@ figures is the runs' status table, rewritten as each finishes. The figure (PNG) 
 Usage::
 
     python -m train.analysis workspace [--seeds 0 1 2 3 4] [--steps 20000] [--jobs 2] [--address auto]
-                                                [--out runs/analysis] [--small]
+                                                [--out runs/analysis] [--small] [--env-kwargs NAME VALUE ...]
     python -m train.analysis algorithms [...]
 
 With 5 seeds or more the figures' bands are the interquartile mean (IQM) over seeds with its 95 % bootstrap
@@ -45,6 +47,7 @@ import pandas as pd  # noqa: E402
 import scipy.stats  # noqa: E402
 
 from sb3_safe.common.callbacks import ended  # noqa: E402
+from train.plots import learner_logs  # noqa: E402
 from train.sweep import SweepFailed, SweepRun, run_sweep  # noqa: E402
 from train.train import TrainConfig  # noqa: E402
 
@@ -58,6 +61,9 @@ WORKSPACE_VARIANTS: dict[str, dict[str, Any]] = {
 }
 ALGORITHM_VARIANTS: dict[str, dict[str, Any]] = {
     "SafeSAC": dict(algo="safe_sac", tasks=1),
+    # The paper's literal form of lambda's step: the constraint read on replayed transitions (the README's
+    # "SafeSAC's constraint binds"); the current policy's form above is the default.
+    "SafeSAC replay lambda": dict(algo="safe_sac", tasks=1, lambda_estimate="replay"),
     "SAC w=0": dict(algo="sac", safety_weight=0.0, tasks=1),
     "SAC w=1": dict(algo="sac", safety_weight=1.0, tasks=1),
     "SAC w=100": dict(algo="sac", safety_weight=100.0, tasks=1),
@@ -88,7 +94,8 @@ def band(ax: plt.Axes, grid: np.ndarray, runs: np.ndarray, label: str) -> None:
         centre, (low, high) = iqm(runs), iqm_interval(runs)
     else:
         centre, low, high = np.nanmean(runs, axis=0), np.nanmin(runs, axis=0), np.nanmax(runs, axis=0)
-    (line,) = ax.plot(grid, centre, label=label)
+    sparse = np.isfinite(centre).sum() < 20  # a curve of a few points (a short run's logs) shows as markers
+    (line,) = ax.plot(grid, centre, label=label, marker="." if sparse else None)
     ax.fill_between(grid, low, high, color=line.get_color(), alpha=0.2)
 
 
@@ -117,26 +124,51 @@ def iqm_interval(runs: np.ndarray, resamples: int = 2000, seed: int = 0) -> np.n
 
 def collect(variants: dict[str, dict[str, Any]], base: TrainConfig, seeds: list[int], out: Path, sweep: dict[str, Any]):
     """Run every (variant, seed) as a sweep (:func:`~train.sweep.run_sweep` with the ``sweep`` options; its status
-    table is ``out/sweep.csv``) and read back the episode tables: ``{variant: [episodes per seed]}``."""
+    table is ``out/sweep.csv``) and read back the episode tables: ``{variant: [episodes per seed]}``, and the run
+    folders: ``{variant: [folder per seed]}``."""
     runs = [
         SweepRun(label, dataclasses.replace(base, seed=seed, **fields), out)
         for label, fields in variants.items()
         for seed in seeds
     ]
     run_sweep(runs, table=out / "sweep.csv", **sweep)
-    return {
-        label: [pd.read_csv(out / run.config.run_name / "episodes.csv") for run in runs if run.variant == label]
-        for label in variants
-    }
+    folders = {label: [run.folder for run in runs if run.variant == label] for label in variants}
+    tables = {label: [pd.read_csv(folder / "episodes.csv") for folder in per_seed] for label, per_seed in folders.items()}
+    return tables, folders
 
 
-def _curves_table(tables, grid: np.ndarray, seeds: list[int], columns: dict[str, tuple[str, bool]]) -> pd.DataFrame:
+def logged_curve(folder: Path, key: str, grid: np.ndarray) -> np.ndarray:
+    """A single-task run's logged ``key`` (``train/lambda``, ...) at the control steps of ``grid``: the latest value
+    logged by then (NaN before the first, and where the run logs no such key)."""
+    logs = learner_logs(folder)
+    rows = pd.concat(logs.values(), ignore_index=True) if logs else pd.DataFrame()
+    if key not in rows:
+        return np.full(len(grid), np.nan)
+    rows = rows[["time/total_timesteps", key]].dropna().sort_values("time/total_timesteps", kind="stable")
+    index = np.searchsorted(rows["time/total_timesteps"].to_numpy(), grid, side="right") - 1
+    result = rows[key].to_numpy(dtype=float)[np.clip(index, 0, None)] if len(rows) else np.full(len(grid), np.nan)
+    result[index < 0] = np.nan
+    return result
+
+
+def _curves_table(
+    tables,
+    grid: np.ndarray,
+    seeds: list[int],
+    columns: dict[str, tuple[str, bool]],
+    folders: dict[str, list[Path]] | None = None,
+    logged: dict[str, str] | None = None,
+) -> pd.DataFrame:
+    """One row per (variant, seed, point of ``grid``): the episode tables' ``columns`` (name -> (column, whether
+    accumulated)), and the learners' ``logged`` keys (name -> ``progress.csv`` key) read from the run ``folders``."""
     rows = []
     for label, per_seed in tables.items():
-        for seed, episodes in zip(seeds, per_seed):
+        for index, (seed, episodes) in enumerate(zip(seeds, per_seed)):
             frame = pd.DataFrame({"variant": label, "seed": seed, "timestep": grid})
             for name, (column, cumulative) in columns.items():
                 frame[name] = curve(episodes, column, grid, cumulative)
+            for name, key in (logged or {}).items():
+                frame[name] = logged_curve(folders[label][index], key, grid)
             rows.append(frame)
     return pd.concat(rows, ignore_index=True)
 
@@ -155,7 +187,7 @@ def workspace_analysis(base: TrainConfig, seeds: list[int], out: Path, **sweep: 
     """Out-of-workspace failures, multi-task vs single-task, per workspace size: figure, tables, summary.
 
     :param sweep: :func:`~train.sweep.run_sweep`'s options (``address``, ``max_parallel``, ...)"""
-    tables = collect(WORKSPACE_VARIANTS, base, seeds, out, sweep)
+    tables, _ = collect(WORKSPACE_VARIANTS, base, seeds, out, sweep)
     grid = np.linspace(0, base.steps, 51)
     curves = _curves_table(tables, grid, seeds, {"out_of_workspace": ("manual_resets_out_of_workspace", True)})
     curves.to_csv(out / "workspace_failures_curves.csv", index=False)
@@ -197,9 +229,10 @@ def algorithms_analysis(base: TrainConfig, seeds: list[int], out: Path, **sweep:
     """Task reward and falls over training for SafeSAC and the fixed-weight baselines: figure, tables, summary.
 
     :param sweep: :func:`~train.sweep.run_sweep`'s options (``address``, ``max_parallel``, ...)"""
-    tables = collect(ALGORITHM_VARIANTS, base, seeds, out, sweep)
+    tables, folders = collect(ALGORITHM_VARIANTS, base, seeds, out, sweep)
     grid = np.linspace(0, base.steps, 51)
-    curves = _curves_table(tables, grid, seeds, {"task_return": ("task_return", False), "falls": ("falls", True)})
+    columns = {"task_return": ("task_return", False), "falls": ("falls", True)}
+    curves = _curves_table(tables, grid, seeds, columns, folders, logged={"lambda": "train/lambda"})
     curves.to_csv(out / "algorithms_curves.csv", index=False)
     final = _per_run(
         tables,
@@ -212,15 +245,19 @@ def algorithms_analysis(base: TrainConfig, seeds: list[int], out: Path, **sweep:
     )
     final.to_csv(out / "algorithms.csv", index=False)
 
-    fig, (ax_reward, ax_falls) = plt.subplots(1, 2, figsize=(12, 4.5))
+    fig, (ax_reward, ax_falls, ax_lambda) = plt.subplots(1, 3, figsize=(17, 4.5))
     for label in tables:
         rows = curves[curves.variant == label]
         band(ax_reward, grid, np.stack([rows[rows.seed == s]["task_return"] for s in seeds]), label)
         band(ax_falls, grid, np.stack([rows[rows.seed == s]["falls"] for s in seeds]), label)
+        if rows["lambda"].notna().any():  # the SafeSAC variants: the multiplier beside the falls it is to prevent
+            band(ax_lambda, grid, np.stack([rows[rows.seed == s]["lambda"] for s in seeds]), label)
     ax_reward.set(xlabel="control steps", ylabel="task return (mean of 10 episodes)", title="Reward")
     ax_falls.set(xlabel="control steps", ylabel="falls, accumulated", title="Falls")
+    ax_lambda.set(xlabel="control steps", ylabel="lambda (latest logged)", title="SafeSAC's lambda")
     fig.suptitle(band_description(len(seeds)), fontsize=9)
-    for ax in (ax_reward, ax_falls):
+    for ax in (ax_reward, ax_falls, ax_lambda):
+        ax.set_xlim(0, base.steps)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
@@ -238,12 +275,27 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--address", help="an existing Ray cluster: auto, or ray://<head>:10001 (default: a local Ray)")
     parser.add_argument("--out", type=Path, default=Path("runs/analysis"))
     parser.add_argument("--small", action="store_true", help="a configuration that finishes in minutes")
+    parser.add_argument(
+        "--env-kwargs",
+        nargs="+",
+        default=[],
+        metavar="NAME VALUE",
+        help="more keywords of every run's env, as train.train's --env-kwargs: NAME VALUE ... (Python literals)",
+    )
     args = parser.parse_args(argv)
     if args.jobs < 1:
         parser.error(f"--jobs must be at least 1, got {args.jobs}")
+    if len(args.env_kwargs) % 2:
+        parser.error(f"--env-kwargs takes NAME VALUE pairs, got {args.env_kwargs}")
     base = TrainConfig(**SMALL) if args.small else TrainConfig(steps=20_000)
-    if args.steps is not None:
-        base = dataclasses.replace(base, steps=args.steps)
+    try:
+        base = dataclasses.replace(
+            base,
+            steps=base.steps if args.steps is None else args.steps,
+            env_kwargs_extra=dict(zip(args.env_kwargs[::2], args.env_kwargs[1::2])),
+        )
+    except ValueError as error:
+        parser.error(str(error))
     seeds = args.seeds or ([0, 1] if args.small else [0, 1, 2, 3, 4])
     out = (args.out / args.experiment).resolve()  # absolute: a cluster's workers write where the driver reads
     out.mkdir(parents=True, exist_ok=True)
