@@ -139,8 +139,9 @@ class AsyncOptions:
                 raise ValueError(f"{name} must be a positive number of seconds, got {value!r}")
 
 
-#: How long the actor waits for a learner process whose pipe broke to end, so that its exit code can be read.
-LOST_PROCESS_JOIN_S = 5.0
+#: How long the actor waits for a learner process whose pipe broke to end, so that its exit code can be read (short:
+#: beside a robot the actor sends nothing meanwhile).
+LOST_PROCESS_JOIN_S = 1.0
 
 #: ``AsyncOptions.learner_niceness`` where it is ``None`` and the actor does not wait for the learner.
 ROBOT_LEARNER_NICENESS = 10
