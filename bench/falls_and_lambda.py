@@ -6,7 +6,8 @@ learner (algorithm, the fixed safety weight ``w`` of the stock baselines, SafeSA
 ``violation_tolerance``), the control steps read, falls, manual resets, the mean speed of the training episodes of the
 last ``--last-steps`` control steps, and then per slice of ``--slice-steps`` control steps the falls, SafeSAC's mean
 ``train/lambda``, the mean of what λ's steps read (``train/lambda_estimate``: λ rises where it is negative) and the
-share of recent steps that violated the constraint (``rollout/recent_violation_rate``), all tasks' learners together.
+share of recent steps that violated the constraint (``rollout/recent_violation_rate``). Single-task runs only (a
+multi-task run's learners log against their own steps).
 
 Usage::
 
@@ -38,6 +39,11 @@ def summarise(folder: Path, slice_steps: int = 5000, last_steps: int = 2000) -> 
     """One run's row (its learner, steps, falls, manual resets, final speed) and its table per slice of
     ``slice_steps`` control steps (falls, and the means of :data:`LOGGED` where the learners log them)."""
     config = json.loads((folder / "config.json").read_text())
+    if config.get("tasks", 1) != 1:
+        raise ValueError(
+            f"{folder}: a {config['tasks']}-task run; this bench reads single-task runs (figure 5's), as each learner "
+            f"of a multi-task run logs against its own steps"
+        )
     episodes = read_table(folder / "episodes.csv", EPISODE_COLUMNS, ["timestep", "falls", "manual_resets", "speed_m_s"])
     steps = int(episodes["timestep"].max()) if len(episodes) else 0
     finished = ended(episodes)

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from bench.falls_and_lambda import main, summarise
 from sb3_safe.common.callbacks import EPISODE_COLUMNS
@@ -61,3 +62,9 @@ def test_a_stock_baseline_has_its_weight_and_no_lambda_and_the_command_prints_bo
     main([str(sac), str(write_run(tmp_path / "safe", SAFE_SAC, LOG)), "--slice-steps", "100"])
     out = capsys.readouterr().out
     assert "sac:" in out and "safe:" in out and "lambda" in out
+
+
+def test_a_multi_task_run_is_refused_by_name(tmp_path):
+    folder = write_run(tmp_path / "four", dict(SAFE_SAC, tasks=4), LOG)
+    with pytest.raises(ValueError, match="4-task run"):
+        summarise(folder)
