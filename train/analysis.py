@@ -81,9 +81,15 @@ def curve(episodes: pd.DataFrame, column: str, grid: np.ndarray, cumulative: boo
     if episodes.empty:
         return np.zeros(len(grid)) if cumulative else np.full(len(grid), np.nan)
     values = episodes[column].cumsum() if cumulative else episodes[column].rolling(10, min_periods=1).mean()
-    index = np.searchsorted(episodes["timestep"].to_numpy(), grid, side="right") - 1  # the latest episode by then
-    result = values.to_numpy(dtype=float)[np.clip(index, 0, None)]
-    result[index < 0] = 0.0 if cumulative else np.nan
+    return latest_by(episodes["timestep"], values, grid, before=0.0 if cumulative else np.nan)
+
+
+def latest_by(steps: pd.Series, values: pd.Series, grid: np.ndarray, before: float) -> np.ndarray:
+    """At each control step of ``grid``, the latest of ``values`` whose ``steps`` (ascending) are at most it, and
+    ``before`` where none are yet."""
+    index = np.searchsorted(steps.to_numpy(), grid, side="right") - 1
+    result = values.to_numpy(dtype=float)[np.clip(index, 0, None)] if len(values) else np.zeros(len(grid))
+    result[index < 0] = before
     return result
 
 
@@ -145,10 +151,7 @@ def logged_curve(folder: Path, key: str, grid: np.ndarray) -> np.ndarray:
     if key not in rows:
         return np.full(len(grid), np.nan)
     rows = rows[["time/total_timesteps", key]].dropna().sort_values("time/total_timesteps", kind="stable")
-    index = np.searchsorted(rows["time/total_timesteps"].to_numpy(), grid, side="right") - 1
-    result = rows[key].to_numpy(dtype=float)[np.clip(index, 0, None)] if len(rows) else np.full(len(grid), np.nan)
-    result[index < 0] = np.nan
-    return result
+    return latest_by(rows["time/total_timesteps"], rows[key], grid, before=np.nan)
 
 
 def _curves_table(
