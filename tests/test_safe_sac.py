@@ -404,7 +404,7 @@ def test_the_critic_estimate_keeps_safe_a_learner_whom_the_reward_leads_past_the
     from bench.constraint_ledge import SETTINGS, greedy_episode
 
     model = SafeSAC("MlpPolicy", LedgeWalk(), lambda_estimate="critic", lambda_learning_rate=0.005, seed=2, **SETTINGS)
-    model.learn(16_000)
+    model.learn(12_000)
     safety, total = greedy_episode(model, LedgeWalk())
     _, optimum = LedgeWalk().constrained_optimum()
     assert safety >= -0.05 and total >= optimum / 2

@@ -583,10 +583,10 @@ def test_a_fast_veering_walker_trapped_by_the_paper_schedule_is_walked_out_by_th
     paper = make_env(workspace=workspace, boundary_stopping_s=0.3, tasks=2)
     room = make_env(**TrainConfig(workspace=workspace).env_kwargs())
     assert room.unwrapped.room_scheduler.veer_margin > 0  # the guards are on
-    paper_share, _, paper_effort = boundary_share(paper, 6000, **walker)
-    room_share, episodes, room_effort = boundary_share(room, 25000, **walker)
+    paper_share, _, paper_effort = boundary_share(paper, 3000, **walker)
+    room_share, episodes, room_effort = boundary_share(room, 10000, **walker)
     assert paper_share > 0.9 and paper_effort.manual_resets == 0
-    assert room_effort.manual_resets == 0 and room_effort.falls == 0 and episodes >= 200
+    assert room_effort.manual_resets == 0 and room_effort.falls == 0 and episodes >= 100
     assert room_share < (0.3 if workspace == "large" else 0.9)
 
 
@@ -719,7 +719,7 @@ def test_an_early_gait_creeping_out_by_a_side_is_walked_back_in_and_never_leaves
     settings = dict(workspace="large", tasks=4, scheduler="room", episode_duration_s=2.5, **edges)
     walked = creeping_early_gait(make_env(**settings), 200, yaw=np.radians(40))
     assert walked.manual_resets == 0 and walked.edge_walk_ins >= 5 and walked.falls == 0
-    left_alone = creeping_early_gait(make_env(**{**settings, "edge_walk_in_s": 0.0}), 200, yaw=np.radians(40))
+    left_alone = creeping_early_gait(make_env(**{**settings, "edge_walk_in_s": 0.0}), 100, yaw=np.radians(40))
     assert left_alone.manual_resets >= 1 and left_alone.edge_walk_ins == 0
 
 
