@@ -138,8 +138,9 @@ def test_learn_with_progress_bar_and_callbacks():
     assert len(trace.lambdas) == 60
 
 
-def test_safety_target_bootstraps_through_truncations_but_not_falls():
-    model = SafeSAC("MlpPolicy", LineWalk(), safety_gamma=0.5, **TINY)
+@pytest.mark.parametrize("terminal_safety", ["zero", "absorbing"])
+def test_safety_target_bootstraps_through_truncations_but_not_falls(terminal_safety):
+    model = SafeSAC("MlpPolicy", LineWalk(), safety_gamma=0.5, terminal_safety=terminal_safety, **TINY)
     obs = th.zeros((2, 2))
     batch = SafetyReplayBufferSamples(
         observations=obs,
@@ -154,7 +155,8 @@ def test_safety_target_bootstraps_through_truncations_but_not_falls():
     th.manual_seed(0)
     next_actions, _ = model.actor.action_log_prob(batch.next_observations)
     next_s = th.cat(model.critic_target(batch.next_observations, next_actions), dim=1)[:, 2:3]
-    assert target_s[0].item() == pytest.approx(-0.3)  # terminal: f_s alone
+    # Terminal: f_s alone, or f_s at every step after it too, -0.3 (1 + 0.5 + 0.25 + ...).
+    assert target_s[0].item() == pytest.approx(-0.3 if terminal_safety == "zero" else -0.6)
     assert target_s[1].item() == pytest.approx(-0.3 + 0.5 * next_s[1].item())
 
 
@@ -247,6 +249,8 @@ def test_logs_the_safety_keys_next_to_sacs():
         (dict(safety_window=0), "safety_window"),
         (dict(safety_window=True), "safety_window"),
         (dict(lambda_estimate="critic", safety_gamma=1.0), "discount"),
+        (dict(lambda_estimate="replay", terminal_safety="absorbing", safety_gamma=1.0), "discount"),
+        (dict(terminal_safety="end"), "terminal_safety"),
         (dict(safety_gamma=1.5), "safety_gamma"),
         (dict(n_steps=3), "n_steps"),
         (dict(policy_kwargs=dict(n_safety_critics=0)), "n_safety_critics"),
@@ -329,6 +333,9 @@ def test_the_critic_estimate_is_the_safety_value_on_the_per_step_scale():
     bandit = SafeSAC("MlpPolicy", UnsafeBandit(), lambda_estimate="critic", safety_gamma=0.9, **TINY)
     bandit.learn(100)  # every step ends its episode: S is the step's own f_s
     assert bandit._safety_estimate(th.zeros(2, 1), values) == pytest.approx(3.0)
+    absorbing = SafeSAC("MlpPolicy", UnsafeBandit(), safety_gamma=0.9, terminal_safety="absorbing", **TINY)
+    absorbing.learn(100)  # S is the step's f_s for ever: 10 f_s
+    assert absorbing._safety_estimate(th.zeros(2, 1), values) == pytest.approx(0.1 * 3.0)
     assert SafeSAC("MlpPolicy", UnsafeBandit(), lambda_estimate="replay", **TINY)._safety_estimate(
         th.tensor([[1.0], [-3.0]]), values
     ) == pytest.approx(-1.0)

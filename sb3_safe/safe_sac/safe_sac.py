@@ -20,6 +20,8 @@ SelfSafeSAC = TypeVar("SelfSafeSAC", bound="SafeSAC")
 
 #: What lambda's gradient step reads as the safety of the current policy (``lambda_estimate``).
 LAMBDA_ESTIMATES = ("recent", "critic", "replay")
+#: What the safety critic counts after a terminal transition, a fall (``terminal_safety``).
+TERMINAL_SAFETIES = ("zero", "absorbing")
 
 
 class SafeSAC(AsyncLearningMixin, SAC):
@@ -67,6 +69,15 @@ class SafeSAC(AsyncLearningMixin, SAC):
     window's ``f_s``, the batch's critic values or ``f_s``), which is negative exactly while a share ``delta`` or more
     of them violate, and keeps ``f_s``'s units, so ``lambda_learning_rate`` means the same.
 
+    What the safety critic counts after a fall is ``terminal_safety``. ``"zero"`` ends the sum there, as SAC's
+    reward critic ends its return: ``f_s`` counts as 0 after a fall. A fall then costs the safety critic only the
+    safe steps it ends, and no share of falls can make ``E[f_s]`` negative, so a policy that falls often still meets
+    the constraint. ``"absorbing"`` counts the fall's own ``f_s`` at every step after it: the fallen robot stays
+    tilted until someone stands it up, and the paper's constraint holds "for all t", so at each of those steps too
+    (equation 2). The safety target of a terminal transition is then ``f_s / (1 - gamma_s)``; a truncation
+    bootstraps in both. It changes only what the safety critic learns, and so the actor's ``-lambda S`` and the
+    ``"critic"`` estimate; ``"recent"`` and ``"replay"`` read the stored ``f_s`` as they are.
+
     Paper: https://arxiv.org/abs/2002.08550
 
     :param policy: the policy model (``"MlpPolicy"``, ``"CnnPolicy"``, ``"MultiInputPolicy"``)
@@ -88,6 +99,8 @@ class SafeSAC(AsyncLearningMixin, SAC):
         violating samples the chance constraint ``P(f_s < 0) <= delta`` tolerates (above)
     :param safety_window: the transitions of ``"recent"`` (and of the logged recent safety and violation rate)
     :param safety_gamma: discount of the safety critic (``None``: SAC's ``gamma``)
+    :param terminal_safety: what the safety critic counts after a terminal transition (a fall): ``"zero"`` or
+        ``"absorbing"`` (above)
     :param learning: ``"lockstep"`` (the default: SB3's loop, ``gradient_steps`` gradient steps after every control
         step, reproducible) or ``"async"``: a learner process takes the gradient steps while this one acts with the
         latest published actor weights (:mod:`sb3_safe.common.async_learning`; resumable, not reproducible)
@@ -123,6 +136,7 @@ class SafeSAC(AsyncLearningMixin, SAC):
         violation_tolerance: float | None = None,
         safety_window: int = 1000,
         safety_gamma: float | None = None,
+        terminal_safety: str = "zero",
         learning: str = "lockstep",
         async_options: AsyncOptions | dict[str, Any] | None = None,
         cost_key: str | None = None,
@@ -146,6 +160,8 @@ class SafeSAC(AsyncLearningMixin, SAC):
             raise ValueError(f"safety_window must be a positive integer, got {safety_window!r}")
         if safety_gamma is not None and not 0 <= safety_gamma <= 1:
             raise ValueError(f"safety_gamma must be in [0, 1], got {safety_gamma!r}")
+        if terminal_safety not in TERMINAL_SAFETIES:
+            raise ValueError(f"terminal_safety must be one of {TERMINAL_SAFETIES}, got {terminal_safety!r}")
         if kwargs.get("n_steps", 1) != 1:
             raise ValueError(f"SafeSAC supports 1-step returns only, got n_steps={kwargs['n_steps']!r}")
         if kwargs.get("replay_buffer_class") not in (None, SafetyReplayBuffer):
@@ -165,10 +181,13 @@ class SafeSAC(AsyncLearningMixin, SAC):
         self.violation_tolerance = None if violation_tolerance is None else float(violation_tolerance)
         self.safety_window = int(safety_window)
         self.safety_gamma = safety_gamma
-        if lambda_estimate == "critic" and (self.gamma if safety_gamma is None else safety_gamma) >= 1:
+        self.terminal_safety = terminal_safety
+        discount = self.gamma if safety_gamma is None else safety_gamma
+        if discount >= 1 and (lambda_estimate == "critic" or terminal_safety == "absorbing"):
             raise ValueError(
-                "lambda_estimate='critic' scales the safety value by (1 - safety discount), which is 0 at a discount "
-                f"of 1: use a discount below 1, got safety_gamma={safety_gamma!r}, gamma={self.gamma!r}"
+                f"lambda_estimate={lambda_estimate!r} with terminal_safety={terminal_safety!r} scales the safety "
+                "value by (1 - safety discount), which is 0 at a discount of 1: use a discount below 1, got "
+                f"safety_gamma={safety_gamma!r}, gamma={self.gamma!r}"
             )
         # The f_s of the learner's last safety_window control steps (a ring; saved with the model, so a resumed
         # run's lambda reads the same window) and how many were ever stored.
@@ -329,7 +348,8 @@ class SafeSAC(AsyncLearningMixin, SAC):
         (almost) never terminate, as a walking robot's falls, and 1 where every step ends one, as a bandit's."""
         safety_gamma = self.gamma if self.safety_gamma is None else self.safety_gamma
         terminals = self._recent_terminals[: min(self._recent_count, self._recent_terminals.size)]
-        ending = float(terminals.mean()) if terminals.size else 0.0
+        # An absorbing fall does not end the sum: every sum weighs 1 / (1 - gamma_s) steps.
+        ending = float(terminals.mean()) if terminals.size and self.terminal_safety == "zero" else 0.0
         return 1.0 - safety_gamma * (1.0 - ending)
 
     @property
@@ -356,7 +376,9 @@ class SafeSAC(AsyncLearningMixin, SAC):
 
         Both bootstrap from the target networks at ``a' ~ pi(s')``: ``r + gamma (min Q' - alpha log pi(a'|s'))`` and
         ``f_s + gamma_s S'(s', a')``. A terminal transition (a fall) is not bootstrapped; a truncation is, as the
-        buffer's ``dones`` exclude timeouts.
+        buffer's ``dones`` exclude timeouts. The safety target of a terminal transition is ``f_s``
+        (``terminal_safety="zero"``) or ``f_s / (1 - gamma_s)``, its ``f_s`` at every step after it
+        (``"absorbing"``).
         """
         safety_gamma = self.gamma if self.safety_gamma is None else self.safety_gamma
         next_actions, next_log_prob = self.actor.action_log_prob(replay_data.next_observations)
@@ -365,9 +387,12 @@ class SafeSAC(AsyncLearningMixin, SAC):
         next_q = next_q - ent_coef * next_log_prob.reshape(-1, 1)
         next_s, _ = th.min(th.cat(next_ss, dim=1), dim=1, keepdim=True)
         not_terminal = 1 - replay_data.dones
+        after_a_fall = 0.0
+        if self.terminal_safety == "absorbing":  # the fallen state's f_s for ever: sum_{k>=1} gamma_s^k f_s
+            after_a_fall = replay_data.dones * safety_gamma / (1 - safety_gamma) * replay_data.safeties
         return (
             replay_data.rewards + not_terminal * self.gamma * next_q,
-            replay_data.safeties + not_terminal * safety_gamma * next_s,
+            replay_data.safeties + not_terminal * safety_gamma * next_s + after_a_fall,
         )
 
     def _store_transition(self, replay_buffer, buffer_action, new_obs, reward, dones, infos) -> None:
