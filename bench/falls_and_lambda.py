@@ -3,11 +3,11 @@
 Reads ``train.train`` run folders (``config.json``, ``episodes.csv``, the learners' ``logs/segment*/<task>/progress.csv``;
 no training, no simulation; a run still being written is read as far as it goes) and prints one row per run: its
 learner (algorithm, the fixed safety weight ``w`` of the stock baselines, SafeSAC's ``lambda_estimate`` and
-``violation_tolerance``), the control steps read, falls, manual resets, the mean speed of the training episodes of the
-last ``--last-steps`` control steps, and then per slice of ``--slice-steps`` control steps the falls, SafeSAC's mean
-``train/lambda``, the mean of what λ's steps read (``train/lambda_estimate``: λ rises where it is negative) and the
-share of recent steps that violated the constraint (``rollout/recent_violation_rate``). Single-task runs only (a
-multi-task run's learners log against their own steps).
+``violation_tolerance``, and the run's ``--algo-kwargs`` as ``name=value``), the control steps read, falls, manual
+resets, the mean speed of the training episodes of the last ``--last-steps`` control steps, and then per slice of
+``--slice-steps`` control steps the falls, SafeSAC's mean ``train/lambda``, the mean of what λ's steps read
+(``train/lambda_estimate``: λ rises where it is negative) and the share of recent steps that violated the constraint
+(``rollout/recent_violation_rate``). Single-task runs only (a multi-task run's learners log against their own steps).
 
 Usage::
 
@@ -54,6 +54,7 @@ def summarise(folder: Path, slice_steps: int = 5000, last_steps: int = 2000) -> 
         w=config["safety_weight"] if config["algo"] != "safe_sac" else None,
         lambda_estimate=config["lambda_estimate"] if config["algo"] == "safe_sac" else None,
         violation_tolerance=config["violation_tolerance"] if config["algo"] == "safe_sac" else None,
+        algo_kwargs=" ".join(f"{name}={value}" for name, value in config.get("algo_kwargs", {}).items()) or None,
         steps=steps,
         falls=int(episodes["falls"].sum()),
         manual_resets=int(episodes["manual_resets"].sum()),

@@ -48,6 +48,7 @@ def test_a_safe_sac_run_reads_as_falls_and_lambda_per_slice(tmp_path):
     assert row["falls"] == 4 and row["manual_resets"] == 1 and row["steps"] == 320
     assert row["final_speed"] == 0.5  # the row under way left out
     assert (row["lambda_estimate"], row["violation_tolerance"], row["w"]) == ("critic", 0.05, None)
+    assert row["algo_kwargs"] is None
     assert slices["from"].tolist() == [0, 100, 200, 300] and slices["falls"].tolist() == [1, 2, 0, 1]
     np.testing.assert_allclose(slices["lambda"], [0.9, np.nan, 0.1, np.nan])
     np.testing.assert_allclose(slices["estimate"], [-0.1, np.nan, 0.4, np.nan])
@@ -59,6 +60,8 @@ def test_a_stock_baseline_has_its_weight_and_no_lambda_and_the_command_prints_bo
                                            violation_tolerance=None), progress=None)  # fmt: skip
     row, slices = summarise(sac, slice_steps=100)
     assert row["w"] == 1.0 and row["lambda_estimate"] is None and "lambda" not in slices
+    absorbing = write_run(tmp_path / "absorbing", dict(SAFE_SAC, algo_kwargs=dict(terminal_safety="absorbing", tau=0.01)), LOG)
+    assert summarise(absorbing)[0]["algo_kwargs"] == "terminal_safety=absorbing tau=0.01"
     main([str(sac), str(write_run(tmp_path / "safe", SAFE_SAC, LOG)), "--slice-steps", "100"])
     out = capsys.readouterr().out
     assert "sac:" in out and "safe:" in out and "lambda" in out
