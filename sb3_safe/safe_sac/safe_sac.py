@@ -70,9 +70,9 @@ class SafeSAC(AsyncLearningMixin, SAC):
     of them violate, and keeps ``f_s``'s units, so ``lambda_learning_rate`` means the same.
 
     What the safety critic counts after a fall is ``terminal_safety``. ``"zero"`` ends the sum there, as SAC's
-    reward critic ends its return: ``f_s`` counts as 0 after a fall. A fall then costs the safety critic only the
-    safe steps it ends, and no share of falls can make ``E[f_s]`` negative, so a policy that falls often still meets
-    the constraint. ``"absorbing"`` counts the fall's own ``f_s`` at every step after it: the fallen robot stays
+    reward critic ends its return: ``f_s`` counts as 0 after a fall. A fall then weighs as its own few tilted
+    steps, and only a policy that falls within every few steps makes ``E[f_s]`` negative: one that falls often still
+    meets the constraint. ``"absorbing"`` counts the fall's own ``f_s`` at every step after it: the fallen robot stays
     tilted until someone stands it up, and the paper's constraint holds "for all t", so at each of those steps too
     (equation 2). The safety target of a terminal transition is then ``f_s / (1 - gamma_s)``; a truncation
     bootstraps in both. It changes only what the safety critic learns, and so the actor's ``-lambda S`` and the
