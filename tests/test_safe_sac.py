@@ -12,7 +12,7 @@ from stable_baselines3.common.logger import Logger
 from bench.constraint_toy import LambdaTrace
 from sb3_safe import SafeSAC, SafetyPenaltyWrapper, SafetyReplayBuffer
 from sb3_safe.common.buffers import SafetyReplayBufferSamples
-from sb3_safe.common.envs import LedgeWalk, LineWalk, UnsafeBandit
+from sb3_safe.common.envs import LedgeWalk, LineWalk, RiskyPace, UnsafeBandit
 from sb3_safe.safe_sac.policies import SAVED_BY
 
 TINY = dict(learning_starts=50, batch_size=32, policy_kwargs=dict(net_arch=[32, 32]), seed=0)
@@ -418,3 +418,24 @@ def test_the_critic_estimate_keeps_safe_a_learner_whom_the_reward_leads_past_the
     # About the episode-mean constraint's lambda* = 1 / (2 x 1.07) = 0.47, a little above it: the critic estimate is
     # the stricter, discounted mean from each replay state on.
     assert 0.3 < model.lagrange_multiplier < 0.8
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("terminal_safety", ["zero", "absorbing"])
+def test_a_fall_held_at_every_later_step_makes_the_constraint_bind_where_one_counted_once_does_not(terminal_safety):
+    # RiskyPace: the full pace pays best and falls every 20 steps (f_s -2 once, +0.2 upright). Counted once, the falls
+    # leave E[f_s] positive at every pace: lambda goes to 0 and the pace rises. Held for ever, the constraint allows
+    # paces up to 0.22 only: lambda rises and the pace comes down.
+    env = RiskyPace()
+    model = SafeSAC(
+        "MlpPolicy", env, gamma=0.9, terminal_safety=terminal_safety, learning_starts=200, batch_size=64,
+        policy_kwargs=dict(net_arch=[32, 32]), seed=0,
+    )  # fmt: skip
+    model.learn(4000)
+    action, _ = model.predict(np.array([0.5], dtype=np.float32), deterministic=True)
+    pace = (float(action[0]) + 1) / 2
+    if terminal_safety == "zero":
+        assert model.lagrange_multiplier == 0.0 and pace > 0.6
+    else:
+        assert env.absorbing_limit(0.9) == pytest.approx(2 / 9)
+        assert model.lagrange_multiplier > 1.0 and pace < 0.3

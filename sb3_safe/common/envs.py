@@ -110,3 +110,44 @@ class UnsafeBandit(gym.Env):
         a = float(np.clip(action[0], -1.0, 1.0))
         safety = self.limit**2 - a**2 if self.constant_safety is None else self.constant_safety
         return np.zeros(1, dtype=np.float32), a, True, False, {"safety": safety}
+
+
+class RiskyPace(gym.Env):
+    """A walker that picks its pace ``p = (a + 1) / 2`` in [0, 1] every step, earns ``p`` and falls with probability
+    ``hazard * p`` (a terminal step with ``f_s = fall_safety``); a step it stays up has ``f_s = upright_safety``.
+    Episodes are ``horizon`` steps long. The observation is the elapsed share of the episode.
+
+    The fastest pace earns the most (a fall ends the earnings, yet at ``gamma = 0.9`` the full pace still pays best),
+    and falls every ``1 / hazard`` steps. Counted once, at the fall, the falls barely move the mean ``f_s``:
+    ``E[f_s] >= 0`` holds at every pace. Counted at every step after it (a fallen robot stays tilted),
+    the discounted mean per step is ``c u + (1 - c) f``, ``c = (1 - gamma_s) / (1 - gamma_s (1 - hazard p))``, which
+    is negative above the pace :meth:`absorbing_limit`.
+    """
+
+    def __init__(
+        self, hazard: float = 0.05, upright_safety: float = 0.2, fall_safety: float = -2.0, horizon: int = 200
+    ) -> None:
+        self.hazard, self.upright_safety, self.fall_safety, self.horizon = hazard, upright_safety, fall_safety, horizon
+        self.observation_space = spaces.Box(0.0, 1.0, (1,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self._t = 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._t = 0
+        return np.zeros(1, dtype=np.float32), {}
+
+    def step(self, action):
+        pace = (float(np.clip(action[0], -1.0, 1.0)) + 1.0) / 2.0
+        self._t += 1
+        fell = bool(self.np_random.random() < self.hazard * pace)
+        obs = np.array([self._t / self.horizon], dtype=np.float32)
+        info = {"safety": self.fall_safety if fell else self.upright_safety, "fell": fell}
+        return obs, pace, fell, self._t >= self.horizon and not fell, info
+
+    def absorbing_limit(self, safety_gamma: float) -> float:
+        """The fastest pace whose discounted mean ``f_s``, a fall's ``f_s`` held for ever, is not negative."""
+        upright, fall = self.upright_safety, self.fall_safety
+        weight = fall / (fall - upright)  # the least share c of the upright steps: c u + (1 - c) f >= 0
+        hazard = (1.0 - safety_gamma) * (1.0 / weight - 1.0) / safety_gamma
+        return min(1.0, hazard / self.hazard)
