@@ -1,5 +1,7 @@
 """SafeSAC: learning under a safety constraint, the Lagrange multiplier, equivalence with SAC, targets, errors."""
 
+import warnings
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -418,6 +420,29 @@ def test_the_critic_estimate_keeps_safe_a_learner_whom_the_reward_leads_past_the
     # About the episode-mean constraint's lambda* = 1 / (2 x 1.07) = 0.47, a little above it: the critic estimate is
     # the stricter, discounted mean from each replay state on.
     assert 0.3 < model.lagrange_multiplier < 0.8
+
+
+def test_risky_pace_falls_as_often_as_its_pace_asks_and_ends_at_its_horizon():
+    from gymnasium.utils.env_checker import check_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(RiskyPace(), skip_render_check=True)
+    env = RiskyPace(hazard=0.05, horizon=50)
+    env.reset(seed=0)
+    ends, steps = [], 0
+    while steps < 20_000:
+        _, reward, terminated, truncated, info = env.step(np.array([1.0]))  # the full pace
+        steps += 1
+        assert reward == 1.0 and info["safety"] == (-2.0 if terminated else 0.2) and info["fell"] == terminated
+        if terminated or truncated:
+            ends.append(terminated)
+            env.reset()
+    assert np.sum(ends) / steps == pytest.approx(0.05, rel=0.1)  # a fall every 1 / hazard steps
+    env.reset()
+    for _ in range(50):
+        _, _, terminated, truncated, _ = env.step(np.array([-1.0]))  # standing still never falls
+    assert truncated and not terminated
 
 
 @pytest.mark.slow
