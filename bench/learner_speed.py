@@ -101,9 +101,8 @@ def main() -> None:
     if args.safety_net_arch:
         critics += f" {'-'.join(map(str, args.safety_net_arch))}"
     print(f"SafeSAC ({critics}): {safe_t:6.2f} ms per gradient step")
-    goal = "1.3x" if args.safety_critic == "separate" else "1.05x"  # a head costs about what SAC's critic costs
     budget = f"2 steps per 50 Hz control step: {2 * safe_t:.1f} of 20 ms"
-    print(f"SafeSAC / SAC   : {safe_t / sac_t:.3f}x (goal <= {goal}); {budget}")
+    print(f"SafeSAC / SAC   : {safe_t / sac_t:.3f}x (goal <= 1.05x); {budget}")
 
 
 if __name__ == "__main__":

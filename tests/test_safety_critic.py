@@ -1,6 +1,8 @@
 """SafeSAC's safety critic options: separate networks (today's), a head on the reward critics, a readout, smaller
 networks."""
 
+import contextlib
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ from gymnasium import spaces
 from stable_baselines3 import SAC
 from torch import nn
 
+import sb3_safe.safe_sac.safe_sac as safe_sac_module
 from sb3_safe import SafeSAC
 from sb3_safe.common.envs import LineWalk, UnsafeBandit
 
@@ -193,3 +196,33 @@ def test_save_load_round_trips_the_safety_critic_option(tmp_path, policy_kwargs)
 def test_bad_safety_critic_options_raise_value_error_naming_them(policy_kwargs, named):
     with pytest.raises(ValueError, match=named):
         safe_sac(LineWalk(), **policy_kwargs)
+
+
+@pytest.mark.parametrize("safety_critic", ["separate", "head", "readout"])
+def test_the_actors_step_through_frozen_critics_is_sacs_step(monkeypatch, safety_critic):
+    # The actor's loss builds its graph with the critics' weights frozen, so the backward pass skips their
+    # gradients: the same actor step to the last bit as with the gradients computed (and discarded, as SB3's SAC
+    # does), and the critics learn again after it.
+    def trained() -> dict[str, th.Tensor]:
+        model = safe_sac(LineWalk(), safety_critic=safety_critic)
+        model.learn(150)
+        assert all(p.requires_grad for p in model.critic.parameters())
+        return model.policy.state_dict()
+
+    frozen = trained()
+    monkeypatch.setattr(safe_sac_module, "_frozen", lambda optimizer: contextlib.nullcontext())
+    unfrozen = trained()
+    assert list(frozen) == list(unfrozen)
+    for name in frozen:
+        th.testing.assert_close(frozen[name], unfrozen[name], rtol=0, atol=0)
+
+
+def test_a_graph_built_with_the_critics_frozen_holds_no_gradient_for_their_weights():
+    model = safe_sac(LineWalk())
+    obs, actions = th.tensor([[0.3, 0.5]]), th.tensor([[0.5]], requires_grad=True)
+    with safe_sac_module._frozen(model.critic.optimizer):
+        values = th.cat(model.critic(obs, actions), dim=1)
+    values.sum().backward()
+    assert all(p.grad is None for p in model.critic.parameters())
+    assert actions.grad is not None and actions.grad.abs().sum() > 0
+    assert all(p.requires_grad for p in model.critic.parameters())

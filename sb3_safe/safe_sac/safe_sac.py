@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from typing import Any, ClassVar, TypeVar
 
 import numpy as np
@@ -22,6 +24,20 @@ SelfSafeSAC = TypeVar("SelfSafeSAC", bound="SafeSAC")
 LAMBDA_ESTIMATES = ("recent", "critic", "replay")
 #: What the safety critic counts after a terminal transition, a fall (``terminal_safety``).
 TERMINAL_SAFETIES = ("zero", "absorbing")
+
+
+@contextlib.contextmanager
+def _frozen(optimizer: th.optim.Optimizer) -> Iterator[None]:
+    """The parameters that ``optimizer`` steps, not requiring gradients inside the block (a graph built in it
+    records no gradient for them): only those, so that a features extractor the actor shares keeps its gradient."""
+    parameters = [param for group in optimizer.param_groups for param in group["params"] if param.requires_grad]
+    for param in parameters:
+        param.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for param in parameters:
+            param.requires_grad_(True)
 
 
 class SafeSAC(AsyncLearningMixin, SAC):
@@ -277,8 +293,12 @@ class SafeSAC(AsyncLearningMixin, SAC):
             (critic_loss + safety_loss).backward()
             self.critic.optimizer.step()
 
-            # Actor: the paper's policy objective, alpha log pi - Q - lambda S.
-            q_pi, s_pi = self.critic.q_and_safety(replay_data.observations, actions_pi)
+            # Actor: the paper's policy objective, alpha log pi - Q - lambda S. Its gradient needs the critics'
+            # gradient with respect to the actions only: their weights are frozen while the graph is built, so the
+            # backward pass skips their gradients, which SB3's SAC computes here and the critic's next zero_grad
+            # discards (a third of the critics' share of this backward pass; the actor's gradient is the same).
+            with _frozen(self.critic.optimizer):
+                q_pi, s_pi = self.critic.q_and_safety(replay_data.observations, actions_pi)
             min_q_pi, _ = th.min(th.cat(q_pi, dim=1), dim=1, keepdim=True)
             safety_pi, _ = th.min(th.cat(s_pi, dim=1), dim=1, keepdim=True)
             lagrange = self.lambda_tensor.detach()
