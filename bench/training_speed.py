@@ -10,7 +10,8 @@ costs in a default run. It prints the wall-clock per 10k control steps, the grad
 (2 in lockstep once every learner learns; an asynchronous learner may pass 2 in a window while it catches up a
 backlog it owed when the window opened, :func:`throttle_backlog`), and each variant's time against the first's.
 ``--unthrottled`` adds asynchronous variants whose learner takes as many gradient steps as it can
-(``train.train --unthrottled``).
+(``train.train --unthrottled``). ``--safety-net-arch 128 128`` adds, for each mode, separate safety networks of
+those hidden layers (``train.train --safety-net-arch``) after the variants of the default 256-256 networks.
 
 The goal (the README's "Asynchronous learning"): at most 0.8x the lockstep, separate-networks wall-clock on 2 cores.
 Lockstep variants are reproducible; asynchronous ones are not, and their updates per step depend on the machine.
@@ -18,7 +19,8 @@ Lockstep variants are reproducible; asynchronous ones are not, and their updates
 Usage::
 
     python -m bench.training_speed [--warmup 1500] [--steps 1500] [--learning-starts 100] [--modes lockstep async]
-                                   [--safety-critics separate head] [--unthrottled] [--seed 0]
+                                   [--safety-critics separate head] [--safety-net-arch 128 128] [--unthrottled]
+                                   [--seed 0]
 """
 
 from __future__ import annotations
@@ -108,28 +110,38 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument("--modes", nargs="+", choices=MODES, default=list(MODES))
     parser.add_argument("--safety-critics", nargs="+", choices=SAFETY_CRITICS, default=list(SAFETY_CRITICS))
+    parser.add_argument(
+        "--safety-net-arch", type=int, nargs="+", help="add separate safety networks of these hidden layers per mode"
+    )
     parser.add_argument("--unthrottled", action="store_true", help="add async with no cap on the updates per step")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    if args.safety_net_arch is not None and min(args.safety_net_arch) < 1:
+        raise SystemExit(f"error: --safety-net-arch must be positive layer sizes, got {args.safety_net_arch}")
     if args.steps <= 0 or args.warmup < 0 or args.learning_starts < 0:
         raise SystemExit(
             f"error: need --steps > 0, --warmup >= 0 and --learning-starts >= 0, got {args.steps}, {args.warmup} and "
             f"{args.learning_starts}"
         )
     base = TrainConfig(seed=args.seed, learning_starts=args.learning_starts)
-    variants = [(mode, critic, False) for mode in args.modes for critic in args.safety_critics]
+    # (learning, safety critic, separate safety networks' layers or None for net_arch's, unthrottled)
+    variants = [(mode, critic, None, False) for mode in args.modes for critic in args.safety_critics]
+    if args.safety_net_arch:
+        variants += [(mode, "separate", tuple(args.safety_net_arch), False) for mode in args.modes]
     if args.unthrottled:
-        variants += [("async", critic, True) for critic in args.safety_critics]
-    print(f"{'learning':<22} {'safety critic':<14} {'s / 10k steps':>14} {'updates / step':>15} {'vs first':>9}", flush=True)
+        variants += [("async", critic, None, True) for critic in args.safety_critics]
+    print(f"{'learning':<22} {'safety critic':<18} {'s / 10k steps':>14} {'updates / step':>15} {'vs first':>9}", flush=True)
     first = None
-    for mode, critic, unthrottled in variants:
-        result = measure(
-            dataclasses.replace(base, learning=mode, safety_critic=critic, unthrottled=unthrottled), args.warmup, args.steps
+    for mode, critic, safety_net_arch, unthrottled in variants:
+        config = dataclasses.replace(
+            base, learning=mode, safety_critic=critic, safety_net_arch=safety_net_arch, unthrottled=unthrottled
         )
+        result = measure(config, args.warmup, args.steps)
         first = first or result["s_per_10k"]
         label = f"{mode}{' unthrottled' if unthrottled else ''}"
+        critic_label = critic + (f" {'-'.join(map(str, safety_net_arch))}" if safety_net_arch else "")
         print(
-            f"{label:<22} {critic:<14} {result['s_per_10k']:>14.0f} {result['updates_per_step']:>15.2f} "
+            f"{label:<22} {critic_label:<18} {result['s_per_10k']:>14.0f} {result['updates_per_step']:>15.2f} "
             f"{result['s_per_10k'] / first:>8.2f}x",
             flush=True,
         )
