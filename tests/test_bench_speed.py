@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from bench.training_speed import measure
+from bench.training_speed import main, measure
 from train.train import TrainConfig
 
 TINY = dict(learning_starts=30, net_arch=(8,), batch_size=8, episode_s=0.7)
@@ -26,3 +26,8 @@ def test_an_async_sim_run_reports_the_updates_its_learner_took(tasks):
     # rate above 2 is only the backlog the learners owed when the window opened (an idle task's learner catching up).
     assert (1.5 if tasks == 1 else 0.5) <= result["updates_per_step"]
     assert result["updates_per_step"] <= 2.0 + result["backlog_per_step"] + 1e-9
+
+
+def test_the_bench_refuses_safety_network_layers_below_one():
+    with pytest.raises(SystemExit, match="safety-net-arch"):
+        main(["--safety-net-arch", "0"])
