@@ -9,6 +9,7 @@ import pytest
 import torch as th
 from gymnasium import spaces
 from stable_baselines3 import SAC
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
 
 import sb3_safe.safe_sac.safe_sac as safe_sac_module
@@ -198,18 +199,49 @@ def test_bad_safety_critic_options_raise_value_error_naming_them(policy_kwargs, 
         safe_sac(LineWalk(), **policy_kwargs)
 
 
-@pytest.mark.parametrize("safety_critic", ["separate", "head", "readout"])
-def test_the_actors_step_through_frozen_critics_is_sacs_step(monkeypatch, safety_critic):
+class LinearFeatures(BaseFeaturesExtractor):
+    """A features extractor with weights of its own, which the actor and the critics may share."""
+
+    def __init__(self, observation_space: spaces.Box, features_dim: int = 4) -> None:
+        super().__init__(observation_space, features_dim)
+        self.linear = nn.Linear(observation_space.shape[0], features_dim)
+
+    def forward(self, observations: th.Tensor) -> th.Tensor:
+        return th.relu(self.linear(observations))
+
+
+@pytest.mark.parametrize(
+    "policy_kwargs",
+    [
+        dict(safety_critic="separate"),
+        dict(safety_critic="head"),
+        dict(safety_critic="readout"),
+        # An extractor with weights, shared: the actor's loss trains it as before (SB3's critic reads shared
+        # features without a gradient, frozen or not).
+        dict(features_extractor_class=LinearFeatures, share_features_extractor=True),
+    ],
+    ids=["separate", "head", "readout", "shared-extractor"],
+)
+def test_the_actors_step_through_frozen_critics_is_sacs_step(monkeypatch, policy_kwargs):
     # The actor's loss builds its graph with the critics' weights frozen, so the backward pass skips their
     # gradients: the same actor step to the last bit as with the gradients computed (and discarded, as SB3's SAC
     # does), and the critics learn again after it.
+    freezes = []
+
+    def counted(optimizer):
+        freezes.append(optimizer)
+        return frozen_block(optimizer)
+
     def trained() -> dict[str, th.Tensor]:
-        model = safe_sac(LineWalk(), safety_critic=safety_critic)
+        model = safe_sac(LineWalk(), **policy_kwargs)
         model.learn(150)
         assert all(p.requires_grad for p in model.critic.parameters())
         return model.policy.state_dict()
 
+    frozen_block = safe_sac_module._frozen
+    monkeypatch.setattr(safe_sac_module, "_frozen", counted)
     frozen = trained()
+    assert freezes, "the actor's step did not freeze the critics"
     monkeypatch.setattr(safe_sac_module, "_frozen", lambda optimizer: contextlib.nullcontext())
     unfrozen = trained()
     assert list(frozen) == list(unfrozen)

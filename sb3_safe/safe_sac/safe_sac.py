@@ -28,8 +28,8 @@ TERMINAL_SAFETIES = ("zero", "absorbing")
 
 @contextlib.contextmanager
 def _frozen(optimizer: th.optim.Optimizer) -> Iterator[None]:
-    """The parameters that ``optimizer`` steps, not requiring gradients inside the block (a graph built in it
-    records no gradient for them): only those, so that a features extractor the actor shares keeps its gradient."""
+    """The parameters that ``optimizer`` steps, not requiring gradients inside the block: a graph built in it records
+    no gradient for them, and still passes gradients through them to its inputs."""
     parameters = [param for group in optimizer.param_groups for param in group["params"] if param.requires_grad]
     for param in parameters:
         param.requires_grad_(False)
